@@ -12,6 +12,12 @@ process, as a user runs it (import, model load, forward, aggregation, bundle wri
 this source with its numba kernels cached on disk (warm), the same with an empty numba cache every run (cold:
 the compile the disk cache saves), and, with ``--baseline-src DIR`` (another checkout's ``src``), that code
 with a warm cache; the variants alternate run by run.
+
+``--render-orbit N`` times the novel-view renders of an ``infer``: ``Predictor.render_orbit`` (colour, depth and
+labels of N orbit views) of the bundled model on the first example scene, and one ``siu3r eval`` pair
+(``evaluate.predict_pair`` on a generated synthetic room), counting the rasterizer calls and the views they
+render. Each variant runs in its own worker process (this ``src`` and, with ``--baseline-src DIR``, that one),
+alternating for ``--runs`` rounds; ratios are this code over the baseline, from the same run.
 """
 from __future__ import annotations
 
@@ -19,6 +25,7 @@ import argparse
 import json
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -105,17 +112,122 @@ def whole_process(runs: int, threads: int, baseline_src: Path | None) -> dict:
             "load_average": os.getloadavg()}
 
 
+def orbit_worker(n: int, runs: int, data: Path) -> dict:
+    """Inside one variant's process: min/median seconds of an N-view orbit render and of one eval pair, with the
+    rasterizer calls / views each makes."""
+    import importlib
+    import statistics
+
+    from siu3r_core.predictor import Predictor
+
+    ras = importlib.import_module("siu3r_core.render.rasterize")
+    real, count = ras.rasterize, {"calls": 0, "views": 0}
+
+    def counting(*args, **kwargs):
+        count["calls"] += 1
+        count["views"] += int(args[5].shape[0])
+        return real(*args, **kwargs)
+
+    ras.rasterize = counting
+    images = _images()
+    pred = Predictor()
+    p = pred.predict(images)
+
+    def counted(fn) -> tuple[list[float], dict]:
+        fn()  # warm-up
+        ts = []
+        for _ in range(runs):
+            count.update(calls=0, views=0)
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+        return ts, dict(count)
+
+    orbit_t, orbit_c = counted(lambda: pred.render_orbit(p.scene, p.lift, n))
+    from siu3r_core.evaluate import predict_pair
+
+    pairs = json.loads((data / "val_pair.json").read_text())
+    pair = pairs[0]
+    eval_t, eval_c = counted(lambda: predict_pair(pred, data / "val" / pair["scan"], pair["context_ids"],
+                                                  pair["target_ids"]))
+    return {"orbit_s": orbit_t, "orbit_rasterizer": orbit_c, "eval_pair_s": eval_t, "eval_pair_rasterizer": eval_c,
+            "kept_queries": int(len(p.lift.kept_queries)),
+            "eval_views": {"context": len(pair["context_ids"]), "target": len(pair["target_ids"])},
+            "median_orbit_s": statistics.median(orbit_t)}
+
+
+def render_orbit_compare(n: int, runs: int, threads: int, baseline_src: Path | None) -> dict:
+    """Run ``orbit_worker`` in this source's and the baseline's processes, alternating (see the module docstring)."""
+    import os
+    import statistics
+    import subprocess
+
+    here = Path(__file__).resolve().parents[1] / "src"
+    variants = {"this": here} if baseline_src is None else {"baseline": baseline_src, "this": here}
+    results: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory() as d:
+        data = Path(d) / "data"
+        env = {**os.environ, "PYTHONPATH": str(here), "OMP_WAIT_POLICY": "PASSIVE"}
+        subprocess.run([sys.executable, "-c", "import sys; from pathlib import Path; "
+                        "from siu3r_core.data.synthetic.generate import SyntheticConfig, generate_dataset; "
+                        "generate_dataset(Path(sys.argv[1]), SyntheticConfig(num_scenes=2, seed=5, size=256, "
+                        "frames=24, val_scenes=1))", str(data)], env=env, check=True, capture_output=True)
+        for _ in range(runs):
+            for name, src in variants.items():
+                env = {**os.environ, "PYTHONPATH": str(src), "OMP_WAIT_POLICY": "PASSIVE",
+                       "OMP_NUM_THREADS": str(threads), "NUMBA_NUM_THREADS": str(threads)}
+                cmd = [sys.executable, __file__, "--_orbit-worker", str(n), "--_data", str(data), "--runs", "2"]
+                r = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
+                got = json.loads(r.stdout.strip().splitlines()[-1])
+                acc = results.setdefault(name, {"orbit_s": [], "eval_pair_s": []})
+                acc["orbit_s"] += got["orbit_s"]
+                acc["eval_pair_s"] += got["eval_pair_s"]
+                for key in ("orbit_rasterizer", "eval_pair_rasterizer", "kept_queries", "eval_views"):
+                    acc[key] = got[key]
+    out = {"orbit_views": n, "threads": threads, "rounds": runs, "load_average": os.getloadavg()}
+    for name, acc in results.items():
+        out[name] = {
+            "orbit_min_s": round(min(acc["orbit_s"]), 3), "orbit_median_s": round(statistics.median(acc["orbit_s"]), 3),
+            "eval_pair_min_s": round(min(acc["eval_pair_s"]), 3),
+            "eval_pair_median_s": round(statistics.median(acc["eval_pair_s"]), 3),
+            "orbit_rasterizer": acc["orbit_rasterizer"], "eval_pair_rasterizer": acc["eval_pair_rasterizer"],
+            "kept_queries": acc["kept_queries"], "eval_views": acc["eval_views"]}
+    if "baseline" in out:
+        b, t = out["baseline"], out["this"]
+        out["ratio_this_over_baseline"] = {
+            "orbit_median": round(t["orbit_median_s"] / b["orbit_median_s"], 3),
+            "orbit_min": round(t["orbit_min_s"] / b["orbit_min_s"], 3),
+            "eval_pair_median": round(t["eval_pair_median_s"] / b["eval_pair_median_s"], 3),
+            "eval_pair_min": round(t["eval_pair_min_s"] / b["eval_pair_min_s"], 3)}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--whole-process", action="store_true", help="time `siu3r infer` processes end to end")
-    ap.add_argument("--baseline-src", type=Path, default=None, help="with --whole-process: another src/ to compare")
+    ap.add_argument("--baseline-src", type=Path, default=None,
+                    help="with --whole-process or --render-orbit: another checkout's src/ to compare against")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--no-large", action="store_true")
     ap.add_argument("--tiny-checkpoint", type=Path, default=None)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--render-orbit", type=int, default=0, metavar="N",
+                    help="time an N-view orbit render and one eval pair (with --baseline-src: against that code)")
+    ap.add_argument("--_orbit-worker", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--_data", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     setup_threads(args.threads)
+    if args._orbit_worker:
+        import torch
+
+        torch.set_num_threads(args.threads)
+        print(json.dumps(orbit_worker(args._orbit_worker, args.runs, args._data)))
+        return
+    if args.render_orbit:
+        print(json.dumps(render_orbit_compare(args.render_orbit, args.runs, args.threads, args.baseline_src),
+                         indent=1))
+        return
     if args.whole_process:
         print(json.dumps(whole_process(args.runs, args.threads, args.baseline_src), indent=1))
         return

@@ -237,22 +237,18 @@ class EditResult:
 
 
 def render_views(scene: Scene) -> list[ViewMaps]:
-    """Re-render the bundle's input views (colour, depth, labels) from the Gaussians."""
-    from .lifting import render_labels
-    from .render import render
+    """Re-render the bundle's input views (colour, depth, labels: one pass per view) from the Gaussians."""
+    from .lifting import id_channels
+    from .render.labelled import render_labelled
 
     g, cams = scene.gaussians, scene.cameras
-    with torch.no_grad():
-        r = render(g, cams)
-        if g.instance_label is not None and g.semantic_label is not None and len(g):
-            seg = render_labels(g.semantic_label, g.instance_label, g, cams)
-            sem, ins = seg.semantic.numpy(), seg.instance.numpy()
-        else:
-            sem = ins = None
+    labelled = g.instance_label is not None and g.semantic_label is not None and len(g)
+    r = render_labelled(g, cams, id_channels(g.semantic_label, g.instance_label) if labelled else None)
     out = []
     for i, name in enumerate(scene.view_names):
         out.append(ViewMaps(name, r.rgb[i].numpy(), r.depth[i].numpy(),
-                            None if sem is None else sem[i], None if ins is None else ins[i]))
+                            None if r.semantic is None else r.semantic[i].numpy(),
+                            None if r.instance is None else r.instance[i].numpy()))
     return out
 
 
@@ -308,8 +304,7 @@ def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, m
     from .lifting import render_labels
 
     g = scene.gaussians
-    with torch.no_grad():
-        seg = render_labels(g.semantic_label, g.instance_label, g, scene.cameras)
+    seg = render_labels(g.semantic_label, g.instance_label, g, scene.cameras)
     methods = {"telea": cv2.INPAINT_TELEA, "ns": cv2.INPAINT_NS}
     if method not in methods:
         raise BadInputError(None, f"unknown inpainting method {method!r} (telea, ns)")

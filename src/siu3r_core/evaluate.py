@@ -26,13 +26,13 @@ from .errors import BadInputError
 from .intrinsics import IntrinsicsSpec
 from .io.atomic import write_text_atomic
 from .io.images import float_to_uint8, write_png
-from .lifting import segment_novel_views
+from .lifting import scene_channels
 from .metrics.accumulate import MultiScorer, SampleRecord
 from .metrics.predictions import load_gt_sample
 from .metrics.report import render_table1, results_document, write_results_json, write_rows_csv
 from .metrics.sample import Sample, SegmentInfo, ViewSet, sample_key
 from .predictor import Predictor
-from .render import render
+from .render.labelled import render_labelled
 from .scene import overlay, semantic_colors
 from .types import Cameras
 
@@ -84,21 +84,19 @@ def predict_pair(predictor: Predictor, scene_dir: Path, context_ids: Sequence[in
     k_norm[1] /= h
     tposes = torch.tensor(np.stack([ref_inv @ sd.extrinsic(f) for f in tgt])).float()
     tcams = Cameras(tposes, k_norm.expand(len(tgt), 3, 3).clone(), w, h)
-    ccams = Cameras(ctx_poses, k_norm.expand(len(ctx), 3, 3).clone(), w, h)
-    with torch.no_grad():
-        r = render(g, tcams)
     res = pred.lift
-    tseg = segment_novel_views(res, g, tcams, predictor.classes, predictor.lifting)
-    if res.method == "aggregation":
-        cseg = segment_novel_views(res, g, ccams, predictor.classes, predictor.lifting)
-        csem, cins = cseg.semantic, cseg.instance
+    # one pass per target view gives colour, depth and labels; the targets include every context view
+    r = render_labelled(g, tcams, scene_channels(res, predictor.classes, predictor.lifting))
+    if res.method == "aggregation":  # the context views' labels at the dataset resolution: rows of that render
+        rows = torch.tensor([tgt.index(c) for c in ctx])
+        csem, cins = r.semantic[rows], r.instance[rows]
     else:  # 2D-only decoding: the model's own per-view maps, at the dataset resolution
         csem = _upsample_labels(res.context.semantic, (h, w))
         cins = _upsample_labels(res.context.instance, (h, w))
     depth_ctx = torch.stack([torch.from_numpy(v.depth) for v in pred.scene.views[: len(ctx)]])
     segments = [SegmentInfo(s.id, s.class_id, s.score) for s in res.segments]
     context = ViewSet(ctx, None, _upsample(depth_ctx, (h, w)), csem, cins, segments)
-    target = ViewSet(tgt, r.rgb.clamp(0, 1), r.depth, tseg.semantic, tseg.instance, segments)
+    target = ViewSet(tgt, r.rgb.clamp(0, 1), r.depth, r.semantic, r.instance, segments)
     return Sample(sd.path.name, ctx, context, target), pred
 
 

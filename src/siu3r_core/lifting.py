@@ -20,13 +20,13 @@ class order), then the kept thing queries in decreasing score.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
 
 import torch
 import torch.nn.functional as F
 
 from .classes import SCANNET20, ClassTable
 from .postprocess import panoptic_postprocess
+from .render.labelled import LabelChannels, LabelledViews, render_labelled
 from .types import Cameras, Gaussians
 
 
@@ -70,15 +70,8 @@ class LiftResult:
     gaussian_z: torch.Tensor | None  # [N, Qk*(K+1)] the lifted Z, renderable into novel views
     query_to_instance: dict[int, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
-
-
-RenderFn = Callable[..., object]
-
-
-def _default_render():
-    from .render import render
-
-    return render
+    # colour and depth of the context views from the aggregation's own render pass (None in 2D-only mode)
+    context_render: LabelledViews | None = None
 
 
 def kept_queries(class_logits: torch.Tensor, threshold: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -171,8 +164,7 @@ def _gaussians_from_views(seg: ViewSegmentation) -> tuple[torch.Tensor, torch.Te
 
 
 def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gaussians, cameras: Cameras,
-         class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None,
-         render_fn: RenderFn | None = None) -> LiftResult:
+         class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None) -> LiftResult:
     """Algorithm 1 for one sample.
 
     Args:
@@ -197,32 +189,88 @@ def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gauss
     gz = z.permute(0, 3, 4, 1, 2).reshape(v * h * w, qk * (num_classes + 1))
     notes = []
     if qk == 0:
-        seg = ViewSegmentation(torch.zeros(v, h, w, dtype=torch.int32), torch.zeros(v, h, w, dtype=torch.int32))
         notes.append(f"no query passed the class threshold {config.class_threshold}: nothing is labelled")
-    else:
-        seg = render_segmentation(gz, gaussians, cameras, num_classes, thing_ids, stuff_ids, class_table,
-                                  config.pixel_threshold, render_fn)
+    # one pass renders Z (the aggregation) together with the colour and depth of the context views
+    views = render_labelled(gaussians, cameras, aggregated_channels(gz, num_classes, thing_ids, stuff_ids,
+                                                                    class_table, config.pixel_threshold))
+    seg = ViewSegmentation(views.semantic, views.instance)
     sem_g, ins_g = _gaussians_from_views(seg)
     segments = _segments(seg, idx, scores, classes, thing_ids, stuff_ids, class_table)
     q2i = {int(idx[p]): i for p, i in thing_ids.items()}
     for pos, c in enumerate(classes.tolist()):
         if (c + 1) in stuff_ids:
             q2i[int(idx[pos])] = stuff_ids[c + 1]
-    return LiftResult("aggregation", idx, scores, classes, segments, seg, sem_g, ins_g, gz, q2i, notes)
+    return LiftResult("aggregation", idx, scores, classes, segments, seg, sem_g, ins_g, gz, q2i, notes,
+                      context_render=views)
 
 
-def render_segmentation(gz: torch.Tensor, gaussians: Gaussians, cameras: Cameras, num_classes: int,
-                        thing_ids: dict[int, int], stuff_ids: dict[int, int], class_table: ClassTable,
-                        pixel_threshold: float, render_fn: RenderFn | None = None) -> ViewSegmentation:
-    """Rasterize per-Gaussian Z [N, Qk*(K+1)] into ``cameras`` and decode (context or novel views)."""
-    render_fn = render_fn or _default_render()
-    qk = gz.shape[1] // (num_classes + 1)
-    out = render_fn(gaussians.detach(), cameras.to(gaussians.device), features=gz.to(gaussians.device),
-                    render_rgb=False)
-    feats = out.features.detach().float().cpu()  # [V, H, W, D]
-    vv, h, w, _ = feats.shape
-    return decode_rendered(feats.reshape(vv, h, w, qk, num_classes + 1), num_classes, thing_ids, stuff_ids,
-                           class_table, pixel_threshold)
+def aggregated_channels(gz: torch.Tensor, num_classes: int, thing_ids: dict[int, int], stuff_ids: dict[int, int],
+                        class_table: ClassTable, pixel_threshold: float) -> LabelChannels:
+    """Per-Gaussian Z [N, Qk*(K+1)] as render channels, decoded by :func:`decode_rendered` (context or novel
+    views). Without kept queries (Qk = 0) one zero channel stands in and every pixel decodes unlabeled."""
+    k1 = num_classes + 1
+    qk = gz.shape[1] // k1
+    if qk == 0:
+        return LabelChannels(gz.new_zeros(gz.shape[0], 1), _unlabelled)
+
+    def decode(feats: torch.Tensor, alpha: torch.Tensor) -> ViewSegmentation:
+        c, h, w, _ = feats.shape
+        return decode_rendered(feats.reshape(c, h, w, qk, k1), num_classes, thing_ids, stuff_ids, class_table,
+                               pixel_threshold)
+
+    return LabelChannels(gz, decode)
+
+
+def _unlabelled(feats: torch.Tensor, alpha: torch.Tensor) -> ViewSegmentation:
+    z = torch.zeros(alpha.shape, dtype=torch.int32)
+    return ViewSegmentation(z, z.clone())
+
+
+def id_channels(semantic: torch.Tensor, instance: torch.Tensor, min_alpha: float = 0.5) -> LabelChannels:
+    """Integer per-Gaussian labels as render channels: one-hot per instance id, the largest blended weight wins
+    a pixel, pixels with alpha below ``min_alpha`` stay unlabeled, an instance keeps its Gaussians' modal class.
+
+    Args:
+        semantic, instance: [N] int (0 = unlabeled).
+    """
+    ids = torch.unique(instance)
+    ids = ids[ids > 0]
+    if len(ids) == 0:
+        return LabelChannels(torch.zeros(instance.shape[0], 1), _unlabelled)
+    onehot = (instance[:, None] == ids[None]).float()
+    lut = torch.zeros(int(ids.max()) + 1, dtype=torch.int32)
+    for i in ids.tolist():
+        lut[i] = int(torch.mode(semantic[instance == i]).values)
+
+    def decode(feats: torch.Tensor, alpha: torch.Tensor) -> ViewSegmentation:
+        arg = feats.argmax(-1)
+        covered = alpha >= min_alpha  # background stays unlabeled
+        inst = torch.where(covered, ids[arg].to(torch.int32), torch.zeros_like(arg, dtype=torch.int32))
+        return ViewSegmentation(lut[inst.long()], inst)
+
+    return LabelChannels(onehot, decode)
+
+
+def scene_channels(result: LiftResult, class_table: ClassTable = SCANNET20,
+                   config: LiftingConfig | None = None) -> LabelChannels:
+    """The channels that label any view of a lifted scene: the lifted Z (aggregation mode), or the per-Gaussian
+    labels as one-hot features (2D-only mode)."""
+    config = config or LiftingConfig()
+    num_classes = class_table.num_classes
+    if result.gaussian_z is not None and len(result.kept_queries):
+        thing_ids, stuff_ids = instance_ids(result.query_classes, class_table)
+        # a thing query that won no pixel of the lifted views is not an instance of the scene: it must not
+        # surface in other views either (its id would be in no table), so its Z columns are left out
+        present = {s.id for s in result.segments}
+        k1 = num_classes + 1
+        qk = result.gaussian_z.shape[1] // k1
+        keep = [pos for pos in range(qk) if pos not in thing_ids or thing_ids[pos] in present]
+        gz = result.gaussian_z
+        if len(keep) < qk:
+            gz = gz.reshape(gz.shape[0], qk, k1)[:, keep].reshape(gz.shape[0], len(keep) * k1)
+            thing_ids = {new: thing_ids[old] for new, old in enumerate(keep) if old in thing_ids}
+        return aggregated_channels(gz, num_classes, thing_ids, stuff_ids, class_table, config.pixel_threshold)
+    return id_channels(result.gaussian_semantic, result.gaussian_instance)
 
 
 def _segments(seg: ViewSegmentation, idx, scores, classes, thing_ids, stuff_ids, class_table) -> list[SegmentInfo]:
@@ -268,55 +316,18 @@ def _lift_2d(class_logits, mask_logits, size, idx, scores, classes, class_table,
 
 
 def segment_novel_views(result: LiftResult, gaussians: Gaussians, cameras: Cameras,
-                        class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None,
-                        render_fn: RenderFn | None = None) -> ViewSegmentation:
-    """Labels of any views: the lifted Z rendered and decoded (aggregation mode); in 2D-only mode the
-    per-Gaussian labels are splatted as one-hot features instead."""
-    config = config or LiftingConfig()
-    num_classes = class_table.num_classes
-    if result.gaussian_z is not None and len(result.kept_queries):
-        thing_ids, stuff_ids = instance_ids(result.query_classes, class_table)
-        # a thing query that won no pixel of the lifted views is not an instance of the scene: it must not
-        # surface in other views either (its id would be in no table), so its Z columns are left out
-        present = {s.id for s in result.segments}
-        k1 = num_classes + 1
-        qk = result.gaussian_z.shape[1] // k1
-        keep = [pos for pos in range(qk) if pos not in thing_ids or thing_ids[pos] in present]
-        if not keep:
-            z = torch.zeros(len(cameras), int(cameras.heights[0]), int(cameras.widths[0]), dtype=torch.int32)
-            return ViewSegmentation(z, z.clone())
-        gz = result.gaussian_z
-        if len(keep) < qk:
-            gz = gz.reshape(gz.shape[0], qk, k1)[:, keep].reshape(gz.shape[0], len(keep) * k1)
-            thing_ids = {new: thing_ids[old] for new, old in enumerate(keep) if old in thing_ids}
-        return render_segmentation(gz, gaussians, cameras, num_classes, thing_ids, stuff_ids,
-                                   class_table, config.pixel_threshold, render_fn)
-    return render_labels(result.gaussian_semantic, result.gaussian_instance, gaussians, cameras, render_fn)
+                        class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None) -> ViewSegmentation:
+    """Labels alone of any views of a lifted scene (``render_labelled`` with :func:`scene_channels` gives colour
+    and depth from the same pass)."""
+    views = render_labelled(gaussians, cameras, scene_channels(result, class_table, config), rgb=False)
+    return ViewSegmentation(views.semantic, views.instance)
 
 
 def render_labels(semantic: torch.Tensor, instance: torch.Tensor, gaussians: Gaussians, cameras: Cameras,
-                  render_fn: RenderFn | None = None, min_alpha: float = 0.5) -> ViewSegmentation:
-    """Render per-Gaussian integer labels into views: one-hot per instance, winner per pixel."""
-    render_fn = render_fn or _default_render()
-    ids = torch.unique(instance)
-    ids = ids[ids > 0]
-    v = len(cameras)
-    h, w = int(cameras.heights[0]), int(cameras.widths[0])
-    if len(ids) == 0:
-        z = torch.zeros(v, h, w, dtype=torch.int32)
-        return ViewSegmentation(z, z.clone())
-    onehot = (instance[:, None] == ids[None]).float()
-    out = render_fn(gaussians.detach(), cameras.to(gaussians.device), features=onehot.to(gaussians.device),
-                    render_rgb=False)
-    f = out.features.detach().cpu()
-    arg = f.argmax(-1)
-    covered = out.alpha.detach().cpu() >= min_alpha  # background stays unlabeled
-    inst = torch.where(covered, ids[arg].to(torch.int32), torch.zeros_like(arg, dtype=torch.int32))
-    sem_of = {int(i): int(torch.mode(semantic[instance == i]).values) for i in ids}
-    lut = torch.zeros(int(ids.max()) + 1, dtype=torch.int32)
-    for i, s in sem_of.items():
-        lut[i] = s
-    return ViewSegmentation(lut[inst.long()], inst)
+                  min_alpha: float = 0.5) -> ViewSegmentation:
+    """Labels alone of per-Gaussian integer labels rendered into views (see :func:`id_channels`)."""
+    views = render_labelled(gaussians, cameras, id_channels(semantic, instance, min_alpha), rgb=False)
+    return ViewSegmentation(views.semantic, views.instance)
 
 
 # ------------------------------------------------------------------------------------------------- text referral
@@ -333,8 +344,8 @@ class TextSelection:
 
 
 def select_by_text_module(text: str, text_logits: torch.Tensor, mask_logits: torch.Tensor, result: LiftResult,
-                          gaussians: Gaussians, cameras: Cameras, config: LiftingConfig | None = None,
-                          render_fn: RenderFn | None = None) -> TextSelection:
+                          gaussians: Gaussians, cameras: Cameras, config: LiftingConfig | None = None
+                          ) -> TextSelection:
     """Paper Eq. (txt): the query with the largest text-query score; its mask lifted like Z.
 
     Args:
@@ -348,9 +359,11 @@ def select_by_text_module(text: str, text_logits: torch.Tensor, mask_logits: tor
     m = mask_logits[q].detach().float().cpu()[None]
     m = F.interpolate(m, size=(h, w), mode="bilinear", align_corners=False)[0].sigmoid()  # [V, H, W]
     if result.method == "aggregation":
-        render_fn = render_fn or _default_render()
-        out = render_fn(gaussians.detach(), cameras.to(gaussians.device),
-                        features=m.reshape(-1, 1).to(gaussians.device), render_rgb=False)
+        from .render import render
+
+        with torch.no_grad():
+            out = render(gaussians.detach(), cameras.to(gaussians.device),
+                         features=m.reshape(-1, 1).to(gaussians.device), render_rgb=False)
         prob = out.features[..., 0].detach().cpu()
     else:
         prob = m

@@ -27,11 +27,12 @@ from .lifting import (
     LiftResult,
     TextSelection,
     lift,
-    segment_novel_views,
+    scene_channels,
     select_by_class_name,
     select_by_text_module,
 )
 from .pose import estimate_pose, near_duplicate_views
+from .render.labelled import render_labelled
 from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
 from .types import Cameras, Gaussians
 
@@ -355,8 +356,6 @@ class Predictor:
 
     def _scene(self, prep: PreparedViews, gaussians: Gaussians, cams: Cameras, res: LiftResult,
                selections: list[TextSelection], pose_notes: list[str], images) -> Scene:
-        from .render import render
-
         v = len(prep.names)
         h, w = self.cfg.image_size
         means = gaussians.means.numpy().reshape(v, h, w, 3)
@@ -371,8 +370,9 @@ class Predictor:
                                   np.where(seen, res.context.semantic[i].numpy(), 0),
                                   np.where(seen, res.context.instance[i].numpy(), 0), masks,
                                   photo=prep.photos[i]))
-        with torch.no_grad():
-            rendered = render(gaussians, cams)
+        rendered = res.context_render  # the aggregation's pass already drew them
+        if rendered is None:  # 2D-only decoding renders nothing while lifting
+            rendered = render_labelled(gaussians, cams)
         for i in range(v):
             seen = prep.frames[i].image_mask_in_model()
             views.append(ViewMaps(f"{prep.names[i]}_render", rendered.rgb[i].numpy(),
@@ -410,27 +410,22 @@ class Predictor:
                      notes=notes, frames=list(prep.frames), output_frame=self.output_size, keep=keep)
 
     def render_orbit(self, scene: Scene, res: LiftResult, n: int, radius_frac: float = 0.15) -> list[ViewMaps]:
-        """``n`` novel views on a circle around the reference camera, looking at the scene's median depth point."""
-        from .render import render
-
+        """``n`` novel views on a circle around the reference camera, looking at the scene's median depth point:
+        colour, depth and labels of each from one rasterizer pass."""
         g = scene.gaussians
         ref = scene.cameras[0]
         depth = float(torch.median(g.means[:, 2]).clamp_min(0.1))
         target = np.array([0.0, 0.0, depth])
-        out = []
+        poses = []
         for k in range(n):
             a = 2 * math.pi * k / n
             eye = np.array([math.cos(a), math.sin(a) * 0.5, 0.0]) * radius_frac * depth
-            c2w = look_at(eye, target)
-            cam = Cameras(torch.tensor(c2w[None]).float(), ref.intrinsics.clone(), ref.widths, ref.heights)
-            with torch.no_grad():
-                r = render(g, cam)
-            seg = segment_novel_views(res, g, cam, scene.class_table, self.lifting)
-            rgb = r.rgb[0].numpy()
-            vm = ViewMaps(f"orbit{k:03d}", rgb, r.depth[0].numpy(), seg.semantic[0].numpy(), seg.instance[0].numpy())
-            vm.text_masks = {}
-            out.append(vm)
-        return out
+            poses.append(look_at(eye, target))
+        cams = Cameras(torch.tensor(np.stack(poses)).float(), ref.intrinsics.expand(n, 3, 3).clone(),
+                       ref.widths.expand(n).clone(), ref.heights.expand(n).clone())
+        r = render_labelled(g, cams, scene_channels(res, scene.class_table, self.lifting))
+        return [ViewMaps(f"orbit{k:03d}", r.rgb[k].numpy(), r.depth[k].numpy(), r.semantic[k].numpy(),
+                         r.instance[k].numpy(), {}) for k in range(n)]
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, down: np.ndarray = np.array([0.0, 1.0, 0.0])) -> np.ndarray:

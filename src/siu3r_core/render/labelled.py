@@ -1,0 +1,92 @@
+"""One labelled render: colour, depth and labels of a scene in any cameras from a single rasterizer pass per view.
+
+The labels travel as per-Gaussian feature channels (``LabelChannels``: the lifted Z of Algorithm 1, or a one-hot of
+integer instance ids) blended with the same weights as the colour, so RGB, depth and segmentation always agree
+and a view is projected, sorted and composited once. ``lifting`` builds the channels and their decoders; infer
+(context views, orbit), eval (novel views) and edit (before/after, refill holes) all render through here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from ..types import Cameras, Gaussians
+from .rasterize import render
+
+# the feature image of one chunk of cameras stays under this many bytes (Z has Qk*(K+1) channels: ~400 at 256x256
+# is 100 MB per view, so an orbit of 24 views is rendered a few views at a time)
+MAX_FEATURE_BYTES = 256 * 2**20
+
+
+@dataclass
+class LabelChannels:
+    """Per-Gaussian label features and how their rendered image decodes.
+
+    Attributes:
+        features: [N, D] float, one row per Gaussian.
+        decode: (features [C, H, W, D], alpha [C, H, W]) -> an object with ``semantic`` and ``instance``, both
+            [C, H, W] int32 (0 = unlabeled).
+    """
+
+    features: Tensor
+    decode: Callable[[Tensor, Tensor], object]
+
+
+@dataclass
+class LabelledViews:
+    """C rendered views.
+
+    Attributes:
+        rgb: [C, H, W, 3] float in [0, 1]-ish (None when rendered with ``rgb=False``).
+        depth: [C, H, W] expected camera depth (0 where nothing is seen).
+        alpha: [C, H, W] accumulated opacity.
+        semantic, instance: [C, H, W] int32, or None without label channels.
+    """
+
+    rgb: Tensor | None
+    depth: Tensor
+    alpha: Tensor
+    semantic: Tensor | None = None
+    instance: Tensor | None = None
+
+
+def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannels | None = None, *,
+                    rgb: bool = True, backend: str = "auto",
+                    max_feature_bytes: int = MAX_FEATURE_BYTES) -> LabelledViews:
+    """Render ``gaussians`` into ``cameras`` (one image size), with labels decoded from ``labels`` when given.
+
+    One rasterizer pass per camera produces everything; cameras are processed in chunks whose feature image stays
+    under ``max_feature_bytes``. No gradients (an inference render). Outputs are on the CPU.
+    """
+    n_cams = len(cameras)
+    h, w = int(cameras.heights[0]), int(cameras.widths[0])
+    feats = None if labels is None else labels.features.detach().to(gaussians.device)
+    per_cam = h * w * (0 if feats is None else feats.shape[1]) * 4
+    step = n_cams if per_cam == 0 else max(1, min(n_cams, max_feature_bytes // per_cam))
+    g = gaussians.detach()
+    cams = cameras.to(gaussians.device)
+    parts: dict[str, list[Tensor]] = {"rgb": [], "depth": [], "alpha": [], "semantic": [], "instance": []}
+    with torch.no_grad():
+        for s in range(0, n_cams, step):
+            out = render(g, cams[s:s + step], features=feats, render_rgb=rgb, backend=backend)
+            if rgb:
+                parts["rgb"].append(out.rgb.cpu())
+            parts["depth"].append(out.depth.cpu())
+            alpha = out.alpha.cpu()
+            parts["alpha"].append(alpha)
+            if labels is not None:
+                seg = labels.decode(out.features.float().cpu(), alpha)
+                parts["semantic"].append(seg.semantic)
+                parts["instance"].append(seg.instance)
+            del out
+
+    def cat(key: str) -> Tensor | None:
+        items = parts[key]
+        if not items:
+            return None
+        return items[0] if len(items) == 1 else torch.cat(items)
+
+    return LabelledViews(cat("rgb"), cat("depth"), cat("alpha"), cat("semantic"), cat("instance"))
