@@ -133,7 +133,7 @@ def test_fast_mode_is_float32_and_close(model):
     rel = (fast.means - exact.means).norm() / exact.means.norm()
     assert 0 < rel < 0.05
     assert torch.corrcoef(torch.stack([fast.class_logits.flatten(), exact.class_logits.flatten()]))[0, 1] > 0.85
-    assert not model.fast  # the flag is per call unless set on the model
+    assert not hasattr(model, "fast")  # fast mode is chosen per call, not a hidden model state
 
 
 def test_dpt_conv_fast_path_and_weight_cache():

@@ -102,7 +102,6 @@ class SIU3R(nn.Module):
 
         cfg = cfg or large()
         self.cfg = cfg
-        self.fast = False  # opt-in bf16 fast mode, see forward()
         self.fast_stages: tuple[str, ...] = DEFAULT_FAST_STAGES  # which stages fast mode runs in bf16
         self.classes = SCANNET20  # class table of the semantic head (checkpoints may carry their own)
         bc = cfg.backbone
@@ -171,7 +170,7 @@ class SIU3R(nn.Module):
         return [lvl.unflatten(0, (b, v)) for lvl in levels]
 
     def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, text_embeddings: torch.Tensor | None = None,
-                return_intermediates: bool = False, fast: bool | None = None) -> ModelOutput:
+                return_intermediates: bool = False, fast: bool = False) -> ModelOutput:
         """Predict Gaussians and unified queries.
 
         Args:
@@ -179,12 +178,11 @@ class SIU3R(nn.Module):
             intrinsics: [B, V, 3, 3] normalised K (row 0 / W, row 1 / H).
             text_embeddings: optional [B, T, E] text embeddings for the text-referral module.
             return_intermediates: keep the backbone output and adapter levels in ``output.intermediates``.
-            fast: opt-in fast mode (default: ``self.fast``): the stages named in ``self.fast_stages`` run under
+            fast: opt-in fast mode: the stages named in ``self.fast_stages`` run under
                 bfloat16 autocast (matmuls / convolutions in bf16, fast on CPUs with AVX512-BF16 / AMX and on
                 GPUs), the others in float32; the Gaussian activations and every output stay float32. Not
                 bit-faithful: see docs/MODEL.md for its measured fidelity on the golden fixture.
         """
-        fast = self.fast if fast is None else fast
         stages = frozenset(self.fast_stages) if fast else None
         if stages is not None and not stages <= set(FAST_STAGE_NAMES):
             raise ValueError(f"unknown fast stages {sorted(stages - set(FAST_STAGE_NAMES))}; "
