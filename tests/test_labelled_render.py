@@ -38,6 +38,12 @@ def test_one_pass_equals_separate_passes():
     seg = channels.decode(feats_only.features, feats_only.alpha)
     assert torch.equal(one.semantic, seg.semantic) and torch.equal(one.instance, seg.instance)
     assert one.instance.unique().numel() > 3  # the scene really is labelled in these views
+    # extra channels ride along in the same pass and come back as blended
+    extra = torch.rand(len(g), 2, generator=torch.Generator().manual_seed(9))
+    both = render_labelled(g, cams, channels, extra=extra)
+    alone = render(g, cams, features=extra, render_rgb=False)
+    assert torch.equal(both.extra, alone.features) and torch.equal(both.instance, one.instance)
+    assert torch.equal(both.rgb, one.rgb)
     # the semantic map is each instance's class (instance + 2 here), never a mix
     ins = one.instance
     assert torch.equal(one.semantic[ins > 0], ins[ins > 0] + 2)
@@ -96,3 +102,29 @@ def test_eval_pair_costs_two_rasterizer_calls(monkeypatch, synthetic_data, tiny_
     n_targets = len(set(pair["target_ids"]) | set(pair["context_ids"]))
     assert (counter.calls, counter.views) == (2, len(pair["context_ids"]) + n_targets)
     assert sample.target.semantic.shape[0] == n_targets
+
+
+def test_text_module_mask_rides_in_the_lifting_pass(monkeypatch, tmp_path):
+    import dataclasses
+
+    from siu3r_core.checkpoints import save_native
+    from siu3r_core.lifting import LiftingConfig
+    from siu3r_core.model.configs import tiny
+    from siu3r_core.model.siu3r import SIU3R
+    from siu3r_core.predictor import Predictor
+
+    torch.manual_seed(1)
+    model = SIU3R(dataclasses.replace(tiny(), image_size=(64, 64)))
+    ckpt = tmp_path / "tiny_text.safetensors"
+    save_native(model, ckpt, provenance={"text_module_trained": True})
+    pred = Predictor(ckpt, "cpu", lifting=LiftingConfig(class_threshold=0.0))
+    assert pred.text_module_trained
+    images = (torch.rand(2, 64, 64, 3, generator=torch.Generator().manual_seed(4)) * 255).to(torch.uint8).numpy()
+    counter = _PassCounter(monkeypatch)
+    p = pred.predict_views(images, [[60.0, 0, 32], [0, 60.0, 32], [0, 0, 1]], texts=["the chair", "a table"])
+    assert (counter.calls, counter.views) == (1, 2)  # labels, colour, depth and both text masks: one pass
+    extra = p.lift.context_render.extra
+    assert extra.shape == (2, 64, 64, 2)
+    for k, sel in enumerate(p.texts):
+        assert sel.method == "text_module"
+        assert torch.equal(sel.masks, extra[..., k] >= pred.lifting.text_mask_threshold)

@@ -164,13 +164,16 @@ def _gaussians_from_views(seg: ViewSegmentation) -> tuple[torch.Tensor, torch.Te
 
 
 def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gaussians, cameras: Cameras,
-         class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None) -> LiftResult:
+         class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None,
+         extra: torch.Tensor | None = None) -> LiftResult:
     """Algorithm 1 for one sample.
 
     Args:
         class_logits: [Q, K+1]; mask_logits: [Q, V, h, w].
         gaussians: the sample's pixel-aligned Gaussians, N = V*H*W, view-major then row-major pixels.
         cameras: the V context cameras (poses in the Gaussians' frame).
+        extra: optional [N, E] per-Gaussian channels aggregated in the same pass (``text_query_masks``);
+            rendered into ``context_render.extra`` (aggregation mode only).
     """
     config = config or LiftingConfig()
     v = mask_logits.shape[1]
@@ -192,7 +195,8 @@ def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gauss
         notes.append(f"no query passed the class threshold {config.class_threshold}: nothing is labelled")
     # one pass renders Z (the aggregation) together with the colour and depth of the context views
     views = render_labelled(gaussians, cameras, aggregated_channels(gz, num_classes, thing_ids, stuff_ids,
-                                                                    class_table, config.pixel_threshold))
+                                                                    class_table, config.pixel_threshold),
+                            extra=extra)
     seg = ViewSegmentation(views.semantic, views.instance)
     sem_g, ins_g = _gaussians_from_views(seg)
     segments = _segments(seg, idx, scores, classes, thing_ids, stuff_ids, class_table)
@@ -343,30 +347,41 @@ class TextSelection:
     note: str = ""
 
 
+def text_query_mask(text_logits: torch.Tensor, mask_logits: torch.Tensor, size: tuple[int, int]
+                    ) -> tuple[int, float, torch.Tensor]:
+    """The query a sentence refers to (largest text-query score), its softmax score and its mask probability.
+
+    Args:
+        text_logits: [Q] scores of the sentence against every query; mask_logits: [Q, V, h, w]; size: (H, W).
+    Returns:
+        (query, score, [V, H, W] mask probability at ``size``).
+    """
+    text_logits = text_logits.detach().float().cpu()
+    q = int(text_logits.argmax())
+    m = mask_logits[q].detach().float().cpu()[None]
+    m = F.interpolate(m, size=size, mode="bilinear", align_corners=False)[0].sigmoid()
+    return q, float(text_logits.softmax(-1)[q]), m
+
+
 def select_by_text_module(text: str, text_logits: torch.Tensor, mask_logits: torch.Tensor, result: LiftResult,
-                          gaussians: Gaussians, cameras: Cameras, config: LiftingConfig | None = None
-                          ) -> TextSelection:
+                          gaussians: Gaussians, cameras: Cameras, config: LiftingConfig | None = None,
+                          lifted: torch.Tensor | None = None) -> TextSelection:
     """Paper Eq. (txt): the query with the largest text-query score; its mask lifted like Z.
 
     Args:
         text_logits: [Q] scores of this sentence against every query; mask_logits: [Q, V, h, w].
+        lifted: [V, H, W] that mask already rendered into ``cameras`` (``lift(..., extra=...)`` does it in the
+            aggregation's pass); None renders it here (aggregation mode).
     """
     config = config or LiftingConfig()
-    text_logits = text_logits.detach().float().cpu()
-    q = int(text_logits.argmax())
-    score = float(text_logits.softmax(-1)[q])
     h, w = int(cameras.heights[0]), int(cameras.widths[0])
-    m = mask_logits[q].detach().float().cpu()[None]
-    m = F.interpolate(m, size=(h, w), mode="bilinear", align_corners=False)[0].sigmoid()  # [V, H, W]
-    if result.method == "aggregation":
-        from .render import render
-
-        with torch.no_grad():
-            out = render(gaussians.detach(), cameras.to(gaussians.device),
-                         features=m.reshape(-1, 1).to(gaussians.device), render_rgb=False)
-        prob = out.features[..., 0].detach().cpu()
-    else:
+    q, score, m = text_query_mask(text_logits, mask_logits, (h, w))
+    if result.method != "aggregation":
         prob = m
+    elif lifted is not None:
+        prob = lifted
+    else:
+        prob = render_labelled(gaussians, cameras, extra=m.reshape(-1, 1), rgb=False).extra[..., 0]
     masks = prob >= config.text_mask_threshold
     gmask = masks.reshape(-1).clone()
     iid = result.query_to_instance.get(q, 0)

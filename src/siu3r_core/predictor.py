@@ -30,6 +30,7 @@ from .lifting import (
     scene_channels,
     select_by_class_name,
     select_by_text_module,
+    text_query_mask,
 )
 from .pose import estimate_pose, near_duplicate_views
 from .render.labelled import render_labelled
@@ -322,14 +323,20 @@ class Predictor:
                      "depth between them are meaningless" for i, j in near_duplicate_views(prep.images.numpy())]
 
         t = time.perf_counter()
-        res = lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, self.classes, self.lifting)
+        text_masks = None
+        if use_module and self.lifting.aggregation:  # aggregated in the lifting's own render pass
+            text_masks = torch.stack([text_query_mask(out.text_logits[0, ti], out.mask_logits[0], (h, w))[2]
+                                      for ti in range(len(texts))], -1).reshape(-1, len(texts))
+        res = lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, self.classes, self.lifting,
+                   extra=text_masks)
         gaussians.semantic_label = res.gaussian_semantic.to(torch.int32)
         gaussians.instance_label = res.gaussian_instance.to(torch.int32)
         selections = []
         for ti, text in enumerate(texts):
             if use_module:
+                lifted = None if text_masks is None else res.context_render.extra[..., ti]
                 sel = select_by_text_module(text, out.text_logits[0, ti], out.mask_logits[0], res, gaussians, cams,
-                                            self.lifting)
+                                            self.lifting, lifted=lifted)
             else:
                 sel = select_by_class_name(text, self.text_encoder, res, self.classes)
             selections.append(sel)

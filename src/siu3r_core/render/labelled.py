@@ -44,6 +44,7 @@ class LabelledViews:
         depth: [C, H, W] expected camera depth (0 where nothing is seen).
         alpha: [C, H, W] accumulated opacity.
         semantic, instance: [C, H, W] int32, or None without label channels.
+        extra: [C, H, W, E] the ``extra`` channels as blended (not normalised), or None.
     """
 
     rgb: Tensor | None
@@ -51,24 +52,29 @@ class LabelledViews:
     alpha: Tensor
     semantic: Tensor | None = None
     instance: Tensor | None = None
+    extra: Tensor | None = None
 
 
 def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannels | None = None, *,
-                    rgb: bool = True, backend: str = "auto",
+                    extra: Tensor | None = None, rgb: bool = True, backend: str = "auto",
                     max_feature_bytes: int = MAX_FEATURE_BYTES) -> LabelledViews:
-    """Render ``gaussians`` into ``cameras`` (one image size), with labels decoded from ``labels`` when given.
+    """Render ``gaussians`` into ``cameras`` (one image size), with labels decoded from ``labels`` when given
+    and ``extra`` [N, E] per-Gaussian channels (e.g. a text query's lifted mask) blended alongside.
 
     One rasterizer pass per camera produces everything; cameras are processed in chunks whose feature image stays
     under ``max_feature_bytes``. No gradients (an inference render). Outputs are on the CPU.
     """
     n_cams = len(cameras)
     h, w = int(cameras.heights[0]), int(cameras.widths[0])
-    feats = None if labels is None else labels.features.detach().to(gaussians.device)
+    tables = [t.detach().float() for t in (None if labels is None else labels.features, extra) if t is not None]
+    feats = None if not tables else (tables[0] if len(tables) == 1 else torch.cat(tables, 1))
+    feats = None if feats is None else feats.to(gaussians.device)
+    n_label = 0 if labels is None else labels.features.shape[1]
     per_cam = h * w * (0 if feats is None else feats.shape[1]) * 4
     step = n_cams if per_cam == 0 else max(1, min(n_cams, max_feature_bytes // per_cam))
     g = gaussians.detach()
     cams = cameras.to(gaussians.device)
-    parts: dict[str, list[Tensor]] = {"rgb": [], "depth": [], "alpha": [], "semantic": [], "instance": []}
+    parts: dict[str, list[Tensor]] = {k: [] for k in ("rgb", "depth", "alpha", "semantic", "instance", "extra")}
     with torch.no_grad():
         for s in range(0, n_cams, step):
             out = render(g, cams[s:s + step], features=feats, render_rgb=rgb, backend=backend)
@@ -77,11 +83,14 @@ def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannel
             parts["depth"].append(out.depth.cpu())
             alpha = out.alpha.cpu()
             parts["alpha"].append(alpha)
+            image = None if feats is None else out.features.float().cpu()
             if labels is not None:
-                seg = labels.decode(out.features.float().cpu(), alpha)
+                seg = labels.decode(image[..., :n_label], alpha)
                 parts["semantic"].append(seg.semantic)
                 parts["instance"].append(seg.instance)
-            del out
+            if extra is not None:
+                parts["extra"].append(image[..., n_label:].clone())  # not a view of the wide label image
+            del out, image
 
     def cat(key: str) -> Tensor | None:
         items = parts[key]
@@ -89,4 +98,4 @@ def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannel
             return None
         return items[0] if len(items) == 1 else torch.cat(items)
 
-    return LabelledViews(cat("rgb"), cat("depth"), cat("alpha"), cat("semantic"), cat("instance"))
+    return LabelledViews(cat("rgb"), cat("depth"), cat("alpha"), cat("semantic"), cat("instance"), cat("extra"))
