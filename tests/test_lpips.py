@@ -124,13 +124,13 @@ def test_found_in_hub_cache(empty_hub, weights):
     found = lp.find_lpips_weights()
     assert found is not None and found.vgg.name == lp.VGG16_FILENAME and found.heads.parent == empty_hub
     assert lp.lpips_available()
-    assert isinstance(lp.load_lpips(), lp.LPIPSVGG)
+    assert isinstance(lp.load_lpips_vgg(), lp.LPIPSVGG)
 
 
 def test_missing_weights_warn_once_and_disable(empty_hub, recwarn):
     assert not lp.lpips_available()
-    assert lp.load_lpips() is None
-    assert lp.load_lpips() is None
+    assert lp.load_lpips_vgg() is None
+    assert lp.load_lpips_vgg() is None
     msgs = [str(w.message) for w in recwarn if issubclass(w.category, RuntimeWarning)]
     assert len(msgs) == 1 and "\n" not in msgs[0]
     assert lp.VGG16_FILENAME in msgs[0] and "never downloaded" in msgs[0]
@@ -139,20 +139,20 @@ def test_missing_weights_warn_once_and_disable(empty_hub, recwarn):
 def test_bad_or_missing_explicit_files(tmp_path, empty_hub, weights):
     vgg_path, heads_path, vgg, heads = weights
     with pytest.raises(BadInputError, match="not found"):
-        lp.load_lpips(tmp_path / "nope.pth", heads_path)
+        lp.load_lpips_vgg(tmp_path / "nope.pth", heads_path)
     broken = dict(vgg)
     del broken["features.28.weight"]
     torch.save(broken, tmp_path / "broken.pth")
     with pytest.raises(BadInputError, match="features.28.weight"):
-        lp.load_lpips(tmp_path / "broken.pth", heads_path)
+        lp.load_lpips_vgg(tmp_path / "broken.pth", heads_path)
     torch.save({"lin0.model.1.weight": torch.rand(1, 32, 1, 1)}, tmp_path / "badheads.pth")
     with pytest.raises(BadInputError, match="lin0"):
-        lp.load_lpips(vgg_path, tmp_path / "badheads.pth")
+        lp.load_lpips_vgg(vgg_path, tmp_path / "badheads.pth")
     (tmp_path / "garbage.pth").write_bytes(b"not a checkpoint")
     with pytest.raises(BadInputError, match="cannot read"):
-        lp.load_lpips(tmp_path / "garbage.pth", heads_path)
+        lp.load_lpips_vgg(tmp_path / "garbage.pth", heads_path)
     # explicit paths work with an empty cache
-    assert isinstance(lp.load_lpips(vgg_path, heads_path), lp.LPIPSVGG)
+    assert isinstance(lp.load_lpips_vgg(vgg_path, heads_path), lp.LPIPSVGG)
 
 
 def test_real_lpips_heads_file_if_installed(weights):

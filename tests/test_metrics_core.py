@@ -110,7 +110,7 @@ def test_ssim_against_direct_formula_and_scikit_image():
 
 
 def test_lpips_unavailable_is_reported_not_zero():
-    fn, status = image_lib.load_lpips()
+    fn, status = image_lib.load_lpips_scorer()
     if fn is None:
         assert status.startswith("unavailable")
     else:  # the training issue's network exists here: it must score identical images ~0

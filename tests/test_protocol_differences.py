@@ -12,11 +12,11 @@ from siu3r_core.metrics import (
     CORRECTED,
     OFFICIAL,
     MultiScorer,
+    ReferralMasks,
     Sample,
     SampleRecord,
+    ScoredSegment,
     Scorer,
-    SegmentInfo,
-    TextReferral,
     ViewSet,
     report,
 )
@@ -46,7 +46,7 @@ def make_pair(view_ids=(1, 2, 3), context_ids=(1, 2), objects=None, rgb=None, de
     target = ViewSet(list(view_ids), rgb=rgb, depth=depth, semantic=sem, instance=inst)
     gt = Sample("scene0001_00", list(context_ids), target.select(ctx_pos), target)
     pred_t = ViewSet(list(view_ids), rgb=rgb.clone(), depth=depth.clone(), semantic=sem.clone(), instance=inst.clone(),
-                     segments=[SegmentInfo(i, s, 0.9) for s, i, _, _ in objects])
+                     segments=[ScoredSegment(i, s, 0.9) for s, i, _, _ in objects])
     pred = Sample("scene0001_00", list(context_ids), pred_t.select(ctx_pos), pred_t)
     return pred, gt
 
@@ -141,7 +141,7 @@ def test_text_miou_only_in_corrected():
     tm[:, 6:12, 2:8] = True
     tpred = tm.clone()
     tpred[2] = False  # wrong on the novel view (id 3) only
-    pred.text = [TextReferral("the chair", half, m, tpred, tm, [1, 2, 3])]
+    pred.text = [ReferralMasks("the chair", half, m, tpred, tm, [1, 2, 3])]
     off, cor = scores(pred, gt, "official"), scores(pred, gt, "corrected")
     assert "context_text_miou" not in off
     assert cor["context_text_miou"] == pytest.approx(0.5)
@@ -153,7 +153,7 @@ def test_global_ids_penalise_pq_and_map_not_miou():
     split = Sample(pred.scene, pred.context_ids, ViewSet([1, 2], semantic=pred.context.semantic.clone(),
                                                           instance=pred.context.instance.clone()), pred.target)
     split.context.instance[1][split.context.instance[1] == 7] = 8  # the chair gets id 8 in view 2
-    split.context.segments = [SegmentInfo(1, 1, 0.9), SegmentInfo(7, 5, 0.9), SegmentInfo(8, 5, 0.8)]
+    split.context.segments = [ScoredSegment(1, 1, 0.9), ScoredSegment(7, 5, 0.9), ScoredSegment(8, 5, 0.8)]
     same, other = scores(pred, gt, "corrected"), scores(split, gt, "corrected")
     assert other["context_miou"] == pytest.approx(same["context_miou"]) == pytest.approx(1.0)
     assert same["context_pq"] == pytest.approx(1.0)
@@ -166,7 +166,7 @@ def test_map_false_positives_on_sample_without_gt_things():
     pred, gt = make_pair(objects=[(1, 1, slice(0, 4), slice(None))])  # only wall: no thing in GT
     pred.context.semantic[:, 8:12, 8:12] = 6
     pred.context.instance[:, 8:12, 8:12] = 9
-    pred.context.segments = [SegmentInfo(1, 1, 0.9), SegmentInfo(9, 6, 0.95)]
+    pred.context.segments = [ScoredSegment(1, 1, 0.9), ScoredSegment(9, 6, 0.95)]
     pred2, gt2 = make_pair()
     s_off, s_cor = Scorer("official"), Scorer("corrected")
     for s in (s_off, s_cor):

@@ -30,7 +30,7 @@ from .lifting import segment_novel_views
 from .metrics.accumulate import MultiScorer, SampleRecord
 from .metrics.predictions import load_gt_sample
 from .metrics.report import render_table1, results_document, write_results_json, write_rows_csv
-from .metrics.sample import Sample, SegmentInfo, ViewSet, sample_key
+from .metrics.sample import Sample, ScoredSegment, ViewSet, sample_key
 from .predictor import Predictor
 from .render import render
 from .scene import overlay, semantic_colors
@@ -96,7 +96,7 @@ def predict_pair(predictor: Predictor, scene_dir: Path, context_ids: Sequence[in
         csem = _upsample_labels(res.context.semantic, (h, w))
         cins = _upsample_labels(res.context.instance, (h, w))
     depth_ctx = torch.stack([torch.from_numpy(v.depth) for v in pred.scene.views[: len(ctx)]])
-    segments = [SegmentInfo(s.id, s.class_id, s.score) for s in res.segments]
+    segments = [ScoredSegment(s.id, s.class_id, s.score) for s in res.segments]
     context = ViewSet(ctx, None, _upsample(depth_ctx, (h, w)), csem, cins, segments)
     target = ViewSet(tgt, r.rgb.clamp(0, 1), r.depth, tseg.semantic, tseg.instance, segments)
     return Sample(sd.path.name, ctx, context, target), pred
@@ -253,9 +253,9 @@ _LPIPS: dict = {}
 def _lpips_kwargs() -> dict:
     """LPIPS from the user's weight files when present (else reported unavailable), loaded once."""
     if not _LPIPS:
-        from .metrics.image import load_lpips
+        from .metrics.image import load_lpips_scorer
 
-        _LPIPS["lpips"], _LPIPS["lpips_status"] = load_lpips(None, None)
+        _LPIPS["lpips"], _LPIPS["lpips_status"] = load_lpips_scorer(None, None)
     return dict(_LPIPS)
 
 

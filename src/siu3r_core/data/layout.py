@@ -3,15 +3,19 @@
 Per split and scene (``<root>/<split>/<scene>/``):
 
 - ``color/<id>.jpg``      RGB JPEG (256x256 for the paper's data; any size here);
-- ``depth/<id>.png``      uint16 millimetres, 0 = invalid; the frame list is taken from this folder;
+- ``depth/<id>.png``      uint16, ``DEPTH_SCALE`` (1000) units per metre, 0 = invalid; the frame list is taken
+                          from this folder;
 - ``extrinsic/<id>.txt``  4x4 camera-to-world, OpenCV axes;
 - ``intrinsic.txt``       3x3 or 4x4 K in pixel units of the stored images;
-- ``panoptic/<id>.png``   RGB with id = R + 256 G + 65536 B, id = 1000 * semantic + instance;
+- ``panoptic/<id>.png``   RGB with id = R + 256 G + 65536 B, id = ``PANOPTIC_ID_DIVISOR`` (1000) * semantic
+                          + instance;
 - ``iou.pt``              float32 [N, N] overlap, indexed by frame id (our frame ids are 0..N-1);
 - optional ``scene.json`` (synthetic scene description) and ``frames.json`` (frame id -> raw frame index).
 
 Top level: ``val_pair.json``, ``{train,val}_refer_seg_data.json``, ``val_refer_pair.json``.
-Every write goes through :mod:`siu3r_core.io.atomic`.
+:class:`SceneDir` is the one reader of this layout (the dataset, evaluation's ground truth, the IoU pairs all use
+it); pixels are decoded and encoded by :mod:`siu3r_core.io.images`, every write goes through
+:mod:`siu3r_core.io.atomic`.
 """
 from __future__ import annotations
 
@@ -19,61 +23,52 @@ import json
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
 from ..errors import BadInputError
 from ..io.atomic import atomic_path, write_bytes_atomic, write_text_atomic
-from ..io.images import decode_panoptic, encode_panoptic
+from ..io.images import (
+    DEPTH_SCALE,
+    decode_panoptic,
+    depth_to_uint16_mm,
+    encode_jpeg,
+    encode_panoptic,
+    encode_png,
+    read_depth_png,
+    read_image_raw,
+    read_rgb8,
+)
 
 COLOR_DIR, DEPTH_DIR, EXTR_DIR, PANO_DIR = "color", "depth", "extrinsic", "panoptic"
 INTRINSIC_FILE, IOU_FILE, SCENE_FILE, FRAMES_FILE, DONE_FILE = (
     "intrinsic.txt", "iou.pt", "scene.json", "frames.json", ".complete")
 VAL_PAIR_FILE = "val_pair.json"
 VAL_REFER_PAIR_FILE = "val_refer_pair.json"
-DEPTH_SCALE = 1000.0  # PNG units per metre
 
 
 def refer_seg_file(split: str) -> str:
     return f"{split}_refer_seg_data.json"
 
 
-# panoptic encoding: one implementation for bundles and datasets (siu3r_core.io.images)
-
-
-# ----------------------------------------------------------------------------- low-level image io
-def _imread(path: Path, flags: int) -> np.ndarray:
-    if not path.is_file():
-        raise BadInputError(path, "file not found")
-    data = np.fromfile(str(path), dtype=np.uint8)
-    img = cv2.imdecode(data, flags) if data.size else None
-    if img is None:
-        raise BadInputError(path, "cannot decode image (corrupt or not an image)")
-    return img
-
-
+# ----------------------------------------------------------------------------- per-file readers and writers
+# Pixels go through siu3r_core.io.images (the one owner of the codecs); these add the layout's rules.
 def read_color(path: str | Path) -> np.ndarray:
     """RGB uint8 [H,W,3]."""
-    return cv2.cvtColor(_imread(Path(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    return read_rgb8(path)
 
 
 def read_depth(path: str | Path) -> np.ndarray:
     """Depth PNG -> float32 metres [H,W] (0 = invalid)."""
-    path = Path(path)
-    img = _imread(path, cv2.IMREAD_UNCHANGED)
-    if img.ndim != 2 or img.dtype != np.uint16:
-        raise BadInputError(path, f"depth must be a single-channel uint16 PNG, got {img.dtype} {img.shape}")
-    return img.astype(np.float32) / DEPTH_SCALE
+    return read_depth_png(path).astype(np.float32) / DEPTH_SCALE
 
 
 def read_panoptic(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Panoptic PNG -> (semantic [H,W], instance [H,W]) int64."""
-    path = Path(path)
-    img = _imread(path, cv2.IMREAD_UNCHANGED)
+    img = read_image_raw(path)
     if img.ndim != 3 or img.shape[2] < 3 or img.dtype != np.uint8:
         raise BadInputError(path, f"panoptic must be an 8-bit RGB PNG, got {img.dtype} {img.shape}")
-    return decode_panoptic(img[..., 2::-1])
+    return decode_panoptic(img[..., :3])
 
 
 def read_matrix(path: str | Path) -> np.ndarray:
@@ -88,27 +83,13 @@ def read_matrix(path: str | Path) -> np.ndarray:
     return m
 
 
-def encode_png(img: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
-    if not ok:
-        raise ValueError("PNG encoding failed")
-    return buf.tobytes()
-
-
 def write_color(path: str | Path, rgb: np.ndarray, quality: int = 95) -> None:
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise ValueError("JPEG encoding failed")
-    write_bytes_atomic(path, buf.tobytes())
+    write_bytes_atomic(path, encode_jpeg(rgb, quality))
 
 
 def depth_to_png_units(depth_m: np.ndarray) -> np.ndarray:
     """Metres -> uint16 millimetres (rounded; out of range or non-finite -> 0 = invalid)."""
-    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    mm = np.round(d * DEPTH_SCALE)
-    mm[(mm < 0) | (mm > 65535)] = 0
-    return mm.astype(np.uint16)
+    return depth_to_uint16_mm(depth_m, saturate=False)
 
 
 def write_depth(path: str | Path, depth_m: np.ndarray) -> None:
@@ -116,7 +97,7 @@ def write_depth(path: str | Path, depth_m: np.ndarray) -> None:
 
 
 def write_panoptic(path: str | Path, semantic: np.ndarray, instance: np.ndarray) -> None:
-    write_bytes_atomic(path, encode_png(encode_panoptic(semantic, instance)[..., ::-1]))
+    write_bytes_atomic(path, encode_png(encode_panoptic(semantic, instance)))
 
 
 def write_matrix(path: str | Path, m: np.ndarray) -> None:
@@ -135,6 +116,19 @@ def read_json(path: str | Path) -> Any:
         return json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise BadInputError(path, f"invalid JSON ({exc})") from exc
+
+
+def read_val_pairs(path: str | Path) -> list[dict]:
+    """``val_pair.json``: a list of {scan, context_ids, target_ids} (target_ids may be absent: [])."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+        return [{"scan": str(e["scan"]), "context_ids": [int(i) for i in e["context_ids"]],
+                 "target_ids": [int(i) for i in e.get("target_ids", [])]} for e in data]
+    except FileNotFoundError:
+        raise BadInputError(path, "pairs file does not exist") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise BadInputError(path, f"malformed pairs file ({exc})") from None
 
 
 def save_iou(path: str | Path, iou: np.ndarray | torch.Tensor) -> None:

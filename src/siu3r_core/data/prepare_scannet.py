@@ -21,6 +21,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from ..classes import PANOPTIC_ID_DIVISOR
 from ..errors import BadInputError
 from . import layout
 from .pairs import pairwise_iou, sample_val_pairs
@@ -101,8 +102,9 @@ def panoptic_from_labels(semantic: np.ndarray, raw_instance: np.ndarray) -> tupl
     ins[sem == 0] = 0
     orphan = (ins == 0) & (sem > 2)
     sem[orphan] = 0
-    if ins.max(initial=0) >= 1000:
-        raise ValueError("instance ids >= 1000 cannot be encoded as 1000*semantic + instance")
+    if ins.max(initial=0) >= PANOPTIC_ID_DIVISOR:
+        raise ValueError(f"instance ids >= {PANOPTIC_ID_DIVISOR} cannot be encoded as "
+                         f"{PANOPTIC_ID_DIVISOR}*semantic + instance")
     return sem, ins
 
 

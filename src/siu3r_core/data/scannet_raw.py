@@ -23,17 +23,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-import cv2
 import numpy as np
 
 from ..classes import SCANNET20
 from ..errors import BadInputError
 from ..io.atomic import atomic_path, write_bytes_atomic, write_text_atomic
+from ..io.images import decode_image, decode_rgb8, encode_jpeg, encode_png, read_depth_png
 from .layout import read_color, read_matrix
 
 SENS_VERSION = 4
 COLOR_COMPRESSION = {-1: "unknown", 0: "raw", 1: "png", 2: "jpeg"}
 DEPTH_COMPRESSION = {-1: "unknown", 0: "raw_ushort", 1: "zlib_ushort", 2: "occi_ushort"}
+SCANNET_DEPTH_SHIFT = 1000.0  # ScanNet's raw depth units per metre (its sensor's millimetres)
 
 # NYU40 ids of the ScanNet-20 benchmark classes, in the class table's order (ScanNet VALID_CLASS_IDS)
 NYU40_OF_SCANNET20 = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 14, 16, 24, 28, 33, 34, 36, 39)
@@ -127,10 +128,7 @@ class SensReader:
             if img.size != h.color_width * h.color_height * 3:
                 raise BadInputError(self.path, f"frame {frame.index}: raw colour has the wrong size")
             return img.reshape(h.color_height, h.color_width, 3).copy()
-        img = cv2.imdecode(np.frombuffer(frame.color_bytes, np.uint8), cv2.IMREAD_COLOR)
-        if img is None:
-            raise BadInputError(self.path, f"frame {frame.index}: cannot decode colour image")
-        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return decode_rgb8(frame.color_bytes, self.path, f"colour of frame {frame.index}")
 
     def decode_depth(self, frame: SensFrame) -> np.ndarray:
         """Depth in metres, float32 [Hd, Wd] (0 = invalid)."""
@@ -152,7 +150,7 @@ class SensReader:
 
 
 def write_sens(path: str | Path, colors: list[np.ndarray], depths_m: list[np.ndarray], poses: list[np.ndarray],
-               k_color: np.ndarray, k_depth: np.ndarray, depth_shift: float = 1000.0, jpeg_quality: int = 95) -> None:
+               k_color: np.ndarray, k_depth: np.ndarray, depth_shift: float = SCANNET_DEPTH_SHIFT, jpeg_quality: int = 95) -> None:
     """Write a ``.sens`` file (JPEG colour, zlib uint16 depth). colors: RGB uint8 [H,W,3]; k_*: [3,3] or [4,4]."""
     def k4(k):
         m = np.eye(4)
@@ -168,15 +166,13 @@ def write_sens(path: str | Path, colors: list[np.ndarray], depths_m: list[np.nda
             fh.write(np.asarray(m, "<f4").tobytes())
         fh.write(struct.pack("<iiIIIIfQ", 2, 1, cw, ch, dw, dh, depth_shift, len(colors)))
         for i, (rgb, dep, pose) in enumerate(zip(colors, depths_m, poses)):
-            ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY,
-                                                                                  jpeg_quality])
-            assert ok
+            jpg = encode_jpeg(rgb, jpeg_quality)
             units = np.round(np.nan_to_num(dep, nan=0, posinf=0) * depth_shift)
             units[(units < 0) | (units > 65535)] = 0
             dz = zlib.compress(units.astype("<u2").tobytes())
             fh.write(np.asarray(pose, "<f4").tobytes())
             fh.write(struct.pack("<QQQQ", i, i, len(jpg), len(dz)))
-            fh.write(jpg.tobytes())
+            fh.write(jpg)
             fh.write(dz)
 
 
@@ -257,8 +253,8 @@ class LabelSource:
             except (zipfile.BadZipFile, zlib.error, OSError) as exc:
                 raise BadInputError(src, f"corrupt member {names[str(frame)]} ({exc})") from exc
             where = f"{src}:{names[str(frame)]}"
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-        if img is None or img.ndim != 2:
+        img = decode_image(data, where, "label image")
+        if img.ndim != 2:
             raise BadInputError(where, "cannot decode label image (expected a single-channel PNG)")
         return img
 
@@ -273,18 +269,16 @@ def write_label_zip(path: str | Path, kind: str, images: dict[int, np.ndarray]) 
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
         for fid, img in sorted(images.items()):
-            ok, png = cv2.imencode(".png", img)
-            assert ok
-            zf.writestr(f"{kind}/{fid}.png", png.tobytes())
+            zf.writestr(f"{kind}/{fid}.png", encode_png(img))
     write_bytes_atomic(path, buf.getvalue())
 
 
 # ----------------------------------------------------------------------------- exported folders
 class ExportedFrames:
-    """An already exported scene: ``color/<i>.jpg``, ``depth/<i>.png`` (uint16, shift 1000), ``pose/<i>.txt``,
+    """An already exported scene: ``color/<i>.jpg``, ``depth/<i>.png`` (uint16, ``SCANNET_DEPTH_SHIFT`` units per metre), ``pose/<i>.txt``,
     ``intrinsic/intrinsic_color.txt`` and ``intrinsic/intrinsic_depth.txt``."""
 
-    def __init__(self, scene_dir: Path, depth_shift: float = 1000.0):
+    def __init__(self, scene_dir: Path, depth_shift: float = SCANNET_DEPTH_SHIFT):
         self.dir = scene_dir
         for sub in ("color", "depth", "pose", "intrinsic"):
             if not (scene_dir / sub).is_dir():
@@ -302,10 +296,4 @@ class ExportedFrames:
         return read_color(self.dir / "color" / f"{i}.jpg")
 
     def depth(self, i: int) -> np.ndarray:
-        p = self.dir / "depth" / f"{i}.png"
-        if not p.is_file():
-            raise BadInputError(p, "file not found")
-        img = cv2.imdecode(np.fromfile(str(p), np.uint8), cv2.IMREAD_UNCHANGED)
-        if img is None or img.ndim != 2:
-            raise BadInputError(p, "cannot decode depth PNG")
-        return img.astype(np.float32) / self.depth_shift
+        return read_depth_png(self.dir / "depth" / f"{i}.png", uint16_only=False).astype(np.float32) / self.depth_shift

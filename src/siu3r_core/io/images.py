@@ -1,4 +1,19 @@
-"""Image encode/decode helpers (PNG/JPEG via OpenCV; RGB order in and out) and the panoptic PNG encoding."""
+"""Every image codec of siu3r: PNG, JPEG, 16-bit depth PNG, RGB-packed id (panoptic) PNG.
+
+Channel order: images are RGB (or RGBA) in memory everywhere in siu3r; OpenCV's BGR never leaves this module.
+Decoders raise :class:`BadInputError` naming the file (plus an optional ``context``, e.g. the sample) on a
+missing, empty or undecodable file. Writers go through :mod:`siu3r_core.io.atomic` (temp, then rename).
+
+Formats:
+
+- colour: ``read_image_raw`` keeps the file's depth and channels (uint8/uint16, grey, RGB, RGBA);
+  ``read_rgb8`` / ``decode_rgb8`` always give uint8 RGB ``[H, W, 3]`` (grey expanded, alpha dropped, 16-bit
+  reduced, EXIF orientation applied: OpenCV's ``IMREAD_COLOR``); ``encode_png`` / ``encode_jpeg`` write them;
+- depth: uint16 PNG of millimetres, ``DEPTH_SCALE`` units per metre, 0 = invalid (``depth_to_uint16_mm``,
+  ``read_depth_png``);
+- ids: ``id = R + 256 G + 65536 B`` (``ids_to_rgb`` / ``rgb_to_ids``); panoptic ids are
+  ``PANOPTIC_ID_DIVISOR * semantic + instance`` (``encode_panoptic`` / ``decode_panoptic`` / ``split_panoptic``).
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,19 +26,40 @@ from ..errors import BadInputError
 from ..framing import fit_image
 from .atomic import write_bytes_atomic
 
+DEPTH_SCALE = 1000.0
+"""Depth PNG units per metre (millimetres), for bundles, the processed dataset and the authors' prediction layout."""
+UINT16_MAX = 65535
+
+
+# ----------------------------------------------------------------------------------------------------- encoders
+def _swap_red_blue(img: np.ndarray) -> np.ndarray:
+    """RGB[A] <-> BGR[A] (OpenCV's order); grey images pass through."""
+    if img.ndim == 3 and img.shape[2] == 3:
+        return img[:, :, ::-1]
+    if img.ndim == 3 and img.shape[2] == 4:
+        return img[:, :, [2, 1, 0, 3]]
+    return img
+
 
 def encode_png(image: np.ndarray) -> bytes:
     """Encode [H,W] (uint8/uint16) or [H,W,3|4] (RGB[A], uint8/uint16) as PNG bytes."""
     img = np.asarray(image)
     if img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"PNG needs uint8 or uint16, got {img.dtype}")
-    if img.ndim == 3 and img.shape[2] == 3:
-        img = img[:, :, ::-1]
-    elif img.ndim == 3 and img.shape[2] == 4:
-        img = img[:, :, [2, 1, 0, 3]]
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(_swap_red_blue(img)))
     if not ok:
         raise ValueError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 95) -> bytes:
+    """Encode [H, W, 3] uint8 RGB as JPEG bytes (``quality`` 0..100)."""
+    img = np.asarray(rgb)
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"JPEG needs [H, W, 3] uint8 RGB, got {img.dtype} {img.shape}")
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(_swap_red_blue(img)), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
     return buf.tobytes()
 
 
@@ -31,49 +67,115 @@ def write_png(path: str | Path, image: np.ndarray) -> None:
     write_bytes_atomic(path, encode_png(image))
 
 
-def read_image_raw(path: str | Path) -> np.ndarray:
-    """Decode any OpenCV-readable image unchanged (depth kept; colour returned as RGB/RGBA)."""
+# ----------------------------------------------------------------------------------------------------- decoders
+def _suffix(context: str) -> str:
+    return f" ({context})" if context else ""
+
+
+def _file_bytes(path: str | Path, context: str = "") -> np.ndarray:
     path = Path(path)
     if not path.is_file():
-        raise BadInputError(path, "is a directory, expected an image file" if path.is_dir() else "no such file")
+        raise BadInputError(path, ("is a directory, expected an image file" if path.is_dir() else "no such file")
+                            + _suffix(context))
     data = np.fromfile(str(path), dtype=np.uint8)
     if data.size == 0:  # cv2.imdecode asserts on an empty buffer
-        raise BadInputError(path, "empty file (0 bytes), not an image")
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        raise BadInputError(path, "empty file (0 bytes), not an image" + _suffix(context))
+    return data
+
+
+def _decode(data: bytes | np.ndarray, flags: int, where, context: str) -> np.ndarray:
+    buf = np.frombuffer(data, np.uint8) if isinstance(data, (bytes, bytearray, memoryview)) else data
+    img = cv2.imdecode(buf, flags) if buf.size else None
     if img is None:
-        raise BadInputError(path, "not a readable image (corrupt or unsupported format)")
-    if img.ndim == 3 and img.shape[2] == 3:
-        img = img[:, :, ::-1]
-    elif img.ndim == 3 and img.shape[2] == 4:
-        img = img[:, :, [2, 1, 0, 3]]
-    return np.ascontiguousarray(img)
+        raise BadInputError(where, "not a readable image (corrupt or unsupported format)" + _suffix(context))
+    return np.ascontiguousarray(_swap_red_blue(img))
 
 
+def decode_image(data: bytes | np.ndarray, where: str | Path | None = None, context: str = "") -> np.ndarray:
+    """Encoded image bytes -> pixels unchanged (bit depth and channel count kept; colour as RGB/RGBA)."""
+    return _decode(data, cv2.IMREAD_UNCHANGED, where, context)
+
+
+def decode_rgb8(data: bytes | np.ndarray, where: str | Path | None = None, context: str = "") -> np.ndarray:
+    """Encoded image bytes -> [H, W, 3] uint8 RGB (grey expanded, alpha dropped, 16-bit reduced, EXIF applied)."""
+    return _decode(data, cv2.IMREAD_COLOR, where, context)
+
+
+def read_image_raw(path: str | Path, context: str = "") -> np.ndarray:
+    """Decode any OpenCV-readable image file unchanged (depth kept; colour returned as RGB/RGBA)."""
+    return decode_image(_file_bytes(path, context), path, context)
+
+
+def read_rgb8(path: str | Path, context: str = "") -> np.ndarray:
+    """Any colour or grey image file -> [H, W, 3] uint8 RGB (see :func:`decode_rgb8`)."""
+    return decode_rgb8(_file_bytes(path, context), path, context)
+
+
+def read_depth_png(path: str | Path, context: str = "", uint16_only: bool = True) -> np.ndarray:
+    """Single-channel depth PNG -> [H, W] integer depth units (``/ DEPTH_SCALE`` = metres; 0 = invalid).
+
+    ``uint16_only``: refuse 8-bit files (the processed dataset); the authors' evaluator accepts either.
+    """
+    img = read_image_raw(path, context)
+    if img.ndim != 2 or (uint16_only and img.dtype != np.uint16):
+        want = "single-channel uint16" if uint16_only else "single-channel"
+        raise BadInputError(path, f"depth must be a {want} PNG, got {img.dtype} {img.shape}" + _suffix(context))
+    return img
+
+
+# ------------------------------------------------------------------------------------------ pixel conversions
 def float_to_uint8(rgb: np.ndarray) -> np.ndarray:
+    """[0, 1] float image -> uint8, rounded (the authors' layout truncates instead: see metrics.predictions)."""
     return np.clip(np.round(np.asarray(rgb, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
 
 
-def depth_to_uint16_mm(depth_m: np.ndarray) -> np.ndarray:
-    """Metres -> uint16 millimetres (0 = invalid; values beyond 65.535 m saturate)."""
+def depth_to_uint16_mm(depth_m: np.ndarray, saturate: bool = True) -> np.ndarray:
+    """Metres -> rounded uint16 millimetres; 0 = invalid (non-finite or <= 0).
+
+    ``saturate``: depth beyond 65.535 m becomes 65535 (bundles); False makes it 0 = invalid (the processed
+    dataset, where a clipped value would be a wrong measurement).
+    """
     d = np.asarray(depth_m, dtype=np.float64)
     d = np.where(np.isfinite(d) & (d > 0), d, 0.0)
-    return np.clip(np.round(d * 1000.0), 0, 65535).astype(np.uint16)
+    mm = np.round(d * DEPTH_SCALE)
+    if saturate:
+        mm = np.minimum(mm, UINT16_MAX)
+    else:
+        mm[mm > UINT16_MAX] = 0
+    return mm.astype(np.uint16)
+
+
+def ids_to_rgb(ids: np.ndarray) -> np.ndarray:
+    """[H, W] non-negative int ids -> [H, W, 3] uint8 RGB with id = R + 256 G + 65536 B (modulo 2**24)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    return np.stack([ids % 256, (ids // 256) % 256, (ids // 65536) % 256], -1).astype(np.uint8)
+
+
+def rgb_to_ids(rgb: np.ndarray) -> np.ndarray:
+    """[H, W, 3] RGB -> [H, W] int64 ids = R + 256 G + 65536 B."""
+    rgb = np.asarray(rgb, dtype=np.int64)
+    return rgb[..., 0] + 256 * rgb[..., 1] + 65536 * rgb[..., 2]
+
+
+def split_panoptic(ids):
+    """Panoptic ids -> (semantic, instance) = (ids // PANOPTIC_ID_DIVISOR, ids % PANOPTIC_ID_DIVISOR).
+
+    Works on numpy arrays and torch tensors alike (same type out).
+    """
+    return ids // PANOPTIC_ID_DIVISOR, ids % PANOPTIC_ID_DIVISOR
 
 
 def encode_panoptic(semantic: np.ndarray, instance: np.ndarray) -> np.ndarray:
-    """id = 1000 * semantic + instance as an RGB uint8 image with id = R + 256 G + 65536 B."""
+    """id = PANOPTIC_ID_DIVISOR * semantic + instance as an RGB uint8 image (see :func:`ids_to_rgb`)."""
     instance = np.asarray(instance, dtype=np.int64)
     if instance.size and (instance.max() >= PANOPTIC_ID_DIVISOR or instance.min() < 0):
         raise ValueError(f"instance ids must lie in 0..{PANOPTIC_ID_DIVISOR - 1} for the panoptic encoding")
-    ids = np.asarray(semantic, dtype=np.int64) * PANOPTIC_ID_DIVISOR + instance
-    return np.stack([ids % 256, (ids // 256) % 256, (ids // 65536) % 256], -1).astype(np.uint8)
+    return ids_to_rgb(np.asarray(semantic, dtype=np.int64) * PANOPTIC_ID_DIVISOR + instance)
 
 
 def decode_panoptic(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """RGB panoptic image -> (semantic [H,W] int64, instance [H,W] int64)."""
-    rgb = np.asarray(rgb, dtype=np.int64)
-    ids = rgb[..., 0] + 256 * rgb[..., 1] + 65536 * rgb[..., 2]
-    return ids // PANOPTIC_ID_DIVISOR, ids % PANOPTIC_ID_DIVISOR
+    return split_panoptic(rgb_to_ids(rgb))
 
 
 # ---------------------------------------------------------------------------------------------------- model inputs

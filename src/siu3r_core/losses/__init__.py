@@ -1,7 +1,7 @@
 """Training losses: photometric (+ LPIPS-VGG), Mask2Former mask loss with Hungarian matching, mask-guided depth
 continuity, text referral, and their weighted total (paper Sec. "Training Objective", reference Sec. 6)."""
 from .depth_continuity import depth_continuity_loss, paper_continuity, release_continuity
-from .lpips import LPIPSVGG, LPIPSWeights, find_lpips_weights, load_lpips, lpips_available, lpips_loss
+from .lpips import LPIPSVGG, LPIPSWeights, find_lpips_weights, load_lpips_vgg, lpips_available, lpips_loss
 from .mask import MaskLossConfig, layer_mask_loss, mask_loss
 from .matching import RELEASE_MATCH_COSTS, MatchCosts, hungarian_match, match_cost_matrix, solve_assignment
 from .photometric import photometric_loss
@@ -21,7 +21,7 @@ __all__ = [
     "find_lpips_weights",
     "hungarian_match",
     "layer_mask_loss",
-    "load_lpips",
+    "load_lpips_vgg",
     "lpips_available",
     "lpips_loss",
     "mask_loss",

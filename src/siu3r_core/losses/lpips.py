@@ -37,7 +37,7 @@ __all__ = [
     "VGG16Features",
     "VGG16_FILENAME",
     "find_lpips_weights",
-    "load_lpips",
+    "load_lpips_vgg",
     "lpips_available",
     "lpips_loss",
 ]
@@ -264,7 +264,7 @@ def lpips_available(vgg_path: str | Path | None = None, heads_path: str | Path |
     return find_lpips_weights(vgg_path, heads_path) is not None
 
 
-def load_lpips(
+def load_lpips_vgg(
     vgg_path: str | Path | None = None,
     heads_path: str | Path | None = None,
     device: torch.device | str | None = None,

@@ -1,10 +1,11 @@
 """Evaluation metrics and protocols (``siu3r eval``).
 
-- ``sample``: in-memory predictions / GT of one sample (``Sample``, ``ViewSet``, ``SegmentInfo``, ``TextReferral``);
+- ``sample``: in-memory predictions / GT of one sample (``Sample``, ``ViewSet``, ``ScoredSegment``, ``ReferralMasks``);
 - ``protocol``: ``OFFICIAL`` (the authors' evaluator, quirks included) and ``CORRECTED`` (default);
 - ``depth``, ``image``, ``miou``, ``panoptic``, ``coco_map``: the metrics;
 - ``accumulate``: ``Scorer`` / ``MultiScorer`` (per-sample JSON records, dataset-level ``compute()``);
-- ``predictions``: the authors' on-disk prediction layout and the processed ScanNet GT layout;
+- ``predictions``: the authors' on-disk prediction layout (pixels via ``io.images``, ground truth via
+  ``data.layout.SceneDir``) and scoring such a directory;
 - ``report``: ``results.json``, per-scene CSV, the Table-1 markdown.
 
 Heavy dependencies (torchmetrics, pycocotools) are imported when a metric is first computed.
@@ -13,9 +14,9 @@ from __future__ import annotations
 
 from .accumulate import MultiScorer, SampleRecord, Scorer
 from .protocol import CORRECTED, DEFAULT_PROTOCOL, OFFICIAL, PROTOCOLS, Protocol, get_protocol
-from .sample import Sample, SegmentInfo, TextReferral, ViewSet, sample_key, split_panoptic_ids
+from .sample import ReferralMasks, Sample, ScoredSegment, ViewSet, sample_key, split_panoptic_ids
 
 __all__ = [
-    "CORRECTED", "DEFAULT_PROTOCOL", "OFFICIAL", "PROTOCOLS", "MultiScorer", "Protocol", "Sample", "SampleRecord",
-    "Scorer", "SegmentInfo", "TextReferral", "ViewSet", "get_protocol", "sample_key", "split_panoptic_ids",
+    "CORRECTED", "DEFAULT_PROTOCOL", "OFFICIAL", "PROTOCOLS", "MultiScorer", "Protocol", "ReferralMasks", "Sample",
+    "SampleRecord", "Scorer", "ScoredSegment", "ViewSet", "get_protocol", "sample_key", "split_panoptic_ids",
 ]

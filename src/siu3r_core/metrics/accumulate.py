@@ -194,7 +194,7 @@ class Scorer:
     Args:
         protocol: ``"official"``, ``"corrected"`` or a ``Protocol``.
         lpips: ``image.LpipsFn`` or None (then LPIPS is reported as unavailable, never as 0).
-        lpips_status: why LPIPS is unavailable (from ``image.load_lpips``).
+        lpips_status: why LPIPS is unavailable (from ``image.load_lpips_scorer``).
         table: class table (things / stuff split and K).
     """
 

@@ -9,11 +9,29 @@ import math
 
 import torch
 
-PNG_DEPTH_MAX = 65535  # a 16-bit PNG holds at most 65535 (millimetres)
+from ..io.images import DEPTH_SCALE, UINT16_MAX
+
+PNG_DEPTH_MAX = UINT16_MAX  # a 16-bit PNG holds at most 65535 (millimetres)
+
+
+def authors_depth_units(depth: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+    """The authors' depth quantisation ``clip(int32(depth * scale * DEPTH_SCALE), 0, 65535)``: truncation.
+
+    Args:
+        depth: [..., H, W] float depth.
+        scale: the authors' renderer multiplies predicted depth by 10; the GT uses 1.
+    Returns:
+        [..., H, W] int32 millimetres (what their evaluator writes into ``depth/`` and ``depth_gt/``).
+    """
+    d = depth.to(torch.float32)
+    if scale != 1.0:
+        d = d * torch.tensor(scale, dtype=torch.float32)
+    mm = (d * DEPTH_SCALE).to(torch.int32)  # float->int truncates toward zero, as numpy's astype
+    return mm.clamp(0, PNG_DEPTH_MAX)
 
 
 def encode_depth_png(depth: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
-    """The authors' depth PNG round trip: ``clip(int32(depth * scale * 1000), 0, 65535) / 1000``.
+    """The authors' depth PNG round trip: ``authors_depth_units(depth, scale) / DEPTH_SCALE``.
 
     Args:
         depth: [..., H, W] float depth.
@@ -22,12 +40,7 @@ def encode_depth_png(depth: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
         [..., H, W] float32 depth in (scaled) metres as read back from the PNG. Multiplications are done
         in float32 like the authors' numpy code, so e.g. 0.3 m may come back as 0.299 m (truncation).
     """
-    d = depth.to(torch.float32)
-    if scale != 1.0:
-        d = d * torch.tensor(scale, dtype=torch.float32)
-    mm = (d * 1000).to(torch.int32)  # float->int truncates toward zero, as numpy's astype
-    mm = mm.clamp(0, PNG_DEPTH_MAX)
-    return mm.to(torch.float32) / 1000.0
+    return authors_depth_units(depth, scale).to(torch.float32) / DEPTH_SCALE
 
 
 def fit_scale_and_shift(pred: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -14,6 +14,18 @@ LpipsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """``lpips(pred, gt)``: [1, 3, H, W] float images in [0, 1] -> distance (scalar or [1] tensor)."""
 
 
+def authors_rgb_uint8(rgb: torch.Tensor) -> torch.Tensor:
+    """The authors' RGB quantisation ``(x * 255).astype(uint8)``: truncation, not rounding, clamped to 0..255.
+
+    Args:
+        rgb: [..., 3] float in [0, 1].
+    Returns:
+        same shape, uint8 (what their evaluator writes into ``rgb/`` and ``rgb_gt/``).
+    """
+    x = rgb.to(torch.float32) * 255  # float32 product, like numpy's float32 * 255
+    return x.clamp(0, 255).to(torch.uint8)
+
+
 def encode_rgb_uint8(rgb: torch.Tensor) -> torch.Tensor:
     """The authors' RGB PNG round trip: ``(x * 255).astype(uint8) / 255`` (truncation, not rounding).
 
@@ -23,9 +35,7 @@ def encode_rgb_uint8(rgb: torch.Tensor) -> torch.Tensor:
     Returns:
         same shape, float32 multiples of 1/255.
     """
-    x = rgb.to(torch.float32) * 255  # float32 product, like numpy's float32 * 255
-    x = x.clamp(0, 255).to(torch.uint8)
-    return x.to(torch.float32) / 255.0
+    return authors_rgb_uint8(rgb).to(torch.float32) / 255.0
 
 
 def _to_nchw(img: torch.Tensor) -> torch.Tensor:
@@ -71,7 +81,7 @@ def lpips_score(fn: LpipsFn, pred: torch.Tensor, gt: torch.Tensor) -> float:
     return float(torch.as_tensor(out).reshape(-1)[0].item())
 
 
-def load_lpips(
+def load_lpips_scorer(
     vgg_path: str | None = None, heads_path: str | None = None, device: str = "cpu"
 ) -> tuple[LpipsFn | None, str]:
     """Build the training issue's LPIPS-VGG (``siu3r_core.losses.lpips``), imported lazily.
@@ -90,7 +100,7 @@ def load_lpips(
     try:
         if hasattr(mod, "lpips_available") and not mod.lpips_available(vgg_path, heads_path):
             return None, "unavailable: LPIPS-VGG weights not found (vgg16-397923af.pth and LPIPS vgg.pth heads)"
-        net = mod.load_lpips(vgg_path, heads_path, device=device, warn=False)
+        net = mod.load_lpips_vgg(vgg_path, heads_path, device=device, warn=False)
     except Exception as exc:  # unreadable or malformed weight files
         return None, f"unavailable: {type(exc).__name__}: {exc}"
     if net is None:

@@ -1,16 +1,18 @@
-"""Predictions and ground truth on disk: the authors' prediction layout (reference §7) and the
-processed ScanNet layout (reference §5.1).
+"""The authors' prediction layout (reference §7): the sample directories their evaluator writes and reads,
+and scoring such a directory; ground truth of a pair read from the processed dataset through ``SceneDir``.
 
-Authors' prediction layout, one directory per sample ``<root>/<scan>_context<id1>_<id2>/``:
+One directory per sample ``<root>/<scan>_context<id1>_<id2>/``:
 
 - ``rgb/<scan>_<tid>.png``, ``rgb_gt/<scan>_<tid>.png``: uint8 RGB, ``(x * 255).astype(uint8)``;
-- ``depth/<scan>_<tid>.png``, ``depth_gt/...``: 16-bit PNG of ``int32(depth * 1000)`` clipped to
+- ``depth/<scan>_<tid>.png``, ``depth_gt/...``: 16-bit PNG of ``int32(depth * DEPTH_SCALE)`` clipped to
   0..65535 (predicted depth is in the renderer's x10 units);
 - ``{context,target}_seg_{pred,gt}/<scan>_{pred,gt}<vid>.png``: RGB-encoded ids
-  ``id = R + 256 G + 65536 B = 1000 * semantic + instance``; ``{context,target}_seg_pred/pred.json`` is a
-  list of ``{"id", "label_id" (1-based class), "score", ...}``.
+  ``id = R + 256 G + 65536 B = PANOPTIC_ID_DIVISOR * semantic + instance``; ``{context,target}_seg_pred/pred.json``
+  is a list of ``{"id", "label_id" (1-based class), "score", ...}``.
 
-Images and depth exist for all target views (contexts included). PNG I/O goes through OpenCV.
+Images and depth exist for all target views (contexts included). Pixels are decoded and encoded by
+:mod:`siu3r_core.io.images`; the authors' quantisations are :func:`.image.authors_rgb_uint8` and
+:func:`.depth.authors_depth_units`.
 """
 from __future__ import annotations
 
@@ -20,61 +22,33 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-import cv2
 import numpy as np
 import torch
 
+from ..classes import PANOPTIC_ID_DIVISOR
+from ..data.layout import SceneDir, read_val_pairs
 from ..errors import BadInputError
 from ..io.atomic import write_bytes_atomic, write_text_atomic
-from .sample import Sample, SegmentInfo, ViewSet, sample_key, split_panoptic_ids
+from ..io.images import DEPTH_SCALE, encode_png, ids_to_rgb, read_depth_png, read_rgb8, rgb_to_ids, split_panoptic
+from .depth import authors_depth_units
+from .image import authors_rgb_uint8
+from .sample import Sample, ScoredSegment, ViewSet, sample_key
 
 _DIR_RE = re.compile(r"^(?P<scan>.+)_context(?P<ids>\d+(?:_\d+)*)$")
 
 
-# ------------------------------------------------------------------------------------ PNG codecs
-def _read_png(path: Path, where: str, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
-    if not path.is_file():
-        raise BadInputError(path, f"missing file (sample {where})")
-    data = np.fromfile(str(path), dtype=np.uint8)
-    img = cv2.imdecode(data, flags)
-    if img is None:
-        raise BadInputError(path, f"not a readable image (sample {where})")
-    return img
+def _read_rgb(path: Path, where: str) -> np.ndarray:
+    return read_rgb8(path, f"sample {where}")
 
 
-def read_rgb_png(path: Path, where: str = "?") -> np.ndarray:
-    """[H, W, 3] uint8 RGB."""
-    img = _read_png(path, where, cv2.IMREAD_COLOR)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def read_depth_png(path: Path, where: str = "?") -> np.ndarray:
+def _read_depth(path: Path, where: str) -> np.ndarray:
     """[H, W] integer millimetres from a 16-bit (or 8-bit) single-channel PNG."""
-    img = _read_png(path, where)
-    if img.ndim != 2:
-        raise BadInputError(path, f"depth PNG must have one channel, got shape {img.shape} (sample {where})")
-    return img
+    return read_depth_png(path, f"sample {where}", uint16_only=False)
 
 
-def read_id_png(path: Path, where: str = "?") -> np.ndarray:
-    """[H, W] int64 ids decoded from an RGB PNG: R + 256 G + 65536 B."""
-    rgb = read_rgb_png(path, where).astype(np.int64)
-    return rgb[..., 0] + 256 * rgb[..., 1] + 65536 * rgb[..., 2]
-
-
-def encode_png(img: np.ndarray) -> bytes:
-    """PNG bytes of an RGB uint8 [H, W, 3] or a uint16/uint8 [H, W] array."""
-    arr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img
-    ok, buf = cv2.imencode(".png", arr)
-    if not ok:
-        raise ValueError("PNG encoding failed")
-    return buf.tobytes()
-
-
-def ids_to_rgb(ids: np.ndarray) -> np.ndarray:
-    """[H, W] int ids -> [H, W, 3] uint8 (id % 256, id // 256 % 256, id // 65536 % 256)."""
-    ids = np.asarray(ids, dtype=np.int64)
-    return np.stack([ids % 256, (ids // 256) % 256, (ids // 65536) % 256], axis=-1).astype(np.uint8)
+def _read_ids(path: Path, where: str) -> np.ndarray:
+    """[H, W] int64 ids of an RGB-encoded id PNG."""
+    return rgb_to_ids(_read_rgb(path, where))
 
 
 # ---------------------------------------------------------------------------- authors' layout
@@ -122,25 +96,25 @@ def _read_seg_set(sd: SampleDir, mode: str) -> tuple[ViewSet, ViewSet] | None:
     ids, p_sem, p_inst, g_sem, g_inst = [], [], [], [], []
     for name in items:
         vid = _view_id(name, sd.scene, "pred", pred_dir)
-        pid = read_id_png(pred_dir / name, sd.key)
+        pid = _read_ids(pred_dir / name, sd.key)
         gt_name = f"{sd.scene}_gt{vid}.png"
         gpath = gt_dir / gt_name
         if not gpath.is_file():
             raise BadInputError(gpath, f"missing ground truth for {mode} view {vid} of sample {sd.key}")
-        gid = read_id_png(gpath, sd.key)
+        gid = _read_ids(gpath, sd.key)
         if pid.shape != gid.shape:
             raise BadInputError(gpath, f"size {gid.shape[::-1]} differs from the prediction's {pid.shape[::-1]} (sample {sd.key})")
         ids.append(vid)
-        p_sem.append(pid // 1000)
-        p_inst.append(pid % 1000)
-        g_sem.append(gid // 1000)
-        g_inst.append(gid % 1000)
+        for sems, insts, ids_ in ((p_sem, p_inst, pid), (g_sem, g_inst, gid)):
+            sem, inst = split_panoptic(ids_)
+            sems.append(sem)
+            insts.append(inst)
     segments = None
     pj = pred_dir / "pred.json"
     if pj.is_file():
         try:
             raw = json.loads(pj.read_text())
-            segments = [SegmentInfo(int(e["id"]), int(e["label_id"]), float(e["score"])) for e in raw]
+            segments = [ScoredSegment(int(e["id"]), int(e["label_id"]), float(e["score"])) for e in raw]
         except (ValueError, KeyError, TypeError) as exc:
             raise BadInputError(pj, f"malformed pred.json ({exc}) (sample {sd.key})") from None
     stack = lambda xs: torch.from_numpy(np.stack(xs))  # noqa: E731
@@ -152,7 +126,7 @@ def _read_seg_set(sd: SampleDir, mode: str) -> tuple[ViewSet, ViewSet] | None:
 def read_sample_dir(sd: SampleDir) -> tuple[Sample, Sample]:
     """(prediction, ground truth) of one sample directory of the authors' layout.
 
-    RGB is uint8 / 255 and depth is the PNG value / 1000, as float32 (``png_encoded=True``).
+    RGB is uint8 / 255 and depth is the PNG value / DEPTH_SCALE, as float32 (``png_encoded=True``).
     Raises BadInputError naming the sample on missing GT files or size mismatches.
     """
     where = sd.key
@@ -166,15 +140,15 @@ def read_sample_dir(sd: SampleDir) -> tuple[Sample, Sample]:
         vid = _view_id(name, sd.scene, "", sd.path)
         target_ids.append(vid)
         if rgb_dir.is_dir():
-            pr = read_rgb_png(rgb_dir / name, where)
-            gr = read_rgb_png(sd.path / "rgb_gt" / name, where)
+            pr = _read_rgb(rgb_dir / name, where)
+            gr = _read_rgb(sd.path / "rgb_gt" / name, where)
             if pr.shape != gr.shape:
                 raise BadInputError(sd.path / "rgb_gt" / name, f"size {gr.shape[1::-1]} differs from the rendering's {pr.shape[1::-1]} (sample {where})")
             p_rgb.append(pr)
             g_rgb.append(gr)
         if depth_dir.is_dir():
-            pd = read_depth_png(depth_dir / name, where)
-            gd = read_depth_png(sd.path / "depth_gt" / name, where)
+            pd = _read_depth(depth_dir / name, where)
+            gd = _read_depth(sd.path / "depth_gt" / name, where)
             if pd.shape != gd.shape:
                 raise BadInputError(sd.path / "depth_gt" / name, f"size {gd.shape[::-1]} differs from the prediction's {pd.shape[::-1]} (sample {where})")
             p_d.append(pd)
@@ -184,7 +158,7 @@ def read_sample_dir(sd: SampleDir) -> tuple[Sample, Sample]:
         return torch.from_numpy(np.stack(xs)).to(torch.float32) / 255.0 if xs else None
 
     def depth_t(xs):
-        return torch.from_numpy(np.stack(xs).astype(np.float32)) / 1000.0 if xs else None
+        return torch.from_numpy(np.stack(xs).astype(np.float32)) / DEPTH_SCALE if xs else None
 
     p_target = ViewSet(target_ids, rgb=rgb_t(p_rgb), depth=depth_t(p_d), png_encoded=True)
     g_target = ViewSet(target_ids, rgb=rgb_t(g_rgb), depth=depth_t(g_d), png_encoded=True)
@@ -208,7 +182,7 @@ def read_sample_dir(sd: SampleDir) -> tuple[Sample, Sample]:
 
 
 def write_sample_dir(root: str | Path, pred: Sample, gt: Sample, render_scale: float = 10.0) -> Path:
-    """Write one sample in the authors' layout (their encodings: uint8 truncation, x1000 16-bit depth
+    """Write one sample in the authors' layout (their encodings: uint8 truncation, x DEPTH_SCALE 16-bit depth
     saturating, RGB-encoded ids, ``pred.json`` with 1-based ``label_id``). Returns the sample directory.
 
     ``render_scale``: predicted depth is multiplied by it first (the authors' renderer works in x10 units).
@@ -217,11 +191,10 @@ def write_sample_dir(root: str | Path, pred: Sample, gt: Sample, render_scale: f
     name = gt.scene
 
     def rgb_u8(x: torch.Tensor) -> np.ndarray:
-        return (x.to(torch.float32) * 255).clamp(0, 255).to(torch.uint8).numpy()
+        return authors_rgb_uint8(x).numpy()
 
     def depth_u16(x: torch.Tensor, scale: float) -> np.ndarray:
-        mm = (x.to(torch.float32) * torch.tensor(scale, dtype=torch.float32) * 1000).to(torch.int32)
-        return mm.clamp(0, 65535).numpy().astype(np.uint16)
+        return authors_depth_units(x, scale).numpy().astype(np.uint16)
 
     t_p, t_g = pred.target, gt.target
     for i, vid in enumerate(t_g.view_ids):
@@ -237,8 +210,8 @@ def write_sample_dir(root: str | Path, pred: Sample, gt: Sample, render_scale: f
             continue
         for i, vid in enumerate(g_set.view_ids):
             j = p_set.view_ids.index(vid)
-            pid = (1000 * p_set.semantic[j] + p_set.instance[j]).numpy()
-            gid = (1000 * g_set.semantic[i] + g_set.instance[i]).numpy()
+            pid = (PANOPTIC_ID_DIVISOR * p_set.semantic[j] + p_set.instance[j]).numpy()
+            gid = (PANOPTIC_ID_DIVISOR * g_set.semantic[i] + g_set.instance[i]).numpy()
             write_bytes_atomic(d / f"{mode}_seg_pred" / f"{name}_pred{vid}.png", encode_png(ids_to_rgb(pid)))
             write_bytes_atomic(d / f"{mode}_seg_gt" / f"{name}_gt{vid}.png", encode_png(ids_to_rgb(gid)))
         if p_set.segments is not None:
@@ -247,12 +220,11 @@ def write_sample_dir(root: str | Path, pred: Sample, gt: Sample, render_scale: f
     return d
 
 
-# ----------------------------------------------------------------------- processed ScanNet layout
+# ------------------------------------------------------------------ ground truth (processed layout)
 def read_processed_views(
     scene_dir: str | Path, frame_ids: Sequence[int], rgb: bool = True, depth: bool = True, seg: bool = True
 ) -> ViewSet:
-    """Ground truth of some frames from the processed ScanNet layout (``color/<id>.jpg``,
-    ``depth/<id>.png`` in millimetres, ``panoptic/<id>.png`` with id = 1000 * semantic + instance).
+    """Ground truth of some frames of a processed scene (read through :class:`~siu3r_core.data.layout.SceneDir`).
 
     Pixels with instance 0 are void (semantic 0), as in the authors' GT (segments come from instance masks).
     """
@@ -260,6 +232,7 @@ def read_processed_views(
     where = scene_dir.name
     if not scene_dir.is_dir():
         raise BadInputError(scene_dir, "scene directory does not exist")
+    scene = SceneDir(scene_dir)
     rgbs, depths, sems, insts = [], [], [], []
     size = None
 
@@ -272,28 +245,24 @@ def read_processed_views(
 
     for fid in frame_ids:
         if rgb:
-            p = scene_dir / "color" / f"{fid}.jpg"
-            img = read_rgb_png(p, where)
-            check(img.shape[:2], p)
+            img = scene.color(fid)
+            check(img.shape[:2], scene.color_path(fid))
             rgbs.append(img)
         if depth:
-            p = scene_dir / "depth" / f"{fid}.png"
-            dm = read_depth_png(p, where)
-            check(dm.shape[:2], p)
+            dm = scene.depth(fid)
+            check(dm.shape[:2], scene.depth_path(fid))
             depths.append(dm)
         if seg:
-            p = scene_dir / "panoptic" / f"{fid}.png"
-            ids = read_id_png(p, where)
-            check(ids.shape[:2], p)
-            s, i = split_panoptic_ids(torch.from_numpy(ids))
-            sems.append(s)
+            s, i = scene.panoptic(fid)
+            check(s.shape[:2], scene.panoptic_path(fid))
+            sems.append(np.where(i == 0, 0, s))  # void where no instance (reference §5.4)
             insts.append(i)
     return ViewSet(
         list(frame_ids),
         rgb=torch.from_numpy(np.stack(rgbs)).to(torch.float32) / 255.0 if rgbs else None,
-        depth=torch.from_numpy(np.stack(depths).astype(np.float32)) / 1000.0 if depths else None,
-        semantic=torch.stack(sems) if sems else None,
-        instance=torch.stack(insts) if insts else None,
+        depth=torch.from_numpy(np.stack(depths)) if depths else None,
+        semantic=torch.from_numpy(np.stack(sems)) if sems else None,
+        instance=torch.from_numpy(np.stack(insts)) if insts else None,
     )
 
 
@@ -322,19 +291,6 @@ class Coverage:
 
     def to_json(self) -> dict:
         return {"expected": self.expected, "found": self.found, "missing": self.missing, "extra": self.extra}
-
-
-def read_pairs(path: str | Path) -> list[dict]:
-    """``val_pair.json``: a list of {scan, context_ids, target_ids}."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-        return [{"scan": str(e["scan"]), "context_ids": [int(i) for i in e["context_ids"]],
-                 "target_ids": [int(i) for i in e.get("target_ids", [])]} for e in data]
-    except FileNotFoundError:
-        raise BadInputError(path, "pairs file does not exist") from None
-    except (ValueError, KeyError, TypeError) as exc:
-        raise BadInputError(path, f"malformed pairs file ({exc})") from None
 
 
 def check_coverage(dirs: Sequence[SampleDir], pairs: Sequence[dict] | None, allow_missing: bool) -> Coverage:
@@ -375,7 +331,7 @@ def score_prediction_dir(
 
     dirs = list_sample_dirs(root)
     if isinstance(pairs, (str, Path)):
-        pairs = read_pairs(pairs)
+        pairs = read_val_pairs(pairs)
     cov = check_coverage(dirs, pairs, allow_missing)
     if pairs is not None:
         want = {sample_key(p["scan"], p["context_ids"]) for p in pairs}

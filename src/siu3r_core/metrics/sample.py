@@ -18,10 +18,12 @@ from typing import Sequence
 
 import torch
 
+from ..classes import PANOPTIC_ID_DIVISOR
+
 
 @dataclass
-class SegmentInfo:
-    """Score and class of one predicted instance (the lifted ``segments_info``, one entry per id).
+class ScoredSegment:
+    """Score and class of one predicted instance, as the scorer needs it (one ``pred.json`` entry per id).
 
     Attributes:
         id: instance id as it appears in ``ViewSet.instance``.
@@ -56,7 +58,7 @@ class ViewSet:
     depth: torch.Tensor | None = None
     semantic: torch.Tensor | None = None
     instance: torch.Tensor | None = None
-    segments: list[SegmentInfo] | None = None
+    segments: list[ScoredSegment] | None = None
     png_encoded: bool = False
 
     def __post_init__(self) -> None:
@@ -107,8 +109,8 @@ class ViewSet:
 
 
 @dataclass
-class TextReferral:
-    """One text query and its masks (for text-referred mIoU_t).
+class ReferralMasks:
+    """One text query's predicted and ground-truth masks (for text-referred mIoU_t).
 
     Attributes:
         text: the sentence (for reports only).
@@ -142,7 +144,7 @@ class Sample:
     context_ids: list[int]
     context: ViewSet
     target: ViewSet
-    text: list[TextReferral] = field(default_factory=list)
+    text: list[ReferralMasks] = field(default_factory=list)
 
     @property
     def key(self) -> str:
@@ -156,14 +158,14 @@ def sample_key(scene: str, context_ids: Sequence[int]) -> str:
 
 
 def split_panoptic_ids(ids: torch.Tensor, void_unassigned: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
-    """Panoptic id maps (id = 1000 * semantic + instance) -> (semantic, instance) int64 maps.
+    """Panoptic id maps (id = PANOPTIC_ID_DIVISOR * semantic + instance) -> (semantic, instance) int64 maps.
 
     ``void_unassigned``: pixels with instance 0 become void (semantic 0), as in the authors' ground
     truth, whose segments are built from instance masks only (reference §5.4).
     """
     ids = torch.as_tensor(ids).to(torch.int64)
-    semantic = ids // 1000
-    instance = ids % 1000
+    semantic = ids // PANOPTIC_ID_DIVISOR
+    instance = ids % PANOPTIC_ID_DIVISOR
     if void_unassigned:
         semantic = torch.where(instance == 0, torch.zeros_like(semantic), semantic)
     return semantic, instance

@@ -472,9 +472,9 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
     if LossWeights.from_dict(cfg.loss_weights).lpips > 0:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            from ..losses import load_lpips
+            from ..losses import load_lpips_vgg
 
-            lpips_net = load_lpips(cfg.lpips_vgg, cfg.lpips_heads, device=device)
+            lpips_net = load_lpips_vgg(cfg.lpips_vgg, cfg.lpips_heads, device=device)
         for wmsg in caught:
             log({"event": "warning", "message": str(wmsg.message)})
     texts = TextCache() if (cfg.use_text and core.text_referral is not None and train_ds.refer) else None

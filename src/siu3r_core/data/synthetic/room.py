@@ -301,8 +301,8 @@ class _Builder:
                 pitch = pitch0 + math.radians(4) * np.sin(0.13 * k + ph[3])
                 fwd = look - pos
                 fwd = fwd / np.maximum(np.linalg.norm(fwd, axis=-1, keepdims=True), 1e-9)
-                poses = np.stack([look_at(np.array([p[0], p[1], zz]),
-                                          np.array([p[0] + f[0], p[1] + f[1], zz - math.tan(pt)]))
+                poses = np.stack([look_at_z_up(np.array([p[0], p[1], zz]),
+                                               np.array([p[0] + f[0], p[1] + f[1], zz - math.tan(pt)]))
                                   for p, f, zz, pt in zip(pos, fwd, z, pitch)])
                 return poses, {"center": c, "a": a, "b": b, "positions": pos}
         return None
@@ -318,7 +318,7 @@ class _Builder:
         return obj
 
 
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+def look_at_z_up(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     """OpenCV camera-to-world (x right, y down, z forward) looking from eye to target, world z up."""
     z = target - eye
     z = z / np.linalg.norm(z)
