@@ -54,9 +54,9 @@ def test_resume_is_exact(synthetic_data, tmp_path):
     part = train(_cfg(), synthetic_data, tmp_path / "part", stop_after=2)
     assert part.steps_done == 2 and latest_checkpoint(tmp_path / "part").name == "step-0000002"
     # a resumed run starts in a new process: no text encoder built yet (building one must not shift any RNG)
-    from siu3r_core.text import base as text_base
+    from siu3r_core.text import registry as text_registry
 
-    text_base._INSTANCES.clear()
+    text_registry._INSTANCES.clear()
     rest = train(_cfg(), synthetic_data, tmp_path / "part", resume=True)
     assert rest.steps_done == 4
     a = [r["total"] for r in full.losses]

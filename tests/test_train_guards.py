@@ -66,9 +66,9 @@ def _inject_nan_grad(monkeypatch, bad_steps):
 
 def _fresh_process():
     """What a resumed run in a new process lacks: the text encoder built by the previous run."""
-    from siu3r_core.text import base as text_base
+    from siu3r_core.text import registry as text_registry
 
-    text_base._INSTANCES.clear()
+    text_registry._INSTANCES.clear()
 
 
 def _same(a, b) -> bool:

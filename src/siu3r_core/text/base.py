@@ -1,16 +1,16 @@
-"""Text-encoder interface for text-referred segmentation, with a per-string embedding cache and a registry.
+"""Text-encoder interface for text-referred segmentation, with a per-string embedding cache.
 
-An encoder maps a list of strings to L2-normalised embeddings ``[T, E]`` (float32, CPU). The default is the
-offline MiniLM sentence encoder (:mod:`siu3r_core.text.minilm`); a user with other weights (e.g. a CLIP text
-tower) can plug one in with :func:`register_text_encoder`. The text-referral module projects ``E`` to its own
-width, so the encoder's ``dim`` must match the checkpoint's text projection.
+An encoder maps a list of strings to L2-normalised embeddings ``[T, E]`` (float32, CPU). The encoders by name live
+in :mod:`siu3r_core.text.registry` (which imports the implementations, e.g. :mod:`siu3r_core.text.minilm`; this
+module imports neither, so imports point one way: registry -> minilm -> base). The text-referral module projects
+``E`` to its own width, so the encoder's ``dim`` must match the checkpoint's text projection.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
 import torch
@@ -18,13 +18,7 @@ from torch import Tensor
 
 from ..errors import BadInputError
 
-__all__ = [
-    "CachedTextEncoder",
-    "TextEncoder",
-    "available_text_encoders",
-    "get_text_encoder",
-    "register_text_encoder",
-]
+__all__ = ["CachedTextEncoder", "TextEncoder"]
 
 
 @runtime_checkable
@@ -97,41 +91,3 @@ class CachedTextEncoder(ABC):
     @property
     def cache_len(self) -> int:
         return len(self._cache)
-
-
-_REGISTRY: dict[str, Callable[..., TextEncoder]] = {}
-_INSTANCES: dict[str, TextEncoder] = {}
-
-
-def register_text_encoder(name: str, factory: Callable[..., TextEncoder]) -> None:
-    """Make ``get_text_encoder(name)`` build encoders with ``factory(**kwargs)``."""
-    _REGISTRY[name] = factory
-    _INSTANCES.pop(name, None)
-
-
-def available_text_encoders() -> list[str]:
-    _ensure_builtin()
-    return sorted(_REGISTRY)
-
-
-def get_text_encoder(name: str = "minilm", **kwargs) -> TextEncoder:
-    """The named encoder; without kwargs one shared instance per name (so its cache is shared too).
-
-    Raises:
-        BadInputError: unknown name.
-    """
-    _ensure_builtin()
-    if name not in _REGISTRY:
-        raise BadInputError(None, f"unknown text encoder {name!r}; available: {', '.join(sorted(_REGISTRY))}")
-    if kwargs:
-        return _REGISTRY[name](**kwargs)
-    if name not in _INSTANCES:
-        _INSTANCES[name] = _REGISTRY[name]()
-    return _INSTANCES[name]
-
-
-def _ensure_builtin() -> None:
-    if "minilm" not in _REGISTRY:
-        from .minilm import MiniLMEncoder
-
-        _REGISTRY["minilm"] = MiniLMEncoder
