@@ -26,7 +26,7 @@ class Protocol:
             k; otherwise GT-unlabeled pixels are ignored (standard ``ignore_index``).
         target_includes_context: "target" (novel-view) metrics include the context views; otherwise they
             use only the target views that are not context views.
-        depth_png: depth goes through the authors' 16-bit millimetre PNG (x1000, int truncation, clip
+        depth_png: depth goes through the authors' 16-bit millimetre PNG (x DEPTH_SCALE = 1000, int truncation, clip
             to 0..65535) before the fit; the prediction is first multiplied by ``depth_render_scale``, so it
             saturates at 65.535 / depth_render_scale model units (6.55 for the authors' x10 renderer).
         depth_fit_float32: the scale-and-shift fit runs in float32 (the authors' tensors); otherwise in float64,

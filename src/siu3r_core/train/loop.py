@@ -26,7 +26,7 @@ import torch
 
 from ..checkpoints import apply_state_dict, load_pretrained
 from ..checkpoints.native import read_native
-from ..classes import SCANNET20
+from ..classes import PANOPTIC_ID_DIVISOR, SCANNET20
 from ..data.dataset import ProcessedScanNet, collate
 from ..data.pairs import PairRules
 from ..errors import BadInputError, CheckpointError
@@ -269,7 +269,7 @@ def compute_losses(model, batch: dict, cfg: TrainConfig, info: DistInfo, step: i
     ctx_pos = [[tids.index(c) for c in cids] for tids, cids in zip(batch["target_ids"], batch["context_ids"])]
     ctx_depth = torch.stack([depth[i, p] for i, p in enumerate(ctx_pos)])  # [B, Vc, H, W]
     if cfg.continuity_masks == "gt":
-        seg = batch["context_instance"].to(device) + 1000 * batch["context_semantic"].to(device)
+        seg = batch["context_instance"].to(device) + PANOPTIC_ID_DIVISOR * batch["context_semantic"].to(device)
     else:
         with torch.no_grad():
             stuff = [c.id - 1 for c in SCANNET20.classes if not c.is_thing]
