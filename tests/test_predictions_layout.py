@@ -115,7 +115,7 @@ def _flat(x, prefix=""):
 
 @pytest.mark.slow
 def test_official_reproduces_the_authors_evaluator(tmp_path):
-    from siu3r_core.metrics.predictions import score_prediction_dir
+    from siu3r_core.prediction_dirs import score_prediction_dir
 
     pairs = _make_split(tmp_path)
     (tmp_path / "val_pair.json").write_text(json.dumps(pairs))
@@ -140,7 +140,7 @@ def test_official_reproduces_the_authors_evaluator(tmp_path):
 
 
 def test_reader_decodes_the_encodings(tmp_path):
-    from siu3r_core.metrics.predictions import list_sample_dirs, read_sample_dir
+    from siu3r_core.prediction_dirs import list_sample_dirs, read_sample_dir
 
     d = write_authors_sample(tmp_path, "scene0007_00", [3, 9], [3, 5, 9], seed=4)
     _ids_png(d / "context_seg_pred" / "scene0007_00_pred3.png", np.full((H, W), 1000 * 20 + 777))
@@ -160,7 +160,7 @@ def test_reader_decodes_the_encodings(tmp_path):
 
 def test_library_writer_round_trip_matches_in_memory_official(tmp_path):
     from siu3r_core.metrics import Scorer
-    from siu3r_core.metrics.predictions import list_sample_dirs, read_sample_dir, write_sample_dir
+    from siu3r_core.prediction_dirs import list_sample_dirs, read_sample_dir, write_sample_dir
 
     d = write_authors_sample(tmp_path / "a", "scene0003_00", [1, 4], [1, 2, 4], seed=7)
     pred, gt = read_sample_dir(list_sample_dirs(tmp_path / "a")[0])
@@ -184,7 +184,7 @@ def test_library_writer_round_trip_matches_in_memory_official(tmp_path):
 
 def test_missing_gt_file_names_the_sample(tmp_path):
     from siu3r_core.errors import BadInputError
-    from siu3r_core.metrics.predictions import score_prediction_dir
+    from siu3r_core.prediction_dirs import score_prediction_dir
 
     d = write_authors_sample(tmp_path, "scene0009_00", [1, 2], [1, 2], seed=1)
     (d / "rgb_gt" / "scene0009_00_2.png").unlink()
@@ -194,7 +194,7 @@ def test_missing_gt_file_names_the_sample(tmp_path):
 
 def test_size_mismatch_names_the_sample(tmp_path):
     from siu3r_core.errors import BadInputError
-    from siu3r_core.metrics.predictions import score_prediction_dir
+    from siu3r_core.prediction_dirs import score_prediction_dir
 
     d = write_authors_sample(tmp_path, "scene0009_00", [1, 2], [1, 2], seed=1)
     _png(d / "depth" / "scene0009_00_1.png", np.zeros((H, W + 4), np.uint16))
@@ -204,7 +204,7 @@ def test_size_mismatch_names_the_sample(tmp_path):
 
 def test_pred_json_without_an_instance(tmp_path):
     from siu3r_core.errors import BadInputError
-    from siu3r_core.metrics.predictions import score_prediction_dir
+    from siu3r_core.prediction_dirs import score_prediction_dir
 
     d = write_authors_sample(tmp_path, "scene0009_00", [1, 2], [1, 2, 5], seed=1)
     pj = d / "target_seg_pred" / "pred.json"
@@ -217,7 +217,7 @@ def test_pred_json_without_an_instance(tmp_path):
 
 def test_coverage_of_the_split(tmp_path):
     from siu3r_core.errors import BadInputError
-    from siu3r_core.metrics.predictions import score_prediction_dir
+    from siu3r_core.prediction_dirs import score_prediction_dir
 
     write_authors_sample(tmp_path, "scene0009_00", [1, 2], [1, 2], seed=1)
     pairs = [{"scan": "scene0009_00", "context_ids": [1, 2], "target_ids": [1, 2]},
@@ -233,7 +233,7 @@ def test_coverage_of_the_split(tmp_path):
 
 
 def test_processed_scannet_gt(tmp_path):
-    from siu3r_core.metrics.predictions import read_processed_views
+    from siu3r_core.prediction_dirs import read_processed_views
 
     scene = tmp_path / "val" / "scene0001_00"
     rgb = np.zeros((8, 10, 3), np.uint8)
@@ -244,7 +244,7 @@ def test_processed_scannet_gt(tmp_path):
     ids = np.full((8, 10), 5 * 1000 + 12)
     ids[0] = 3000  # a labeled pixel without instance: void, as the authors' instance-mask targets
     _ids_png(scene / "panoptic" / "4.png", ids)
-    from siu3r_core.metrics.predictions import load_gt_sample
+    from siu3r_core.prediction_dirs import load_gt_sample
 
     s = load_gt_sample(scene, [4], [4])
     assert s.key == "scene0001_00_context4" and s.context.view_ids == [4] and s.target.view_ids == [4]
@@ -257,7 +257,7 @@ def test_processed_scannet_gt(tmp_path):
 
 def test_processed_gt_agrees_with_the_data_layout_writers(tmp_path):
     layout = pytest.importorskip("siu3r_core.data.layout")
-    from siu3r_core.metrics.predictions import read_processed_views
+    from siu3r_core.prediction_dirs import read_processed_views
 
     scene = tmp_path / "scene0002_00"
     rng = np.random.default_rng(5)

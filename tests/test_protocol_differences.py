@@ -245,10 +245,10 @@ def test_reports(tmp_path):
     assert set(doc["official"]) >= {"psnr", "ssim", "lpips", "absrel", "rmse", "context_miou", "target_miou",
                                     "context_pq", "target_pq", "context_map", "target_map"}
     assert doc["protocols"]["official"] == OFFICIAL.to_json() and doc["protocols"]["corrected"] == CORRECTED.to_json()
-    report.write_results_json(tmp_path / "results.json", doc)
+    (tmp_path / "results.json").write_text(report.results_json(doc))
     back = json.loads((tmp_path / "results.json").read_text())
     assert back["official"]["context_map"]["map"] == pytest.approx(res["official"]["context_map"]["map"])
-    report.write_rows_csv(tmp_path / "scenes.csv", m.rows("corrected"))
+    (tmp_path / "scenes.csv").write_text(report.rows_to_csv(m.rows("corrected")))
     lines = (tmp_path / "scenes.csv").read_text().splitlines()
     assert lines[0].startswith("sample,scene,") and lines[1].startswith("scene0001_00_context1_2,")
     md = report.render_table1(res["corrected"], protocol="corrected")

@@ -60,7 +60,7 @@ def eval_cmd(
     protocols = (protocol,) + tuple(p for p in ("corrected", "official") if p != protocol)
 
     if predictions is not None:
-        from siu3r_core.metrics.predictions import score_prediction_dir
+        from siu3r_core.prediction_dirs import score_prediction_dir
 
         if not predictions.is_dir():
             raise BadInputError(predictions, "no such predictions directory")

@@ -28,9 +28,9 @@ from .io.atomic import write_text_atomic
 from .io.images import float_to_uint8, write_png
 from .lifting import scene_channels
 from .metrics.accumulate import MultiScorer, SampleRecord
-from .metrics.predictions import load_gt_sample
-from .metrics.report import render_table1, results_document, write_results_json, write_rows_csv
+from .metrics.report import render_table1, results_document, results_json, rows_to_csv
 from .metrics.sample import Sample, ScoredSegment, ViewSet, sample_key
+from .prediction_dirs import load_gt_sample
 from .predictor import Predictor
 from .render.labelled import render_labelled
 from .scene import overlay, semantic_colors
@@ -216,10 +216,10 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
             "text_method": "text_module" if predictor.text_module_trained else "class_name_fallback",
             "seconds": round(time.perf_counter() - t0, 2)}
     doc = results_document(results, options.protocols[0], meta)
-    write_results_json(out_dir / "results.json", doc)
+    write_text_atomic(out_dir / "results.json", results_json(doc))
     tables = [render_table1(results[p], protocol=p) for p in options.protocols]
     write_text_atomic(out_dir / "table.md", "\n".join(tables))
-    write_rows_csv(out_dir / "per_scene.csv", scorer.rows(options.protocols[0]))
+    write_text_atomic(out_dir / "per_scene.csv", rows_to_csv(scorer.rows(options.protocols[0])))
     return doc
 
 

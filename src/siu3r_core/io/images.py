@@ -125,7 +125,7 @@ def read_depth_png(path: str | Path, context: str = "", uint16_only: bool = True
 
 # ------------------------------------------------------------------------------------------ pixel conversions
 def float_to_uint8(rgb: np.ndarray) -> np.ndarray:
-    """[0, 1] float image -> uint8, rounded (the authors' layout truncates instead: see metrics.predictions)."""
+    """[0, 1] float image -> uint8, rounded (the authors' layout truncates instead: see prediction_dirs)."""
     return np.clip(np.round(np.asarray(rgb, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
 
 

@@ -4,9 +4,10 @@
 - ``protocol``: ``OFFICIAL`` (the authors' evaluator, quirks included) and ``CORRECTED`` (default);
 - ``depth``, ``image``, ``miou``, ``panoptic``, ``coco_map``: the metrics;
 - ``accumulate``: ``Scorer`` / ``MultiScorer`` (per-sample JSON records, dataset-level ``compute()``);
-- ``predictions``: the authors' on-disk prediction layout (pixels via ``io.images``, ground truth via
-  ``data.layout.SceneDir``) and scoring such a directory;
-- ``report``: ``results.json``, per-scene CSV, the Table-1 markdown.
+- ``report``: the text of ``results.json``, the per-scene CSV and the Table-1 markdown.
+
+Maths only: no file is read or written here (the authors' prediction directories are ``prediction_dirs``; the
+callers write the reports).
 
 Heavy dependencies (torchmetrics, pycocotools) are imported when a metric is first computed.
 """

@@ -5,10 +5,8 @@ import csv
 import io
 import json
 import math
-from pathlib import Path
 from typing import Sequence
 
-from ..io.atomic import write_text_atomic
 from .protocol import PROTOCOLS
 
 TABLE1_COLUMNS = [
@@ -132,9 +130,9 @@ def _json_default(o):
         return str(o)
 
 
-def write_results_json(path: str | Path, doc: dict) -> None:
-    """Atomic write of ``results.json`` (NaN written as null)."""
-    write_text_atomic(path, json.dumps(_nan_to_none(doc), indent=2, default=_json_default) + "\n")
+def results_json(doc: dict) -> str:
+    """The text of ``results.json`` (NaN as null)."""
+    return json.dumps(_nan_to_none(doc), indent=2, default=_json_default) + "\n"
 
 
 def _nan_to_none(x):
@@ -159,6 +157,3 @@ def rows_to_csv(rows: Sequence[dict]) -> str:
         w.writerow({k: ("" if r.get(k) is None else (f"{r[k]:.6f}" if isinstance(r[k], float) else r[k])) for k in fields})
     return buf.getvalue()
 
-
-def write_rows_csv(path: str | Path, rows: Sequence[dict]) -> None:
-    write_text_atomic(path, rows_to_csv(rows))

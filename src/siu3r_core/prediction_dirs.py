@@ -11,8 +11,8 @@ One directory per sample ``<root>/<scan>_context<id1>_<id2>/``:
   is a list of ``{"id", "label_id" (1-based class), "score", ...}``.
 
 Images and depth exist for all target views (contexts included). Pixels are decoded and encoded by
-:mod:`siu3r_core.io.images`; the authors' quantisations are :func:`.image.authors_rgb_uint8` and
-:func:`.depth.authors_depth_units`.
+:mod:`siu3r_core.io.images`; the authors' quantisations are :func:`.metrics.image.authors_rgb_uint8` and
+:func:`.metrics.depth.authors_depth_units`.
 """
 from __future__ import annotations
 
@@ -25,14 +25,14 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from ..classes import PANOPTIC_ID_DIVISOR
-from ..data.layout import SceneDir, read_val_pairs
-from ..errors import BadInputError
-from ..io.atomic import write_bytes_atomic, write_text_atomic
-from ..io.images import DEPTH_SCALE, encode_png, ids_to_rgb, read_depth_png, read_rgb8, rgb_to_ids, split_panoptic
-from .depth import authors_depth_units
-from .image import authors_rgb_uint8
-from .sample import Sample, ScoredSegment, ViewSet, sample_key
+from .classes import PANOPTIC_ID_DIVISOR
+from .data.layout import SceneDir, read_val_pairs
+from .errors import BadInputError
+from .io.atomic import write_bytes_atomic, write_text_atomic
+from .io.images import DEPTH_SCALE, encode_png, ids_to_rgb, read_depth_png, read_rgb8, rgb_to_ids, split_panoptic
+from .metrics.depth import authors_depth_units
+from .metrics.image import authors_rgb_uint8
+from .metrics.sample import Sample, ScoredSegment, ViewSet, sample_key
 
 _DIR_RE = re.compile(r"^(?P<scan>.+)_context(?P<ids>\d+(?:_\d+)*)$")
 
@@ -327,7 +327,7 @@ def score_prediction_dir(
     Note: the PNG encodings (uint8 truncation, 16-bit depth saturation) are already in the files, so the
     corrected protocol cannot undo them here; it fixes the other quirks.
     """
-    from .accumulate import MultiScorer
+    from .metrics.accumulate import MultiScorer
 
     dirs = list_sample_dirs(root)
     if isinstance(pairs, (str, Path)):
