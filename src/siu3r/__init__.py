@@ -10,7 +10,10 @@ stable across releases (``siu3r_core.*`` internals may move).
     siu3r.write_bundle(pred.scene, "out/scene")
 
 Attributes load lazily (module ``__getattr__``): ``import siu3r`` imports neither torch nor the model, so the
-CLI's help path stays light.
+CLI's help path stays light. Beyond scripts' needs, the command-line tool's (which imports only ``siu3r``) are
+public submodules, lazy too: ``siu3r.infer`` (one scene -> one bundle), ``siu3r.io`` (bundles, safe outputs),
+``siu3r.checkpoints``, ``siu3r.download``, ``siu3r.train``, ``siu3r.evaluation``, ``siu3r.data``,
+``siu3r.export``, ``siu3r.viewer``.
 """
 from __future__ import annotations
 
@@ -46,8 +49,12 @@ _EXPORTS = {
     # errors (each carries the CLI exit code it maps to)
     "Siu3rError": ("siu3r_core.errors", "Siu3rError"),
     "BadInputError": ("siu3r_core.errors", "BadInputError"),
+    "ParameterError": ("siu3r_core.errors", "ParameterError"),
     "CheckpointError": ("siu3r_core.errors", "CheckpointError"),
 }
+
+# public submodules (each a thin lazy re-export, see its docstring)
+SUBMODULES = ("checkpoints", "data", "download", "evaluation", "export", "infer", "io", "train", "viewer")
 
 __all__ = ["__version__", *_EXPORTS]
 
@@ -73,6 +80,8 @@ __version__ = _version()
 
 
 def __getattr__(name: str):
+    if name in SUBMODULES:  # `siu3r.train` without `import siu3r.train` first
+        return import_module(f"{__name__}.{name}")
     try:
         module, attr = _EXPORTS[name]
     except KeyError:
@@ -83,4 +92,4 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted(__all__)
+    return sorted([*__all__, *SUBMODULES])

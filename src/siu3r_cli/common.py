@@ -2,7 +2,8 @@
 
 - errors: a ``Siu3rError`` (``BadInputError`` and friends) becomes one line on stderr and its exit code
   (2 for bad input or usage); anything unexpected becomes one line and exit code 1 (``SIU3R_DEBUG=1``
-  shows the traceback);
+  shows the traceback). The core names parameters in its own terms (``ParameterError.params``: ``fov_deg``,
+  ``overwrite``); ``PARAM_FLAGS`` turns each into the flag that sets it (``--fov``, ``--overwrite``);
 - output: rich progress and tables on a TTY, plain lines otherwise; ``--json`` prints one JSON object on stdout;
   ``--quiet`` silences progress;
 - never a prompt.
@@ -22,7 +23,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from siu3r_core.errors import Siu3rError
+from siu3r import Siu3rError
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -36,6 +37,38 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     """Print one error line on stderr and exit with ``code``."""
     _stderr.print(f"error: {message}", markup=False)
     raise typer.Exit(code)
+
+
+# The core's parameter names -> the flags that set them, per command module; a name not listed is spelled
+# "--name-with-dashes" (the common case: same word). tests/test_core_terms.py checks every parameter the core
+# names in an error is known here.
+_SHARED_FLAGS = {
+    "overwrite": "--overwrite", "checkpoint": "--checkpoint", "config": "--config", "data": "--data",
+    "init": "--init", "out": "--out", "device": "--device",
+}
+PARAM_FLAGS: dict[str, dict[str, str]] = {
+    "infer": {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "fov_deg": "--fov", "file": "--intrinsics",
+              "crop": "--crop", "output_size": "--output-size"},
+    "edit": {"ids": "--id", "class_name": "--class", "text": "--text", "color": "--color", "hue_shift": "--hue-shift",
+             "around": "--around", "snap_to_floor": "--snap-to-floor", "refill": "--refill"},
+    "export": {"color_by": "--color-by"},
+    "train": {"resume": "--resume"},
+    "eval": {"allow_missing": "--allow-missing", "limit": "--limit", "split": "--split"},
+    "download": {"split": "--split", "limit": "--limit", "scenes": "--scene"},
+    "prepare": {"labels": "--labels", "scenes": "--scenes", "split": "--split"},
+}
+
+
+def flag_for(command: str, param: str) -> str:
+    """The flag of ``command`` (a module of siu3r_cli: infer, edit, ...) that sets the core's ``param``."""
+    return PARAM_FLAGS.get(command, {}).get(param) or _SHARED_FLAGS.get(param) or "--" + param.replace("_", "-")
+
+
+def error_message(exc: BaseException, command: str) -> str:
+    """A core error as ``command`` reports it: parameters named by their flags."""
+    if isinstance(exc, Siu3rError):
+        return exc.spelled(lambda p: flag_for(command, p))
+    return str(exc)
 
 
 def _non_finite(value: Any) -> bool:
@@ -73,6 +106,8 @@ def _exit_cleanly_on_sigterm() -> None:
 def handle_errors(fn: Callable) -> Callable:
     """Decorator for command functions: non-finite numbers refused; exceptions mapped to one line + exit code."""
 
+    command = fn.__module__.rsplit(".", 1)[-1]  # siu3r_cli.infer -> infer (the PARAM_FLAGS key)
+
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         _exit_cleanly_on_sigterm()
@@ -82,7 +117,7 @@ def handle_errors(fn: Callable) -> Callable:
         except (typer.Exit, typer.Abort, SystemExit):
             raise
         except Siu3rError as exc:
-            fail(str(exc), exc.exit_code)
+            fail(error_message(exc, command), exc.exit_code)
         except KeyboardInterrupt:
             fail("interrupted", 130)
         except Terminated:

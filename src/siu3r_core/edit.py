@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .errors import BadInputError
+from .errors import BadInputError, ParameterError
 from .io.bundle import write_bundle
 from .io.images import float_to_uint8
 from .scene import Scene, ViewMaps, renderable_mask, summarize_instances
@@ -42,7 +42,7 @@ def select(scene: Scene, bundle: Path, ids: Sequence[int] = (), class_name: str 
     _require_labels(scene, bundle)
     given = sum(bool(x) for x in (list(ids), class_name, text))
     if given != 1:
-        raise BadInputError(None, "select with exactly one of --id, --class or --text")
+        raise ParameterError(["ids", "class_name", "text"], "select with exactly one of {ids}, {class_name} or {text}")
     labels = scene.gaussians.instance_label
     valid = sorted(int(i) for i in torch.unique(labels).tolist() if i > 0)
     names = {i.id: i.class_name for i in scene.instances}
@@ -101,7 +101,7 @@ def extract(g: Gaussians, sel: Selection) -> Gaussians:
 def parse_hex_color(text: str) -> np.ndarray:
     t = text.strip().lstrip("#")
     if len(t) != 6 or any(c not in "0123456789abcdefABCDEF" for c in t):
-        raise BadInputError(None, f"--color must look like #RRGGBB, got {text!r}")
+        raise ParameterError("color", f"{{color}} must look like #RRGGBB, got {text!r}")
     return np.array([int(t[i : i + 2], 16) for i in (0, 2, 4)], dtype=np.float64) / 255.0
 
 
@@ -121,7 +121,7 @@ def recolor(g: Gaussians, sel: Selection, color: str | None = None, hue_shift: f
     ``--hue-shift``: every band rotated about the grey axis (exactly consistent across view directions).
     """
     if (color is None) == (hue_shift is None):
-        raise BadInputError(None, "recolor needs exactly one of --color or --hue-shift")
+        raise ParameterError(["color", "hue_shift"], "recolor needs exactly one of {color} or {hue_shift}")
     sh = g.sh.clone().double()
     idx = torch.nonzero(sel.mask).flatten()
     if hue_shift is not None:
@@ -186,7 +186,7 @@ def move(scene: Scene, sel: Selection, translate: Sequence[float] = (0, 0, 0), r
     g = scene.gaussians
     notes = []
     if around not in ("centroid", "origin"):
-        raise BadInputError(None, f"--around must be centroid or origin, got {around!r}")
+        raise ParameterError("around", f"{{around}} must be centroid or origin, got {around!r}")
     part = g.filter(sel.mask)
     r = euler_rotation(*rotate_deg).to(part.means.dtype)
     pivot = part.means.double().mean(0).to(part.means.dtype) if around == "centroid" else torch.zeros(3)
@@ -195,7 +195,7 @@ def move(scene: Scene, sel: Selection, translate: Sequence[float] = (0, 0, 0), r
     if snap_to_floor:
         plane = floor_plane(scene)
         if plane is None:
-            raise BadInputError(None, "--snap-to-floor: the scene has no floor segment to rest on")
+            raise ParameterError("snap_to_floor", "{snap_to_floor}: the scene has no floor segment to rest on")
         n, d = plane
         heights = moved.means.double().numpy() @ n + d
         low = float(np.percentile(heights, 1))
@@ -317,7 +317,7 @@ def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, m
     for i, name in enumerate(scene.view_names):
         p = bundle / "views" / f"{name}_rgb.png"
         if not p.is_file():
-            raise BadInputError(p, "the bundle has no input image for this view (needed by --refill)")
+            raise ParameterError("refill", "the bundle has no input image for this view (needed by {refill})", p)
         img = read_image_raw(p)[..., :3]
         hole = np.isin(seg.instance[i].numpy(), sel.ids).astype(np.uint8)
         if hole.shape != img.shape[:2]:

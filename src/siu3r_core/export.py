@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .errors import BadInputError
+from .errors import BadInputError, ParameterError
 from .io.atomic import atomic_directory, atomic_path, check_output_free, write_text_atomic
 from .io.colmap import point_observations, write_colmap_text
 from .io.nerfstudio import write_transforms_json
@@ -96,13 +96,13 @@ def _point_colors(scene: Scene, color_by: str) -> np.ndarray:
         return np.clip(g.colors_dc.detach().cpu().numpy(), 0, 1)
     if color_by == "semantic":
         if g.semantic_label is None:
-            raise BadInputError(None, "--color-by semantic: the scene has no semantic labels")
+            raise ParameterError("color_by", "{color_by} semantic: the scene has no semantic labels")
         return semantic_colors(g.semantic_label.cpu().numpy(), scene.class_table).astype(np.float64) / 255.0
     if color_by == "instance":
         if g.instance_label is None:
-            raise BadInputError(None, "--color-by instance: the scene has no instance labels")
+            raise ParameterError("color_by", "{color_by} instance: the scene has no instance labels")
         return instance_colors(g.instance_label.cpu().numpy()).astype(np.float64) / 255.0
-    raise BadInputError(None, f"--color-by must be rgb, semantic or instance, not {color_by!r}")
+    raise ParameterError("color_by", f"{{color_by}} must be rgb, semantic or instance, not {color_by!r}")
 
 
 def _export_points(scene: Scene, bundle: Path, out: Path, color_by: str = "rgb",

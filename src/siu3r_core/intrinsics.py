@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import BadInputError
+from .errors import BadInputError, ParameterError
 from .io.images import DEFAULT_NORMALIZED_FOCAL
 
 
@@ -29,15 +29,21 @@ class IntrinsicsSpec:
     file: str | Path | None = None
 
     def __post_init__(self) -> None:
-        """Refuse flags that contradict each other instead of silently ignoring one of them."""
-        given = [f"--{n}" for n in ("fx", "fy", "cx", "cy") if getattr(self, n)]
+        """Refuse sources that contradict each other instead of silently ignoring one of them."""
+        given = [n for n in ("fx", "fy", "cx", "cy") if getattr(self, n)]
         if self.file is not None and (given or self.fov_deg is not None):
-            others = given + (["--fov"] if self.fov_deg is not None else [])
-            raise BadInputError(None, f"--intrinsics conflicts with {', '.join(others)}: give one source of "
-                                      "intrinsics")
-        focal = [g for g in given if g in ("--fx", "--fy")]
+            others = given + (["fov_deg"] if self.fov_deg is not None else [])
+            raise ParameterError(["file", *others], "{file} conflicts with " + ", ".join(_ref(o) for o in others)
+                                 + ": give one source of intrinsics")
+        focal = [g for g in given if g in ("fx", "fy")]
         if self.fov_deg is not None and focal:
-            raise BadInputError(None, f"--fov conflicts with {' and '.join(focal)}: both set the focal length")
+            raise ParameterError(["fov_deg", *focal], "{fov_deg} conflicts with " + " and ".join(map(_ref, focal))
+                                 + ": both set the focal length")
+
+
+def _ref(param: str) -> str:
+    """How a ParameterError message template names a parameter."""
+    return "{" + param + "}"
 
 
 def _per_view(values: Sequence[float] | None, n: int, name: str) -> list[float] | None:
@@ -46,7 +52,7 @@ def _per_view(values: Sequence[float] | None, n: int, name: str) -> list[float] 
     if len(values) == 1:
         return [float(values[0])] * n
     if len(values) != n:
-        raise BadInputError(None, f"--{name} was given {len(values)} times for {n} images (give 1 or {n})")
+        raise ParameterError(name, f"{_ref(name)} was given {len(values)} times for {n} images (give 1 or {n})")
     return [float(v) for v in values]
 
 
@@ -114,7 +120,8 @@ def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[dict]) -> tup
                 note = "intrinsics from --fx/--fy"
             elif spec.fov_deg is not None:
                 if not 1.0 < spec.fov_deg < 179.0:
-                    raise BadInputError(None, f"--fov must be between 1 and 179 degrees, got {spec.fov_deg}")
+                    raise ParameterError("fov_deg", "{fov_deg} must be between 1 and 179 degrees, "
+                                                    f"got {spec.fov_deg}")
                 f_x = f_y = 0.5 * w / math.tan(math.radians(spec.fov_deg) / 2)
                 note = f"intrinsics from --fov {spec.fov_deg:g}"
             elif image_infos[v].get("focal_35mm"):

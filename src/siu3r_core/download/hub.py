@@ -76,7 +76,7 @@ class Hub:
     """A dataset (or model) repo on the Hub, pinned to one commit once :meth:`commit` ran."""
 
     def __init__(self, repo: str, repo_type: str = "dataset", revision: str = "main",
-                 manual: str = "--checkpoint PATH", target: str | None = None):
+                 manual: str = "{checkpoint} PATH", target: str | None = None):
         """``target``: the repo path errors name (a file: its download URL; default the repo's tree page)."""
         from huggingface_hub import HfApi, constants, hf_hub_url
 

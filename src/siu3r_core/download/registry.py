@@ -57,7 +57,7 @@ class Entry:
     size: int | None = None
     min_size: int = 0
     subdir: str | None = None
-    manual_route: str = "--checkpoint PATH"
+    manual_route: str = "{checkpoint} PATH"
     extra: dict = field(default_factory=dict)
 
     def source_url(self) -> str:
@@ -78,15 +78,15 @@ _BUILTIN: tuple[Entry, ...] = (
     Entry("coco-seg-init", "init", "the authors' COCO-panoptic-pretrained ViT-adapter + mask decoder (training "
           "init)", _AUTHORS_TERMS, "hf", repo=HF_REPO,
           filename="panoptic_coco_pretrain_vitadapter_maskdecoder_epoch60.ckpt", formats=("coco-seg",),
-          min_size=43_500_000 * 4, manual_route="--init PATH"),
+          min_size=43_500_000 * 4, manual_route="{init} PATH"),
     Entry("mast3r-init", "init", "NAVER LABS' MASt3R ViT-L/ViT-B metric checkpoint (backbone + pts3d heads init)",
           "CC BY-NC-SA 4.0 (non-commercial), plus the licences of MASt3R's training sets (see its "
           "CHECKPOINTS_NOTICE)", "http", url=MAST3R_URL, formats=("mast3r", "dust3r"), min_size=578_000_000 * 4,
-          manual_route="--init PATH"),
+          manual_route="{init} PATH"),
     Entry("scannet", "dataset", "the authors' processed ScanNet (256x256 frames, panoptic PNGs, iou.pt) with "
           "val_pair.json and the referral JSON files", "ScanNet Terms of Use (non-commercial research and "
           "education; agree to them at scan-net.org first)", "hf", repo=HF_REPO, subdir="scannet",
-          manual_route="--data DIR"),
+          manual_route="{data} DIR"),
 )
 
 _OVERRIDABLE = {"repo", "repo_type", "filename", "revision", "url", "config", "sha256", "size", "subdir"}

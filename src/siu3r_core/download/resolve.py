@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..errors import BadInputError
+from ..errors import BadInputError, ParameterError
 from . import registry
 from .cache import Cache
 
@@ -38,8 +38,8 @@ def resolve_checkpoint(value: str | Path | None, *, use_env: bool = True) -> Pat
 
         return default_checkpoint()
     if entry.kind == "dataset":
-        raise BadInputError(None, f"{text} is a dataset, not a checkpoint (use it with --data after "
-                                  f"`siu3r download {text}`)")
+        raise ParameterError("data", f"{text} is a dataset, not a checkpoint (use it with {{data}} after "
+                                     f"`siu3r download {text}`)")
     rec = Cache().record(text)
     if rec and Path(rec.get("path", "")).is_file():
         return Path(rec["path"])

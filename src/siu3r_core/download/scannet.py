@@ -25,7 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from ..errors import BadInputError
+from ..errors import BadInputError, ParameterError
 from ..io.atomic import replace_directory
 from .cache import Cache
 from .hub import Hub, RemoteFile
@@ -86,7 +86,7 @@ def _fetch_file(hub: Hub, f: RemoteFile, target: Path, progress: Progress | None
     if _file_ok(target, f):
         return 0
     got = fetch(f.url, target.with_name(target.name + ".part"), f.expected(), headers=hub.headers(),
-                auth=hub.auth_header(), progress=progress, manual="--data DIR")
+                auth=hub.auth_header(), progress=progress, manual="{data} DIR")
     finish_part(got.path, target)
     return got.size
 
@@ -214,13 +214,13 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
         info: callable for one-line notes (None = silent).
     """
     if split not in META_FILES:
-        raise BadInputError(None, f"--split must be val or train, got {split!r}")
+        raise ParameterError("split", f"{{split}} must be val or train, got {split!r}")
     if limit is not None and limit <= 0:
-        raise BadInputError(None, "--limit must be positive")
+        raise ParameterError("limit", "{limit} must be positive")
     cache = cache or Cache()
     note = info or (lambda msg: None)
     dest = Path(dest)
-    hub = Hub(entry.repo, entry.repo_type, entry.revision, "--data DIR", target=None)
+    hub = Hub(entry.repo, entry.repo_type, entry.revision, "{data} DIR", target=None)
     sub = entry.subdir or "scannet"
     hub.shown = hub.page_url(sub)
     top_files, top_folders = hub.list(sub)
@@ -267,8 +267,9 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
         if scenes:
             missing = [s for s in scenes if s not in sources]
             if missing:
-                raise BadInputError(None, f"--scene {missing[0]}: not in {split} (the repo has {len(available)} "
-                                          f"{split} scenes, e.g. {', '.join(sorted(available)[:3])})")
+                raise ParameterError("scenes", f"{{scenes}} {missing[0]}: not in {split} (the repo has "
+                                               f"{len(available)} {split} scenes, e.g. "
+                                               f"{', '.join(sorted(available)[:3])})")
             chosen = list(dict.fromkeys(scenes))
         else:
             chosen = _order(available, meta_stage, split)
@@ -311,7 +312,7 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
         keep = set(scenes) if scenes else None
         seen = _extract(archive, split, None, staging_root / split, keep)
         if scenes and set(scenes) - seen:
-            raise BadInputError(None, f"--scene {sorted(set(scenes) - seen)[0]}: not in {split_archive.path}")
+            raise ParameterError("scenes", f"{{scenes}} {sorted(set(scenes) - seen)[0]}: not in {split_archive.path}")
         chosen = list(dict.fromkeys(scenes)) if scenes else _order(sorted(seen), meta_stage, split)
         chosen = chosen[:limit] if limit else chosen
         for scene in chosen:
@@ -344,7 +345,7 @@ def _fetch_archive(hub: Hub, f: RemoteFile, cache: Cache, progress_factory, labe
     prog = progress_factory(label, f.size) if progress_factory else None
     try:
         got = fetch(f.url, part, f.expected(), headers=hub.headers(), auth=hub.auth_header(),
-                    progress=_Shared(prog), manual="--data DIR")
+                    progress=_Shared(prog), manual="{data} DIR")
     finally:
         if prog is not None:
             prog.finish()

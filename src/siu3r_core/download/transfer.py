@@ -12,6 +12,7 @@ import hashlib
 import http.client
 import json
 import os
+import re
 import socket
 import urllib.error
 import urllib.request
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Protocol
 
-from ..errors import Siu3rError
+from ..errors import Siu3rError, fill_params
 
 CHUNK = 1 << 20
 TIMEOUT_S = 30.0
@@ -32,11 +33,23 @@ class DownloadError(Siu3rError):
 
 
 class NetworkError(DownloadError):
-    """The server cannot be reached (no network, refused, offline mode). Names the URL and the manual route."""
+    """The server cannot be reached (no network, refused, offline mode). Names the URL and the manual route.
 
-    def __init__(self, url: str, why: str, manual: str = "--checkpoint PATH"):
-        self.url = url
-        super().__init__(f"cannot download {url}: {why}; fetch it by hand and pass {manual}")
+    ``manual`` is the parameter that takes a file fetched by hand, as a ``ParameterError`` template (``"{checkpoint}
+    PATH"``): ``str()`` names the Python parameter, ``spelled`` lets the CLI name its flag.
+    """
+
+    def __init__(self, url: str, why: str, manual: str = "{checkpoint} PATH"):
+        self.url, self.why, self.manual = url, why, manual
+        self.params = tuple(re.findall(r"\{(\w+)\}", manual))
+        super().__init__(self.spelled(lambda p: p))
+
+    def spelled(self, spell: Callable[[str], str]) -> str:
+        return f"cannot download {self.url}: {self.why}; fetch it by hand and pass " \
+               f"{fill_params(self.manual, self.params, spell)}"
+
+    def __reduce__(self):
+        return (type(self), (self.url, self.why, self.manual))
 
 
 class Progress(Protocol):
@@ -125,7 +138,7 @@ def _open(url: str, offset: int, etag: str | None, headers: dict[str, str], auth
 
 def fetch(url: str, part: Path, expected: Expected, *, headers: dict[str, str] | None = None,
           auth: str | None = None, progress: Progress | None = None, label: str = "",
-          manual: str = "--checkpoint PATH") -> Fetched:
+          manual: str = "{checkpoint} PATH") -> Fetched:
     """Download ``url`` into ``part`` (resuming what an earlier call left there) and verify it.
 
     Returns:

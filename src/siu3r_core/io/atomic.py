@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Iterator
 
-from ..errors import BadInputError
+from ..errors import BadInputError, ParameterError
 
 
 def _umask() -> int:
@@ -120,10 +120,10 @@ def write_text_atomic(target: str | Path, text: str) -> None:
 
 
 def check_output_free(path: str | Path, overwrite: bool) -> None:
-    """Refuse to replace an existing output unless ``overwrite`` (the CLI's ``--overwrite``)."""
+    """Refuse to replace an existing output unless ``overwrite`` (a ``ParameterError`` naming ``overwrite``)."""
     path = Path(path)
     if path.exists() and not overwrite:
-        raise BadInputError(path, "already exists (pass --overwrite to replace it)")
+        raise ParameterError("overwrite", "already exists (pass {overwrite} to replace it)", path)
 
 
 def check_output_writable(path: str | Path) -> None:

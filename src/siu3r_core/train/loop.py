@@ -29,7 +29,7 @@ from ..checkpoints.native import read_native
 from ..classes import SCANNET20
 from ..data.dataset import ProcessedScanNet, collate
 from ..data.pairs import PairRules
-from ..errors import BadInputError, CheckpointError
+from ..errors import BadInputError, CheckpointError, ParameterError
 from ..io.atomic import write_text_atomic
 from ..losses import (
     LossWeights,
@@ -377,7 +377,8 @@ def prepare_run(cfg: TrainConfig, data_dir: Path, run_dir: Path, resume: bool, o
         if not cfg_path.is_file():
             raise BadInputError(run_dir, "nothing to resume: no config.json in this run directory")
     elif run_dir.exists() and any(run_dir.iterdir()) and not overwrite:
-        raise BadInputError(run_dir, "already exists and is not empty (use --resume to continue it, or --overwrite)")
+        raise ParameterError(["resume", "overwrite"], "already exists and is not empty (use {resume} to continue it, "
+                             "or {overwrite})", run_dir)
     if not data_dir.is_dir():
         raise BadInputError(data_dir, "no such data directory")
     return cfg
