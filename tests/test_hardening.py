@@ -17,7 +17,7 @@ ROOM = REPO / "examples" / "room3"
 
 # ------------------------------------------------------------------------------------------ one Gaussian count
 def _scene_with_invisible_gaussians():
-    from siu3r_core.demo import primitive_scene
+    from scene_factory import primitive_scene
 
     scene = primitive_scene(seed=1)
     g = scene.gaussians
@@ -167,17 +167,17 @@ def test_infer_text_no_match_is_reported(tiny_checkpoint, tmp_path):
 def test_batch_internal_error_does_not_stop_the_rest(tiny_checkpoint, tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
-    import siu3r_core.infer_job as infer_mod  # the CLI imports run_scene from here when the command runs
+    import siu3r.infer as infer_mod  # the CLI imports run_scene from here when the command runs
     from siu3r_cli.main import app
 
     real = infer_mod.run_scene
     calls = []
 
-    def flaky(predictor, job, *a, **kw):
-        calls.append(job.out.name)
-        if job.out.name == "boom":
+    def flaky(predictor, images, out, *a, **kw):
+        calls.append(out.name)
+        if out.name == "boom":
             raise RuntimeError("simulated crash")
-        return real(predictor, job, *a, **kw)
+        return real(predictor, images, out, *a, **kw)
 
     monkeypatch.setattr(infer_mod, "run_scene", flaky)
     lst = tmp_path / "list.txt"

@@ -12,12 +12,14 @@ from typing import List, Optional
 
 import typer
 
+from .batch import SceneJob, parse_batch_file
 from .common import (
     DeviceOption,
     JsonOption,
     OverwriteOption,
     QuietOption,
     Reporter,
+    error_message,
     fail,
     handle_errors,
     resolve_device,
@@ -66,13 +68,10 @@ def infer(
     quiet: bool = QuietOption,
 ) -> None:
     # imported here, not at the top: `siu3r --help` must not pay for torch
-    from siu3r_core.download import resolve_checkpoint
-    from siu3r_core.errors import Siu3rError
-    from siu3r_core.infer_job import SceneJob, check_image_path, parse_batch_file, run_scene
-    from siu3r_core.intrinsics import IntrinsicsSpec
-    from siu3r_core.io.atomic import check_output_free, check_output_writable
-    from siu3r_core.lifting import LiftingConfig
-    from siu3r_core.predictor import Predictor
+    from siu3r import IntrinsicsSpec, LiftingConfig, Predictor, Siu3rError
+    from siu3r.download import resolve_checkpoint
+    from siu3r.infer import check_image_path, run_scene
+    from siu3r.io import check_output_free, check_output_writable
 
     rep = Reporter(json_out, quiet)
     texts = list(text or [])
@@ -126,14 +125,15 @@ def infer(
                     check_image_path(p)
                 check_output_writable(job.out)
             with rep.stage(f"inferring {job.out}"):
-                pred, write_s = run_scene(predictor, job, spec, render_orbit, overwrite)
+                pred, write_s = run_scene(predictor, job.images, job.out, job.texts, spec, render_orbit, overwrite)
         except (KeyboardInterrupt, MemoryError):
             raise
         except Exception as exc:  # noqa: BLE001 - batch: one scene's failure (even internal) never stops the rest
             if batch is None:
                 raise
             bad_input = isinstance(exc, Siu3rError) and exc.exit_code == 2
-            msg = str(exc) if isinstance(exc, Siu3rError) else f"internal error: {type(exc).__name__}: {exc}"
+            msg = error_message(exc, "infer") if isinstance(exc, Siu3rError) else \
+                f"internal error: {type(exc).__name__}: {exc}"
             failures.append({"out": str(job.out), "images": [str(p) for p in job.images], "error": msg,
                              "bad_input": bad_input})
             statuses.append({"out": str(job.out), "status": "failed", "error": msg})

@@ -1,1 +1,1 @@
-"""File formats: PLY, scene bundles, images, COLMAP, nerfstudio."""
+"""File formats: PLY, scene bundles, images, animations (GIF/MP4), COLMAP, nerfstudio."""
