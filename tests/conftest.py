@@ -74,7 +74,7 @@ def cli():
 @pytest.fixture(scope="session")
 def demo_bundle(tmp_path_factory) -> Path:
     """A freshly written demo scene bundle (read-only for tests: copy before modifying)."""
-    from siu3r_core.demo import primitive_scene
+    from scene_factory import primitive_scene
     from siu3r_core.io.bundle import write_bundle
 
     out = tmp_path_factory.mktemp("bundle") / "demo"

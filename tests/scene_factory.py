@@ -1,4 +1,5 @@
-"""A small labelled Gaussian scene built from coloured primitives (examples, docs and tests).
+"""A small labelled Gaussian scene built from coloured primitives: a test fixture (``conftest.demo_bundle``) and
+the source of ``examples/demo_scene`` (``python tests/scene_factory.py examples/demo_scene`` rewrites it).
 
 The scene lives in the camera frame of view 0 (OpenCV axes: y down, z forward): a floor and a back wall (stuff)
 with a table, two chairs and a cabinet (things). Gaussians are flat discs sampled on the primitives' surfaces.
@@ -10,10 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .classes import SCANNET20
-from .scene import Scene, ViewMaps, summarize_instances
-from .sh import rgb_to_sh0
-from .types import Cameras, Gaussians, rotmat_to_quat
+from siu3r_core.classes import SCANNET20
+from siu3r_core.scene import Scene, ViewMaps, summarize_instances
+from siu3r_core.sh import rgb_to_sh0
+from siu3r_core.types import Cameras, Gaussians, rotmat_to_quat
 
 
 @dataclass
@@ -102,7 +103,7 @@ def primitive_scene(seed: int = 0, density: float = 300.0) -> Scene:
     cams = Cameras.from_pixel_intrinsics(torch.tensor(np.stack([np.eye(4), c2w1])).float(),
                                          torch.tensor(K).float(), 256, 256)
     scene = Scene(gaussians=g, cameras=cams, instances=summarize_instances(g), view_names=["view0", "view1"],
-                  provenance={"model": "siu3r.demo.primitive_scene", "seed": seed,
+                  provenance={"model": "tests/scene_factory.primitive_scene", "seed": seed,
                               "note": "synthetic primitives, not a model prediction"})
     scene.views = _render_views(g, cams, scene.view_names)
     return scene
@@ -110,11 +111,19 @@ def primitive_scene(seed: int = 0, density: float = 300.0) -> Scene:
 
 def _render_views(g: Gaussians, cams: Cameras, names: list[str]) -> list[ViewMaps]:
     """Rendered colour, depth and labels of the demo scene in its cameras."""
-    from .lifting import render_labels
-    from .render import render
+    from siu3r_core.lifting import render_labels
+    from siu3r_core.render import render
 
     with torch.no_grad():
         out = render(g, cams)
         seg = render_labels(g.semantic_label, g.instance_label, g, cams)
     return [ViewMaps(name, out.rgb[i].numpy(), out.depth[i].numpy(), seg.semantic[i].numpy(),
                      seg.instance[i].numpy()) for i, name in enumerate(names)]
+
+
+if __name__ == "__main__":
+    import sys
+
+    from siu3r_core.io.bundle import write_bundle
+
+    write_bundle(primitive_scene(seed=0), sys.argv[1], overwrite="--overwrite" in sys.argv[2:])
