@@ -23,9 +23,8 @@ def convert(
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    from siu3r_core.checkpoints import convert_checkpoint
-    from siu3r_core.errors import BadInputError
-    from siu3r_core.model.configs import get_config
+    from siu3r import BadInputError
+    from siu3r.checkpoints import convert_checkpoint, get_config
 
     rep = Reporter(json_out, quiet)
     if not src.is_file():

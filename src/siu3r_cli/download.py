@@ -94,8 +94,8 @@ def download(
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    from siu3r_core.download import download as fetch_one
-    from siu3r_core.download import lookup
+    from siu3r.download import download as fetch_one
+    from siu3r.download import lookup
 
     rep = Reporter(json_out, quiet)
     entries = [lookup(n) for n in dict.fromkeys(names)]
@@ -126,7 +126,7 @@ def download(
 @handle_errors
 def models(json_out: bool = JsonOption, quiet: bool = QuietOption) -> None:
     """List what `siu3r download` knows: name, what it is, size, licence, source, whether present and where."""
-    from siu3r_core.download import entries, status
+    from siu3r.download import entries, status
 
     rep = Reporter(json_out, quiet)
     rows, out = [], []

@@ -29,8 +29,7 @@ OutOpt = typer.Option(None, "--out", "-o", help="Output bundle (default: a new s
 
 
 def _load(scene_dir: Path, ids, class_name, text):
-    from siu3r_core.edit import select
-    from siu3r_core.io.bundle import read_bundle
+    from siu3r import read_bundle, select
 
     scene = read_bundle(scene_dir)
     sel = select(scene, scene_dir, list(ids or []), class_name, text)
@@ -48,10 +47,10 @@ def _report(rep: Reporter, res, op: str) -> None:
 
 
 def _out(scene_dir: Path, out: Optional[Path], op: str) -> Path:
-    from siu3r_core.edit import default_out
+    from siu3r import edit
 
     if out is None:
-        return default_out(scene_dir, op)
+        return edit.default_out(scene_dir, op)
     src, dst = scene_dir.resolve(), out.resolve()
     if dst == src or src in dst.parents or dst in src.parents:  # --overwrite must never replace the input
         fail(f"{out}: is the input bundle {scene_dir} (or contains it / lies inside it); the input is never "
@@ -71,7 +70,7 @@ def remove_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, cla
                device: str = DeviceOption,
                overwrite: bool = OverwriteOption, json_out: bool = JsonOption, quiet: bool = QuietOption) -> None:
     """Drop the selected Gaussians."""
-    from siu3r_core import edit
+    from siu3r import edit
 
     rep = Reporter(json_out, quiet)
     target = _out(scene_dir, out, "remove")
@@ -92,7 +91,7 @@ def remove_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, cla
 
 def _refill_checkpoint(scene, checkpoint: Optional[Path]):
     """--checkpoint, else the model that made the bundle, else $SIU3R_CHECKPOINT."""
-    from siu3r_core.download import resolve_checkpoint
+    from siu3r.download import resolve_checkpoint
 
     ckpt = resolve_checkpoint(checkpoint, use_env=False) or scene.provenance.get("checkpoint") \
         or resolve_checkpoint(None)
@@ -109,7 +108,7 @@ def recolor_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, cl
                 hue_shift: Optional[float] = typer.Option(None, "--hue-shift", help="Rotate the hue by DEG."),
                 overwrite: bool = OverwriteOption, json_out: bool = JsonOption, quiet: bool = QuietOption) -> None:
     """Change the colour of the selection."""
-    from siu3r_core import edit
+    from siu3r import edit
 
     rep = Reporter(json_out, quiet)
     if (color is None) == (hue_shift is None):
@@ -135,7 +134,7 @@ def move_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, class
              snap_to_floor: bool = typer.Option(False, "--snap-to-floor", help="Rest it on the floor plane."),
              overwrite: bool = OverwriteOption, json_out: bool = JsonOption, quiet: bool = QuietOption) -> None:
     """Rigidly move the selection (SH rotated exactly)."""
-    from siu3r_core import edit
+    from siu3r import edit
 
     rep = Reporter(json_out, quiet)
     scene, sel = _load(scene_dir, ids, class_name, text)
@@ -152,7 +151,7 @@ def extract_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, cl
                 text: Optional[str] = TextOpt, out: Optional[Path] = OutOpt,
                 overwrite: bool = OverwriteOption, json_out: bool = JsonOption, quiet: bool = QuietOption) -> None:
     """Write only the selection as its own bundle (an object cut-out)."""
-    from siu3r_core import edit
+    from siu3r import edit
 
     rep = Reporter(json_out, quiet)
     scene, sel = _load(scene_dir, ids, class_name, text)
@@ -168,7 +167,7 @@ def duplicate_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt,
                   translate: tuple[float, float, float] = typer.Option(..., "--translate", help="X Y Z offset."),
                   overwrite: bool = OverwriteOption, json_out: bool = JsonOption, quiet: bool = QuietOption) -> None:
     """Copy the selection with a new instance id, translated."""
-    from siu3r_core import edit
+    from siu3r import edit
 
     rep = Reporter(json_out, quiet)
     scene, sel = _load(scene_dir, ids, class_name, text)

@@ -17,7 +17,7 @@ from typing import Optional
 
 import typer
 
-from siu3r_core.errors import BadInputError
+from siu3r import BadInputError
 
 from .common import DeviceOption, JsonOption, QuietOption, Reporter, fail, handle_errors, resolve_device
 
@@ -48,7 +48,7 @@ def eval_cmd(
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    from siu3r_core.metrics.report import authors_results, render_table1, select_views
+    from siu3r.evaluation import authors_results, render_table1, select_views
 
     rep = Reporter(json_out, quiet)
     if protocol not in ("corrected", "official"):
@@ -60,7 +60,7 @@ def eval_cmd(
     protocols = (protocol,) + tuple(p for p in ("corrected", "official") if p != protocol)
 
     if predictions is not None:
-        from siu3r_core.metrics.predictions import score_prediction_dir
+        from siu3r.evaluation import score_prediction_dir
 
         if not predictions.is_dir():
             raise BadInputError(predictions, "no such predictions directory")
@@ -73,10 +73,9 @@ def eval_cmd(
                    json.dumps(printed, indent=1, default=str))
         return
 
-    from siu3r_core.download import resolve_checkpoint
-    from siu3r_core.evaluate import EvalOptions, evaluate, shard_info
-    from siu3r_core.lifting import LiftingConfig
-    from siu3r_core.predictor import Predictor
+    from siu3r import LiftingConfig, Predictor
+    from siu3r.download import resolve_checkpoint
+    from siu3r.evaluation import EvalOptions, evaluate, shard_info
 
     data = data or Path(os.environ.get("SIU3R_DATA", "data/scannet"))
     if not data.is_dir():

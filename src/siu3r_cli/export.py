@@ -7,7 +7,7 @@ import typer
 
 from .common import JsonOption, OverwriteOption, QuietOption, Reporter, fail, handle_errors
 
-# the names of siu3r_core.export.EXPORTERS, spelled out so that `--help` needs no torch (a test keeps them equal)
+# the names of siu3r.export.EXPORTERS, spelled out so that `--help` needs no torch (a test keeps them equal)
 FORMATS = ("ply", "ply-dc", "instances", "points", "colmap", "nerfstudio")
 
 
@@ -25,8 +25,8 @@ def export(
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    from siu3r_core.export import export_scene
-    from siu3r_core.io.bundle import read_bundle
+    from siu3r import read_bundle
+    from siu3r.export import export_scene
 
     rep = Reporter(json_out, quiet)
     if fmt not in FORMATS:

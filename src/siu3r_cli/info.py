@@ -14,7 +14,7 @@ def info(
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    from siu3r_core.io.bundle import read_bundle, scene_json
+    from siu3r.io import read_bundle, scene_json
 
     rep = Reporter(json_out, quiet)
     scene = read_bundle(scene_dir, load_views=False)

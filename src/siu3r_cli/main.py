@@ -1,5 +1,5 @@
 """The ``siu3r`` command-line tool (typer). Subcommands live in their own modules; each only parses arguments,
-reports progress and calls ``siu3r_core``."""
+reports progress and calls the library through its public package, ``siu3r``."""
 from __future__ import annotations
 
 import sys

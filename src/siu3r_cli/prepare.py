@@ -1,6 +1,6 @@
 """``siu3r prepare``: raw ScanNet / ScanRefer / synthetic rooms -> the processed dataset layout.
 
-Parsing, progress and summaries only; the work is in ``siu3r_core.data``.
+Parsing, progress and summaries only; the work is in ``siu3r.data``.
 """
 from __future__ import annotations
 
@@ -10,26 +10,26 @@ from typing import List, Optional
 
 import typer
 
+from siu3r import BadInputError
 from siu3r_cli.common import JsonOption, QuietOption, Reporter, handle_errors
-from siu3r_core.errors import BadInputError
 
 app = typer.Typer(help="Build the processed dataset layout: from raw ScanNet (+ ScanRefer) or synthetic rooms.",
                   no_args_is_help=True, add_completion=False)
 
 
 def _prepare_one(args: tuple) -> dict:
-    from siu3r_core.data.prepare_scannet import prepare_scene
+    from siu3r.data import prepare_scene
 
     raw_scene, out_scene, table, size, frame_skip = args
     try:
         return prepare_scene(raw_scene, out_scene, table, size=size, frame_skip=frame_skip).to_json()
-    except BadInputError as exc:  # carried back as data: the exception does not survive pickling between processes
-        return {"error": [exc.path, exc.reason]}
+    except BadInputError as exc:  # carried back with the result (picklable: BadInputError.__reduce__), raised in
+        return {"error": exc}     # the parent so that the first bad scene stops the run with its own message
 
 
 def _raise_errors(summary: dict) -> dict:
     if "error" in summary:
-        raise BadInputError(*summary["error"])
+        raise summary["error"]
     return summary
 
 
@@ -50,9 +50,8 @@ def scannet(
     quiet: bool = QuietOption,
 ) -> None:
     """Convert raw ScanNet scenes (.sens or exported frames + 2-D label zips) into the processed layout."""
-    from siu3r_core.data.prepare_scannet import discover_scenes, find_label_table, write_val_pairs
-    from siu3r_core.data.scannet_raw import read_label_table
-    from siu3r_core.io.atomic import check_output_writable
+    from siu3r.data import discover_scenes, find_label_table, read_label_table, write_val_pairs
+    from siu3r.io import check_output_writable
 
     rep = Reporter(json_out, quiet)
     check_output_writable(out)
@@ -93,7 +92,7 @@ def scanrefer(
     quiet: bool = QuietOption,
 ) -> None:
     """Build train/val_refer_seg_data.json and val_refer_pair.json from ScanRefer descriptions."""
-    from siu3r_core.data.scanrefer import read_scanrefer, write_refer_files
+    from siu3r.data import read_scanrefer, write_refer_files
 
     rep = Reporter(json_out, quiet)
     if not data.is_dir():
@@ -122,8 +121,8 @@ def synthetic(
     quiet: bool = QuietOption,
 ) -> None:
     """Procedural furnished rooms with exact depth, semantic and instance labels and referral sentences."""
-    from siu3r_core.data.synthetic.generate import SyntheticConfig, generate_dataset, generate_raw_dataset
-    from siu3r_core.io.atomic import check_output_writable
+    from siu3r.data import SyntheticConfig, generate_dataset, generate_raw_dataset
+    from siu3r.io import check_output_writable
 
     rep = Reporter(json_out, quiet)
     check_output_writable(out)  # before any room is rendered

@@ -14,7 +14,7 @@ from typing import List, Optional
 
 import typer
 
-from siu3r_core.train.config import RECIPES, load_train_config
+from siu3r.train import RECIPES, load_train_config
 
 from .common import (
     DeviceOption,
@@ -47,7 +47,7 @@ def train(
 ) -> None:
     import os
 
-    from siu3r_core.train.loop import train as run_train
+    from siu3r.train import train as run_train
 
     rep = Reporter(json_out, quiet)
     if resume is None and (config is None or data is None or out is None):
@@ -66,15 +66,15 @@ def train(
     if batch_size is not None:
         overrides["batch_size"] = batch_size
     if init:
-        from siu3r_core.checkpoints import check_checkpoint_file
-        from siu3r_core.download import resolve_checkpoint
+        from siu3r.checkpoints import check_checkpoint_file
+        from siu3r.download import resolve_checkpoint
 
         init = [resolve_checkpoint(p, use_env=False) for p in init]
         for p in init:  # before the run directory is created, so a bad file leaves nothing behind
             check_checkpoint_file(p)
         overrides["init"] = [str(p) for p in init]
     if resume is not None:
-        from siu3r_core.train.config import TrainConfig
+        from siu3r.train import TrainConfig
 
         run_dir = resume
         saved = run_dir / "config.json"

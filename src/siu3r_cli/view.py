@@ -23,7 +23,7 @@ LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 def check_viewer_installed() -> None:
     """Exit 2 with the install command when viser is missing."""
-    from siu3r_core.viewer import VIEWER_INSTALL_HINT, viser_available
+    from siu3r.viewer import VIEWER_INSTALL_HINT, viser_available
 
     if not viser_available():
         fail(f"siu3r view needs the optional viser package: {VIEWER_INSTALL_HINT}")
@@ -38,7 +38,7 @@ def check_address(host: str, port: int) -> None:
 
 def serve(bundle: Path, host: str, port: int, open_browser: bool, rep: Reporter, json_ready: bool) -> None:
     """Start the viewer on ``bundle`` and block until Ctrl-C (KeyboardInterrupt propagates after a clean stop)."""
-    from siu3r_core.viewer import SceneViewer, load_viewer_data
+    from siu3r.viewer import SceneViewer, load_viewer_data
 
     check_viewer_installed()
     check_address(host, port)
