@@ -87,6 +87,8 @@ def _core_parameter_names() -> set[str]:
                 first = node.args[0]
                 items = first.elts if isinstance(first, (ast.List, ast.Tuple)) else [first]
                 names |= {i.value for i in items if isinstance(i, ast.Constant) and isinstance(i.value, str)}
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "_per_view" and len(node.args) == 3:
+                names.add(node.args[2].value)  # intrinsics: the ParameterError names the list it checks
             if isinstance(node, ast.Constant) and isinstance(node.value, str):
                 names |= set(re.findall(r"^\{(\w+)\} (?:PATH|DIR)$", node.value))  # download routes
     return names
@@ -126,8 +128,8 @@ def test_cli_flag_table_names_real_options():
 # ------------------------------------------------------------------------------------------ the CLI spells flags
 @pytest.fixture
 def moved_bundle_args(demo_bundle):
-    thing = next(i for i in json.loads((demo_bundle / "scene.json").read_text())["instances"] if i["is_thing"])
-    return ["edit", "move", str(demo_bundle), "--id", str(thing["id"])]
+    first = json.loads((demo_bundle / "scene.json").read_text())["instances"][-1]
+    return ["edit", "move", str(demo_bundle), "--id", str(first["id"])]
 
 
 @pytest.mark.parametrize("case", ["fov_and_fx", "existing_out", "around", "color_by"])
@@ -145,7 +147,7 @@ def test_cli_prints_the_flag_for_a_core_parameter_error(case, demo_bundle, moved
         "color_by": (["export", str(demo_bundle), "--format", "points", "--color-by", "hue", "-o",
                       str(tmp_path / "p.ply")], "error: --color-by must be rgb, semantic or instance, not 'hue'"),
     }[case]
-    r = run_cli(*args)
+    r = run_cli(*args, "--quiet")
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines() == [expected]
     assert not (tmp_path / "o").exists() and not (tmp_path / "p.ply").exists() and list(existing.iterdir()) == []
