@@ -222,7 +222,7 @@ def test_coverage_of_the_split(tmp_path):
     write_authors_sample(tmp_path, "scene0009_00", [1, 2], [1, 2], seed=1)
     pairs = [{"scan": "scene0009_00", "context_ids": [1, 2], "target_ids": [1, 2]},
              {"scan": "scene0010_00", "context_ids": [3, 7], "target_ids": [3, 7]}]
-    with pytest.raises(BadInputError, match=r"1/2 samples.*scene0010_00_context3_7.*--allow-missing"):
+    with pytest.raises(BadInputError, match=r"1/2 samples.*scene0010_00_context3_7.*pass allow_missing"):
         score_prediction_dir(tmp_path, pairs=pairs)
     out = score_prediction_dir(tmp_path, ("official", "corrected"), pairs=pairs, allow_missing=True)
     assert out["coverage"]["missing"] == ["scene0010_00_context3_7"] and out["coverage"]["found"] == 1

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from .data import layout
-from .errors import BadInputError
+from .errors import BadInputError, ParameterError
 from .intrinsics import IntrinsicsSpec
 from .io.atomic import write_text_atomic
 from .io.images import float_to_uint8, write_png
@@ -142,8 +142,8 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
         raise BadInputError(pairs_path, "pairs file must be a non-empty JSON list")
     missing = [p["scan"] for p in pairs if not (split_dir / p["scan"]).is_dir()]
     if missing and not options.allow_missing:
-        raise BadInputError(split_dir / missing[0], f"scene of {len(missing)} pair(s) missing "
-                                                    "(--allow-missing scores the rest)")
+        raise ParameterError("allow_missing", f"scene of {len(missing)} pair(s) missing ({{allow_missing}} scores "
+                                              "the rest)", split_dir / missing[0])
     pairs = [p for p in pairs if (split_dir / p["scan"]).is_dir()]
     if options.limit:
         pairs = pairs[: options.limit]
@@ -158,7 +158,8 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
         except (json.JSONDecodeError, UnicodeDecodeError):
             same = False
         if not same:  # a hash collision or a hand-edited cache: never reuse its scores
-            raise BadInputError(cache, "this evaluation cache was written by a different run; use another --out")
+            raise ParameterError("out", "this evaluation cache was written by a different run; use another {out}",
+                                     cache)
     else:
         write_text_atomic(manifest, json.dumps(fingerprint, indent=1, sort_keys=True))
     qual = out_dir / "qualitative"

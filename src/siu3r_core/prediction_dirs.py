@@ -27,7 +27,7 @@ import torch
 
 from .classes import PANOPTIC_ID_DIVISOR
 from .data.layout import SceneDir, read_val_pairs
-from .errors import BadInputError
+from .errors import BadInputError, ParameterError
 from .io.atomic import write_bytes_atomic, write_text_atomic
 from .io.images import DEPTH_SCALE, encode_png, ids_to_rgb, read_depth_png, read_rgb8, rgb_to_ids, split_panoptic
 from .metrics.depth import authors_depth_units
@@ -304,8 +304,9 @@ def check_coverage(dirs: Sequence[SampleDir], pairs: Sequence[dict] | None, allo
     cov = Coverage(len(want), len(want) - len(missing), missing, extra)
     if missing and not allow_missing:
         more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
-        raise BadInputError(None, f"the predictions cover {cov.found}/{cov.expected} samples of the split; "
-                                  f"missing: {', '.join(missing[:3])}{more} (pass --allow-missing to score the rest)")
+        raise ParameterError("allow_missing", f"the predictions cover {cov.found}/{cov.expected} samples of the "
+                                              f"split; missing: {', '.join(missing[:3])}{more} (pass "
+                                              "{allow_missing} to score the rest)")
     return cov
 
 

@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .errors import BadInputError, CheckpointError
+from .errors import BadInputError, CheckpointError, ParameterError
 from .framing import CROP_MODES, ImageFrame, fit_image
 from .intrinsics import IntrinsicsSpec, as_intrinsics_list, check_intrinsics, resolve_intrinsics
 from .io.images import as_image_list, float_to_uint8, load_rgb
@@ -49,8 +49,8 @@ CROP_WARN_FRACTION = 0.10
 def default_checkpoint() -> Path:
     """The bundled tiny model (trained by us on synthetic rooms)."""
     if not BUNDLED_MODEL.is_file():
-        raise BadInputError(BUNDLED_MODEL, "the bundled default model is missing from this installation; "
-                                           "pass --checkpoint")
+        raise ParameterError("checkpoint", "the bundled default model is missing from this installation; "
+                                           "pass {checkpoint}", BUNDLED_MODEL)
     return BUNDLED_MODEL
 
 
@@ -138,9 +138,10 @@ class Predictor:
 
         t0 = time.perf_counter()
         if crop not in CROP_MODES:
-            raise BadInputError(None, f"--crop must be one of {', '.join(CROP_MODES)} (got {crop!r})")
+            raise ParameterError("crop", f"{{crop}} must be one of {', '.join(CROP_MODES)} (got {crop!r})")
         if output_size not in OUTPUT_SIZES:
-            raise BadInputError(None, f"--output-size must be one of {', '.join(OUTPUT_SIZES)} (got {output_size!r})")
+            raise ParameterError("output_size", f"{{output_size}} must be one of {', '.join(OUTPUT_SIZES)} "
+                                                 f"(got {output_size!r})")
         self.crop = crop
         self.output_size = output_size
         self.checkpoint = Path(checkpoint) if checkpoint is not None else default_checkpoint()
@@ -150,7 +151,7 @@ class Predictor:
             try:
                 config = get_config(config)
             except ValueError as exc:
-                raise BadInputError(None, f"--config: {exc}") from None
+                raise ParameterError("config", f"{{config}}: {exc}") from None
         self.device = torch.device(device)
         self.model, self.report = load_model(self.checkpoint, self.device, config)
         self.cfg = self.model.cfg

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from ..classes import PANOPTIC_ID_DIVISOR
-from ..errors import BadInputError
+from ..errors import BadInputError, ParameterError
 from . import layout
 from .pairs import pairwise_iou, sample_val_pairs
 from .scannet_raw import ExportedFrames, LabelSource, SensReader, map_labels
@@ -114,7 +114,7 @@ def find_label_table(raw_dir: Path, explicit: Path | None) -> Path:
     for d in (raw_dir, raw_dir.parent, raw_dir / ".."):
         if (d / LABEL_TABLE_NAME).is_file():
             return d / LABEL_TABLE_NAME
-    raise BadInputError(raw_dir / LABEL_TABLE_NAME, "label table not found (pass --labels)")
+    raise ParameterError("labels", "label table not found (pass {labels})", raw_dir / LABEL_TABLE_NAME)
 
 
 def prepare_scene(raw_scene_dir: str | Path, out_scene_dir: str | Path, label_table: dict[int, int],
@@ -133,8 +133,8 @@ def prepare_scene(raw_scene_dir: str | Path, out_scene_dir: str | Path, label_ta
         done = layout.read_json(out_scene_dir / layout.DONE_FILE)
         settings = {"size": size, "frame_skip": frame_skip}
         if {k: done.get(k) for k in settings} != settings:
-            raise BadInputError(out_scene_dir, f"already prepared with {dict((k, done.get(k)) for k in settings)}, "
-                                               f"not {settings}; choose another --out")
+            raise ParameterError("out", f"already prepared with {dict((k, done.get(k)) for k in settings)}, not "
+                                        f"{settings}; choose another {{out}}", out_scene_dir)
         summary.skipped_existing = True
         summary.frames_written = int(done.get("frames_written", 0))
         return summary

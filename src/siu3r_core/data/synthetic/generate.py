@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from ...classes import SCANNET20
-from ...errors import BadInputError
+from ...errors import ParameterError
 from ...io.atomic import write_text_atomic
 from .. import layout
 from ..pairs import pairwise_iou
@@ -111,9 +111,10 @@ def _job(args) -> dict:
     if sd.is_complete():  # resumable: reuse a finished scene (its refer entry is rebuilt from disk)
         done = layout.read_json(sd.path / layout.DONE_FILE)
         if {k: done.get(k) for k in settings} != settings:
-            # returned, not raised: BadInputError does not survive the trip back from a worker process
-            return {"error": [str(sd.path), f"exists with other settings {dict((k, done.get(k)) for k in settings)}"
-                                            f" than {settings}; choose another --out"]}
+            # returned to the parent, which raises it (`_checked`): the same path with and without worker processes
+            return {"error": ParameterError("out", f"exists with other settings "
+                                                   f"{dict((k, done.get(k)) for k in settings)} than {settings}; "
+                                                   "choose another {out}", sd.path)}
         return {"summary": {"scene": name, "skipped_existing": True}, "refer": None, "split": split, "i": i}
     scene = generate_room(scene_seed(cfg.seed, i), name, cfg.frames)
     res = write_processed_scene(sd.path, scene, cfg.size, cfg.iou_stride, extra=settings)
@@ -123,7 +124,7 @@ def _job(args) -> dict:
 
 def _checked(r: dict) -> dict:
     if "error" in r:
-        raise BadInputError(*r["error"])
+        raise r["error"]
     return r
 
 
