@@ -199,3 +199,19 @@ def test_sparse_frame_ids_index_the_iou_matrix_by_id(copy):
     a, b = it["context_ids"]
     assert a % 10 == 0 and b % 10 == 0 and 0.3 < big[a, b] < 0.8
     assert 10 <= (b - a) // 10 <= 100
+
+
+def test_text_referrals_read_through_the_layout(tmp_path):
+    import json
+
+    assert layout.read_text_referrals(tmp_path, "val") == []  # no referral files: no text evaluation
+    (tmp_path / "val_refer_pair.json").write_text(json.dumps(
+        [{"scene_name": "s0", "context_objects": [3], "context_views_id": [0, 5]},
+         {"scene_name": "s0", "context_objects": 4, "context_views_id": [1, 2]}]))
+    (tmp_path / layout.refer_seg_file("val")).write_text(json.dumps(
+        {"s0": {"objects": {"3": {"text": ["the red chair", "a chair"]}, "4": {"text": []}}}}))
+    assert layout.read_text_referrals(tmp_path, "val") == [
+        {"scene": "s0", "context_ids": [0, 5], "object": 3, "text": "the red chair"}]  # object 4 has no sentence
+    (tmp_path / "val_refer_pair.json").write_text(json.dumps([{"scene_name": "s0"}]))
+    with pytest.raises(BadInputError, match="malformed referral files"):  # was a KeyError traceback
+        layout.read_text_referrals(tmp_path, "val")

@@ -105,26 +105,6 @@ def _image_size(sd: layout.SceneDir, fid: int) -> tuple[int, int]:
     return int(img.shape[0]), int(img.shape[1])
 
 
-def _text_referrals(data: Path, split: str, limit: int | None) -> list[dict]:
-    """Referral pairs (``val_refer_pair.json`` + sentences from ``<split>_refer_seg_data.json``)."""
-    pairs_p = data / f"{split}_refer_pair.json"
-    seg_p = data / layout.refer_seg_file(split)
-    if not pairs_p.is_file() or not seg_p.is_file():
-        return []
-    pairs = json.loads(pairs_p.read_text())
-    objects = json.loads(seg_p.read_text())
-    out = []
-    for p in pairs[: limit if limit else None]:
-        scene = p["scene_name"]
-        obj = str(p["context_objects"][0] if isinstance(p["context_objects"], list) else p["context_objects"])
-        info = objects.get(scene, {}).get("objects", {}).get(obj)
-        if not info or not info.get("text"):
-            continue
-        out.append({"scene": scene, "context_ids": [int(x) for x in p["context_views_id"]], "object": int(obj),
-                    "text": info["text"][0]})
-    return out
-
-
 def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split: str = "val",
              pairs_file: str | Path | None = None, options: EvalOptions | None = None,
              progress: ProgressFn | None = None, rank: int = 0, world: int = 1) -> dict:
@@ -137,8 +117,8 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
     pairs_path = Path(pairs_file) if pairs_file else data / layout.VAL_PAIR_FILE
     if not pairs_path.is_file():
         raise BadInputError(pairs_path, "no such pairs file")
-    pairs = json.loads(pairs_path.read_text())
-    if not isinstance(pairs, list) or not pairs:
+    pairs = layout.read_val_pairs(pairs_path)
+    if not pairs:
         raise BadInputError(pairs_path, "pairs file must be a non-empty JSON list")
     missing = [p["scan"] for p in pairs if not (split_dir / p["scan"]).is_dir()]
     if missing and not options.allow_missing:
@@ -163,7 +143,7 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
     else:
         write_text_atomic(manifest, json.dumps(fingerprint, indent=1, sort_keys=True))
     qual = out_dir / "qualitative"
-    refers = _text_referrals(data, split, options.limit) if options.text else []
+    refers = layout.read_text_referrals(data, split, options.limit) if options.text else []
     jobs = [("pair", i, p) for i, p in enumerate(pairs)] + [("text", i, r) for i, r in enumerate(refers)]
     mine = jobs[rank::world]
     t0 = time.perf_counter()

@@ -131,6 +131,31 @@ def read_val_pairs(path: str | Path) -> list[dict]:
         raise BadInputError(path, f"malformed pairs file ({exc})") from None
 
 
+def read_text_referrals(data: str | Path, split: str, limit: int | None = None) -> list[dict]:
+    """The split's referral pairs (``<split>_refer_pair.json``) with their sentences (``<split>_refer_seg_data.json``):
+    a list of {scene, context_ids, object, text}; [] when the dataset has no referral files. Pairs whose object has
+    no sentence are skipped; ``limit`` caps the pairs read."""
+    data = Path(data)
+    pairs_p, seg_p = data / f"{split}_refer_pair.json", data / refer_seg_file(split)
+    if not pairs_p.is_file() or not seg_p.is_file():
+        return []
+    try:
+        pairs = json.loads(pairs_p.read_text())
+        objects = json.loads(seg_p.read_text())
+        out = []
+        for p in pairs[: limit if limit else None]:
+            scene = p["scene_name"]
+            obj = str(p["context_objects"][0] if isinstance(p["context_objects"], list) else p["context_objects"])
+            info = objects.get(scene, {}).get("objects", {}).get(obj)
+            if not info or not info.get("text"):
+                continue
+            out.append({"scene": scene, "context_ids": [int(x) for x in p["context_views_id"]], "object": int(obj),
+                        "text": info["text"][0]})
+    except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
+        raise BadInputError(pairs_p, f"malformed referral files ({type(exc).__name__}: {exc})") from None
+    return out
+
+
 def save_iou(path: str | Path, iou: np.ndarray | torch.Tensor) -> None:
     with atomic_path(path) as tmp:
         torch.save(torch.as_tensor(np.asarray(iou, dtype=np.float32)), tmp)
