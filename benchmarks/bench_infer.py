@@ -18,6 +18,10 @@ labels of N orbit views) of the bundled model on the first example scene, and on
 (``evaluate.predict_pair`` on a generated synthetic room), counting the rasterizer calls and the views they
 render. Each variant runs in its own worker process (this ``src`` and, with ``--baseline-src DIR``, that one),
 alternating for ``--runs`` rounds; ratios are this code over the baseline, from the same run.
+
+``--first-call`` runs ``--runs`` fresh processes that import torch, build ``Predictor()`` and make its first
+``predict`` on the example scene, and prints the medians of each step and of that call's stages: where a new
+process's time goes before and after the model's own work.
 """
 from __future__ import annotations
 
@@ -202,6 +206,44 @@ def render_orbit_compare(n: int, runs: int, threads: int, baseline_src: Path | N
     return out
 
 
+def first_call_worker() -> dict:
+    """In a fresh process: seconds to import torch, build ``Predictor()`` (bundled model) and run its first
+    ``predict`` on the example scene, with that call's own stage timings."""
+    t0 = time.perf_counter()
+    import torch
+
+    t1 = time.perf_counter()
+    from siu3r_core.predictor import Predictor
+
+    t2 = time.perf_counter()
+    pred = Predictor()
+    t3 = time.perf_counter()
+    p = pred.predict(_images())
+    t4 = time.perf_counter()
+    del torch
+    return {"import_torch_s": t1 - t0, "import_core_s": t2 - t1, "predictor_s": t3 - t2, "predict_s": t4 - t3,
+            **{f"{k}_s": v for k, v in p.timings.items()}}
+
+
+def first_call(runs: int, threads: int) -> dict:
+    """``first_call_worker`` in ``runs`` fresh processes: where a new process's time goes (medians)."""
+    import os
+    import statistics
+    import subprocess
+
+    env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": str(threads),
+           "NUMBA_NUM_THREADS": str(threads)}
+    rows = []
+    for _ in range(runs + 1):  # the first one fills the caches
+        r = subprocess.run([sys.executable, __file__, "--_first-call-worker"], env=env, check=True,
+                           capture_output=True, text=True)
+        rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    rows = rows[1:]
+    return {"runs": runs, "threads": threads, "load_average": os.getloadavg(),
+            "median_s": {k: round(statistics.median(r[k] for r in rows), 3) for k in rows[0]},
+            "min_s": {k: round(min(r[k] for r in rows), 3) for k in rows[0]}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--whole-process", action="store_true", help="time `siu3r infer` processes end to end")
@@ -214,10 +256,19 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--render-orbit", type=int, default=0, metavar="N",
                     help="time an N-view orbit render and one eval pair (with --baseline-src: against that code)")
+    ap.add_argument("--first-call", action="store_true",
+                    help="fresh processes: import torch, Predictor(), first predict, stage by stage")
+    ap.add_argument("--_first-call-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_orbit-worker", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--_data", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     setup_threads(args.threads)
+    if args._first_call_worker:
+        print(json.dumps(first_call_worker()))
+        return
+    if args.first_call:
+        print(json.dumps(first_call(args.runs, args.threads), indent=1))
+        return
     if args._orbit_worker:
         import torch
 
