@@ -1,5 +1,5 @@
 """A small labelled Gaussian scene built from coloured primitives: a test fixture (``conftest.demo_bundle``) and
-the source of ``examples/demo_scene`` (``python tests/scene_factory.py examples/demo_scene`` rewrites it).
+the source of ``examples/demo_scene`` (``python tests/scene_factory.py examples/demo_scene --overwrite`` rewrites it).
 
 The scene lives in the camera frame of view 0 (OpenCV axes: y down, z forward): a floor and a back wall (stuff)
 with a table, two chairs and a cabinet (things). Gaussians are flat discs sampled on the primitives' surfaces.

@@ -146,6 +146,17 @@ def _bad_intrinsics(ws):
     return infer(ws, "--intrinsics", str(ws / I / "k.json"))
 
 
+def _binary_batch_file(ws):  # was exit 1: UnicodeDecodeError
+    (ws / I / "batch.txt").write_bytes(b"\xff\xfe\x00bad")
+    return ["infer", "--batch", str(ws / I / "batch.txt"), "--out", str(ws / O)]
+
+
+def _pairs_not_a_list(ws):  # a JSON object is a malformed pairs file, and says so
+    (ws / I / "pairs.json").write_text('{"scan": "scene0000_00"}')
+    return ["eval", "--data", str(ws / I / "data"), "-c", str(ws / I / "tiny.safetensors"), "--pairs",
+            str(ws / I / "pairs.json"), "--out", str(ws / O)]
+
+
 CASES = {
     # ---------------------------------------------------------------- infer
     "infer-zero-byte-image": _zero_byte,
@@ -175,6 +186,7 @@ CASES = {
     "infer-bad-device": lambda ws: infer(ws, "--device", "tpu"),
     "infer-missing-batch-file": lambda ws: ["infer", "--batch", str(ws / I / "nope.txt"), "--out", str(ws / O)],
     "infer-bad-intrinsics-json": lambda ws: _bad_intrinsics(ws),
+    "infer-binary-batch-file": _binary_batch_file,
     # ---------------------------------------------------------------- convert
     "convert-truncated-safetensors": lambda ws: ["convert", str(_truncate(ws / I / "tiny.safetensors",
                                                                            ws / I / "cut.safetensors")),
@@ -226,6 +238,7 @@ CASES = {
                                      str(ws / O)],
     "eval-negative-limit": lambda ws: ["eval", "--data", str(ws / I / "data"), "--limit", "-1", "--out",
                                        str(ws / O)],
+    "eval-pairs-not-a-list": _pairs_not_a_list,
     "eval-torchscript": lambda ws: ["eval", "--data", str(ws / I / "data"), "-c", str(ws / I / "script.ckpt"),
                                     "--out", str(ws / O)],
     # ---------------------------------------------------------------- train

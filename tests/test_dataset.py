@@ -215,3 +215,10 @@ def test_text_referrals_read_through_the_layout(tmp_path):
     (tmp_path / "val_refer_pair.json").write_text(json.dumps([{"scene_name": "s0"}]))
     with pytest.raises(BadInputError, match="malformed referral files"):  # was a KeyError traceback
         layout.read_text_referrals(tmp_path, "val")
+
+
+def test_pairs_file_that_is_not_a_list_says_so(tmp_path):
+    p = tmp_path / "pairs.json"
+    p.write_text('{"scan": "scene0000_00"}')
+    with pytest.raises(BadInputError, match="must be a JSON list of pairs"):
+        layout.read_val_pairs(p)

@@ -49,6 +49,13 @@ def test_one_pass_equals_separate_passes():
     assert torch.equal(one.semantic[ins > 0], ins[ins > 0] + 2)
 
 
+def test_outputs_do_not_hold_the_wide_feature_buffer():
+    # the PyTorch rasterizer composites colour and features into one buffer: rgb must not stay a view of it
+    g, cams = _scene(n=200, seed=2)
+    r = render_labelled(g, cams[:1], id_channels(g.semantic_label, g.instance_label), backend="torch")
+    assert r.rgb.untyped_storage().nbytes() == r.rgb.numel() * r.rgb.element_size()
+
+
 def test_chunked_cameras_give_the_same_images():
     g, cams = _scene(seed=1)
     channels = id_channels(g.semantic_label, g.instance_label)

@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from siu3r_core.classes import SCANNET20
-from siu3r_core.lifting import LiftingConfig, lift, segment_novel_views, select_by_class_name, select_by_text_module
+from siu3r_core.lifting import LiftingConfig, lift, scene_channels, select_by_class_name, select_by_text_module
+from siu3r_core.render.labelled import render_labelled
 from siu3r_core.types import Cameras, Gaussians
 
 S = 32  # image side
@@ -117,7 +118,7 @@ def test_novel_view_labels():
     res = lift(CLASS_LOGITS, object_masks(), g, cams)
     mid = Cameras(cams.extrinsics[:1].clone(), cams.intrinsics[:1].clone(), [S], [S])
     mid.extrinsics[0, 0, 3] = 0.05
-    seg = segment_novel_views(res, g, mid)
+    seg = render_labelled(g, mid, scene_channels(res), rgb=False)
     chair_id = res.query_to_instance[0]
     assert (seg.instance[0, 4:-4, 9:14] == chair_id).float().mean() > 0.95
 
@@ -183,10 +184,10 @@ def test_novel_views_only_show_instances_of_the_scene():
     chair_id, wall_id = res.query_to_instance[0], res.query_to_instance[1]
     mid = Cameras(cams.extrinsics[:1].clone(), cams.intrinsics[:1].clone(), [S], [S])
     mid.extrinsics[0, 0, 3] = 0.05
-    before = segment_novel_views(res, g, mid).instance
+    before = render_labelled(g, mid, scene_channels(res), rgb=False).instance
     assert (before == chair_id).any()
     res.segments = [s for s in res.segments if s.id != chair_id]  # as if the chair had won nowhere
-    seg = segment_novel_views(res, g, mid)
+    seg = render_labelled(g, mid, scene_channels(res), rgb=False)
     assert not (seg.instance == chair_id).any()
     assert set(torch.unique(seg.instance).tolist()) <= {0, wall_id}
     # the wall is untouched; the chair's pixels fall to the wall's weak Z there, below tau: unlabeled

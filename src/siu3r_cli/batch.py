@@ -25,8 +25,12 @@ def parse_batch_file(path: Path, default_texts: list[str], out_root: Path) -> li
     """
     if not path.is_file():
         raise BadInputError(path, "no such batch file")
+    try:
+        text = path.read_text()
+    except (UnicodeDecodeError, OSError) as exc:
+        raise BadInputError(path, f"not a readable text file ({type(exc).__name__}: {exc})") from None
     jobs = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         try:

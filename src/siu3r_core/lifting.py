@@ -190,6 +190,7 @@ def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gauss
     z = query_class_maps(class_logits, mask_logits, idx, (h, w))  # [V, Qk, K+1, H, W]
     qk = len(idx)
     gz = z.permute(0, 3, 4, 1, 2).reshape(v * h * w, qk * (num_classes + 1))
+    del z  # one copy of Z at a time (the render may join it with the extra channels)
     notes = []
     if qk == 0:
         notes.append(f"no query passed the class threshold {config.class_threshold}: nothing is labelled")
@@ -317,14 +318,6 @@ def _lift_2d(class_logits, mask_logits, size, idx, scores, classes, class_table,
     notes = [] if res.segments else ["no segment passed the 2D post-processing thresholds"]
     return LiftResult("2d", idx, scores, classes, sorted(segments.values(), key=lambda s: s.id), seg, sem_g, ins_g,
                       None, q2i, notes)
-
-
-def segment_novel_views(result: LiftResult, gaussians: Gaussians, cameras: Cameras,
-                        class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None) -> ViewSegmentation:
-    """Labels alone of any views of a lifted scene (``render_labelled`` with :func:`scene_channels` gives colour
-    and depth from the same pass)."""
-    views = render_labelled(gaussians, cameras, scene_channels(result, class_table, config), rgb=False)
-    return ViewSegmentation(views.semantic, views.instance)
 
 
 def render_labels(semantic: torch.Tensor, instance: torch.Tensor, gaussians: Gaussians, cameras: Cameras,

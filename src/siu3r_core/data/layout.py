@@ -123,6 +123,8 @@ def read_val_pairs(path: str | Path) -> list[dict]:
     path = Path(path)
     try:
         data = json.loads(path.read_text())
+        if not isinstance(data, list):
+            raise BadInputError(path, f"pairs file must be a JSON list of pairs (got a JSON {type(data).__name__})")
         return [{"scan": str(e["scan"]), "context_ids": [int(i) for i in e["context_ids"]],
                  "target_ids": [int(i) for i in e.get("target_ids", [])]} for e in data]
     except FileNotFoundError:

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 from .accumulate import MultiScorer, SampleRecord, Scorer
 from .protocol import CORRECTED, DEFAULT_PROTOCOL, OFFICIAL, PROTOCOLS, Protocol, get_protocol
-from .sample import ReferralMasks, Sample, ScoredSegment, ViewSet, sample_key, split_panoptic_ids
+from .sample import ReferralMasks, Sample, ScoredSegment, ViewSet, sample_key
 
 __all__ = [
     "CORRECTED", "DEFAULT_PROTOCOL", "OFFICIAL", "PROTOCOLS", "MultiScorer", "Protocol", "ReferralMasks", "Sample",
-    "SampleRecord", "Scorer", "ScoredSegment", "ViewSet", "get_protocol", "sample_key", "split_panoptic_ids",
+    "SampleRecord", "Scorer", "ScoredSegment", "ViewSet", "get_protocol", "sample_key",
 ]

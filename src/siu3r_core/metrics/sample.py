@@ -18,8 +18,6 @@ from typing import Sequence
 
 import torch
 
-from ..classes import PANOPTIC_ID_DIVISOR
-
 
 @dataclass
 class ScoredSegment:
@@ -155,17 +153,3 @@ class Sample:
 def sample_key(scene: str, context_ids: Sequence[int]) -> str:
     """``<scan>_context<id1>_<id2>`` (the name of a sample directory in the authors' layout)."""
     return f"{scene}_context{'_'.join(str(int(i)) for i in context_ids)}"
-
-
-def split_panoptic_ids(ids: torch.Tensor, void_unassigned: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
-    """Panoptic id maps (id = PANOPTIC_ID_DIVISOR * semantic + instance) -> (semantic, instance) int64 maps.
-
-    ``void_unassigned``: pixels with instance 0 become void (semantic 0), as in the authors' ground
-    truth, whose segments are built from instance masks only (reference §5.4).
-    """
-    ids = torch.as_tensor(ids).to(torch.int64)
-    semantic = ids // PANOPTIC_ID_DIVISOR
-    instance = ids % PANOPTIC_ID_DIVISOR
-    if void_unassigned:
-        semantic = torch.where(instance == 0, torch.zeros_like(semantic), semantic)
-    return semantic, instance

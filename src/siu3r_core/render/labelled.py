@@ -79,7 +79,7 @@ def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannel
         for s in range(0, n_cams, step):
             out = render(g, cams[s:s + step], features=feats, render_rgb=rgb, backend=backend)
             if rgb:
-                parts["rgb"].append(out.rgb.cpu())
+                parts["rgb"].append(out.rgb.cpu().contiguous())  # the torch path's rgb is a view of a wide buffer
             parts["depth"].append(out.depth.cpu())
             alpha = out.alpha.cpu()
             parts["alpha"].append(alpha)
