@@ -111,6 +111,31 @@ def test_predict_views_equals_predict_on_files(predictor):
     assert given.scene.provenance["pose_estimation"][1] == "poses given (not estimated)"
 
 
+def test_prediction_renders_any_cameras_with_labels(predictor):
+    """``Prediction.render``: at the input cameras it gives back the scene's own maps; anywhere else, a labelled
+    novel view from the same single pass."""
+    import torch
+
+    import siu3r
+
+    room, imgs, K = _room1()
+    pred = predictor.predict_views(np.stack(imgs), K)
+    views = pred.render(pred.scene.cameras)
+    assert isinstance(views, siu3r.LabelledViews)
+    for i in range(2):
+        np.testing.assert_array_equal(views.semantic[i].numpy(), pred.scene.views[i].semantic)
+        np.testing.assert_array_equal(views.instance[i].numpy(), pred.scene.views[i].instance)
+        rendered = pred.scene.views[2 + i]  # the "<view>_render" maps
+        np.testing.assert_array_equal(views.rgb[i].numpy(), rendered.rgb)
+        np.testing.assert_array_equal(views.depth[i].numpy(), rendered.depth)
+    assert (views.semantic > 0).float().mean() > 0.5  # the room really is labelled
+    moved = pred.scene.cameras[0]
+    moved.extrinsics[0, 0, 3] += 0.05  # 5 cm to the right of view 0
+    novel = pred.render(moved)
+    assert novel.semantic.shape == views.semantic[:1].shape and (novel.semantic > 0).any()
+    assert not torch.equal(novel.rgb[0], views.rgb[0])
+
+
 @pytest.mark.slow
 def test_differently_sized_images_are_framed_per_view(predictor):
     import cv2

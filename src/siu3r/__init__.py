@@ -36,6 +36,7 @@ _EXPORTS = {
     "write_bundle": ("siu3r_core.io.bundle", "write_bundle"),
     # rendering and evaluation
     "render": ("siu3r_core.render", "render"),
+    "LabelledViews": ("siu3r_core.render.labelled", "LabelledViews"),
     "evaluate": ("siu3r_core.evaluate", "evaluate"),
     # editing (siu3r.edit is the module: select, remove, recolor, move, extract, duplicate, refill, finish)
     "edit": ("siu3r_core.edit", None),

@@ -33,7 +33,7 @@ from .lifting import (
     text_query_mask,
 )
 from .pose import estimate_pose, near_duplicate_views
-from .render.labelled import render_labelled
+from .render.labelled import LabelledViews, render_labelled
 from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
 from .types import Cameras, Gaussians
 
@@ -98,6 +98,21 @@ class Prediction:
     texts: list[TextSelection]
     timings: dict[str, float] = field(default_factory=dict)
     orbit: list[ViewMaps] = field(default_factory=list)
+    lifting: LiftingConfig | None = None  # the thresholds the labels were decoded with
+
+    def render(self, cameras: Cameras) -> LabelledViews:
+        """Colour, depth and labels of the scene in any cameras (novel views; one image size for all), one
+        rasterizer pass per view: what the orbit and eval's target views are made of.
+
+        Args:
+            cameras: ``Cameras`` in the scene's frame (view 0's camera frame, OpenCV axes, camera-to-world,
+                intrinsics normalised by width / height).
+        Returns:
+            ``LabelledViews``: rgb [C, H, W, 3], depth [C, H, W], alpha [C, H, W], semantic / instance
+            [C, H, W] int32 (0 = unlabelled), on the CPU.
+        """
+        return render_labelled(self.scene.gaussians, cameras,
+                               scene_channels(self.lift, self.scene.class_table, self.lifting))
 
     def labels(self, view: int, frame: str = "original") -> tuple[np.ndarray, np.ndarray]:
         """(semantic [H, W] class ids, instance [H, W] ids) of input view ``view``; 0 = unlabelled / unknown.
@@ -348,7 +363,7 @@ class Predictor:
         scene.provenance["warnings"] = list(prep.warnings) + warnings
         orbit = self.render_orbit(scene, res, orbit_views) if orbit_views > 0 else []
         timings["render"] = time.perf_counter() - t
-        return Prediction(scene, res, selections, timings, orbit)
+        return Prediction(scene, res, selections, timings, orbit, self.lifting)
 
     def _estimate_cameras(self, gaussians: Gaussians, K_model: torch.Tensor, w: int, h: int, v: int
                           ) -> tuple[Cameras, list[str]]:
