@@ -56,6 +56,16 @@ def test_outputs_do_not_hold_the_wide_feature_buffer():
     assert r.rgb.untyped_storage().nbytes() == r.rgb.numel() * r.rgb.element_size()
 
 
+def test_no_camera_is_one_clear_error():
+    import pytest
+
+    from siu3r_core.errors import BadInputError
+
+    g, cams = _scene(n=50)
+    with pytest.raises(BadInputError, match="cameras: no camera to render"):
+        render_labelled(g, cams[[]])
+
+
 def test_chunked_cameras_give_the_same_images():
     g, cams = _scene(seed=1)
     channels = id_channels(g.semantic_label, g.instance_label)

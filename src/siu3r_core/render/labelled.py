@@ -13,6 +13,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
+from ..errors import BadInputError
 from ..types import Cameras, Gaussians
 from .rasterize import render
 
@@ -65,6 +66,8 @@ def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannel
     under ``max_feature_bytes``. No gradients (an inference render). Outputs are on the CPU.
     """
     n_cams = len(cameras)
+    if n_cams == 0:
+        raise BadInputError(None, "cameras: no camera to render")
     h, w = int(cameras.heights[0]), int(cameras.widths[0])
     tables = [t.detach().float() for t in (None if labels is None else labels.features, extra) if t is not None]
     feats = None if not tables else (tables[0] if len(tables) == 1 else torch.cat(tables, 1))
