@@ -22,8 +22,9 @@ def readme_python_block() -> str:
 
 
 def test_import_is_light_and_exports_resolve():
-    code = ("import sys, siu3r; heavy = [m for m in ('torch', 'numpy', 'cv2', 'siu3r_core.predictor') "
-            "if m in sys.modules]; print(heavy, siu3r.__version__)")
+    # importlib.metadata too: the version is read on first use, not by every CLI start
+    code = ("import sys, siu3r; heavy = [m for m in ('torch', 'numpy', 'cv2', 'siu3r_core.predictor', "
+            "'importlib.metadata') if m in sys.modules]; print(heavy, siu3r.__version__)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     heavy, version = proc.stdout.strip().split("] ")

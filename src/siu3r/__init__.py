@@ -77,10 +77,10 @@ def _version() -> str:
         return "unknown"
 
 
-__version__ = _version()
-
-
 def __getattr__(name: str):
+    if name == "__version__":  # read on first use: importlib.metadata costs ~35 ms of every CLI start
+        globals()["__version__"] = value = _version()
+        return value
     if name in SUBMODULES:  # `siu3r.train` without `import siu3r.train` first
         return import_module(f"{__name__}.{name}")
     try:
