@@ -131,3 +131,37 @@ def test_outputs_get_normal_permissions(demo_bundle, tmp_path):
     out = write_bundle(scene, tmp_path / "perm")
     assert (out.stat().st_mode & 0o777) == (0o777 & ~umask)
     assert ((out / "scene.ply").stat().st_mode & 0o777) == (0o666 & ~umask)
+
+
+def test_views_written_in_parallel_are_the_same_files(tmp_path, monkeypatch):
+    import filecmp
+    import os
+
+    from scene_factory import primitive_scene
+    from siu3r_core.io import bundle
+
+    scene = primitive_scene(seed=3)
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    monkeypatch.setattr(bundle, "MAX_WRITE_THREADS", 1)
+    bundle.write_bundle(scene, tmp_path / "serial")
+    monkeypatch.setattr(bundle, "MAX_WRITE_THREADS", 4)
+    bundle.write_bundle(scene, tmp_path / "parallel")
+    files = sorted(p.relative_to(tmp_path / "serial") for p in (tmp_path / "serial").rglob("*.*"))
+    assert len(files) > 10
+    assert files == sorted(p.relative_to(tmp_path / "parallel") for p in (tmp_path / "parallel").rglob("*.*"))
+    for f in files:
+        if f.name != "scene.json":  # holds the write time
+            assert filecmp.cmp(tmp_path / "serial" / f, tmp_path / "parallel" / f, shallow=False), f
+
+    # a view that fails to write fails the bundle: nothing is left behind
+    def broken(v, vdir, scene):
+        if v.name == "view1":
+            raise OSError("disk full")
+        return real(v, vdir, scene)
+
+    real = bundle._write_view
+    monkeypatch.setattr(bundle, "_write_view", broken)
+    with pytest.raises(OSError, match="disk full"):
+        bundle.write_bundle(scene, tmp_path / "failed")
+    assert not (tmp_path / "failed").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]

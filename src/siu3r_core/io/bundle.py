@@ -17,6 +17,7 @@ The directory is written under a temporary name and renamed into place when comp
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -102,53 +103,71 @@ def _overlay_base(v: ViewMaps, frame: ImageFrame | None, mapped: bool) -> tuple[
 UNSEEN_LEGEND = ("dimmed: outside the model's crop (0 = unknown)", (102, 102, 102))
 
 
+# views are written in parallel: PNG encoding and the photo-frame maps are numpy / OpenCV work that releases the
+# GIL, and on 12 MP photos they are most of a bundle's write time (each view writes only its own files)
+MAX_WRITE_THREADS = 4
+
+
 def _write_views(views: list[ViewMaps], out: Path, scene: Scene) -> None:
     """Every view's images. Maps of views with an original frame are written there (nearest-neighbour gathers
     of model-frame maps: colours and panoptic codes are computed at model size, then gathered, which equals
     computing them on the gathered ids and costs far less on a 12 MP photo)."""
     vdir = out / "views"
     vdir.mkdir(exist_ok=True)
+    workers = max(1, min(len(views), MAX_WRITE_THREADS, os.cpu_count() or 1))
+    if workers == 1:
+        for v in views:
+            _write_view(v, vdir, scene)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="siu3r-write") as pool:
+        for done in [pool.submit(_write_view, v, vdir, scene) for v in views]:
+            done.result()  # the first failure is raised (the bundle's temporary directory is then discarded)
+
+
+def _write_view(v: ViewMaps, vdir: Path, scene: Scene) -> None:
+    """One view's files under ``vdir``."""
     table = scene.class_table
-    for v in views:
-        frame = _view_frame(v, scene)
-        # the RGB stays the model's view: it is the image cameras.json's K_pixels describe (export, edit use it)
-        im.write_png(vdir / f"{v.name}_rgb.png", im.float_to_uint8(v.rgb))
-        if v.depth is not None:
-            depth = np.asarray(v.depth, dtype=np.float32)
-            vis_range = im.depth_vis_range(depth)
-            if _at_model_size(depth, frame):
-                depth = frame.depth_to_original(depth)
-            im.write_png(vdir / f"{v.name}_depth.png", im.depth_to_uint16_mm(depth))
-            np.save(vdir / f"{v.name}_depth.npy", depth)
-            im.write_png(vdir / f"{v.name}_depth_vis.png", im.colorize_depth(depth, vis_range))
-        sem = None if v.semantic is None else np.asarray(v.semantic)
-        ins = None if v.instance is None else np.asarray(v.instance)
-        if sem is not None:
-            mapped = _at_model_size(sem, frame)
-            put = frame.labels_to_original if mapped else (lambda a: a)
-            shown = frame.sampled_in_model(sem) if mapped else sem
-            im.write_png(vdir / f"{v.name}_semantic.png", put(sem.astype(np.uint8)))
-            base, dimmed = _overlay_base(v, frame, mapped)
-            legend = semantic_legend(shown, table) + ([UNSEEN_LEGEND] if dimmed else [])
-            im.write_png(vdir / f"{v.name}_semantic_overlay.png", with_legend(
-                overlay(base, put(semantic_colors(sem, table)), mask=put(sem > 0)), legend, "classes"))
-        if ins is not None:
-            mapped = _at_model_size(ins, frame)
-            put = frame.labels_to_original if mapped else (lambda a: a)
-            shown = frame.sampled_in_model(ins) if mapped else ins
-            shown_sem = None if sem is None or sem.shape != ins.shape else (
-                frame.sampled_in_model(sem) if mapped else sem)
-            im.write_png(vdir / f"{v.name}_instance.png", put(ins.astype(np.uint16)))
-            base, dimmed = _overlay_base(v, frame, mapped)
-            legend = instance_legend(shown, shown_sem, scene.instances, table) + ([UNSEEN_LEGEND] if dimmed else [])
-            im.write_png(vdir / f"{v.name}_instance_overlay.png", with_legend(
-                overlay(base, put(instance_colors(ins)), mask=put(ins > 0)), legend, "instances"))
-        if sem is not None and ins is not None and sem.shape == ins.shape:
-            put = frame.labels_to_original if _at_model_size(sem, frame) else (lambda a: a)
-            im.write_png(vdir / f"{v.name}_panoptic.png", put(im.encode_panoptic(sem, ins)))
-        for k, mask in enumerate(v.text_masks.values()):
-            m = (np.asarray(mask) > 0).astype(np.uint8) * 255
-            im.write_png(vdir / f"{v.name}_text{k}.png", frame.labels_to_original(m) if _at_model_size(m, frame) else m)
+    frame = _view_frame(v, scene)
+    # the RGB stays the model's view: it is the image cameras.json's K_pixels describe (export, edit use it)
+    im.write_png(vdir / f"{v.name}_rgb.png", im.float_to_uint8(v.rgb))
+    if v.depth is not None:
+        depth = np.asarray(v.depth, dtype=np.float32)
+        vis_range = im.depth_vis_range(depth)
+        if _at_model_size(depth, frame):
+            depth = frame.depth_to_original(depth)
+        im.write_png(vdir / f"{v.name}_depth.png", im.depth_to_uint16_mm(depth))
+        np.save(vdir / f"{v.name}_depth.npy", depth)
+        im.write_png(vdir / f"{v.name}_depth_vis.png", im.colorize_depth(depth, vis_range))
+    sem = None if v.semantic is None else np.asarray(v.semantic)
+    ins = None if v.instance is None else np.asarray(v.instance)
+    if sem is not None:
+        mapped = _at_model_size(sem, frame)
+        put = frame.labels_to_original if mapped else (lambda a: a)
+        shown = frame.sampled_in_model(sem) if mapped else sem
+        im.write_png(vdir / f"{v.name}_semantic.png", put(sem.astype(np.uint8)))
+        base, dimmed = _overlay_base(v, frame, mapped)
+        legend = semantic_legend(shown, table) + ([UNSEEN_LEGEND] if dimmed else [])
+        im.write_png(vdir / f"{v.name}_semantic_overlay.png", with_legend(
+            overlay(base, put(semantic_colors(sem, table)), mask=put(sem > 0)), legend, "classes"))
+    if ins is not None:
+        mapped = _at_model_size(ins, frame)
+        put = frame.labels_to_original if mapped else (lambda a: a)
+        shown = frame.sampled_in_model(ins) if mapped else ins
+        shown_sem = None if sem is None or sem.shape != ins.shape else (
+            frame.sampled_in_model(sem) if mapped else sem)
+        im.write_png(vdir / f"{v.name}_instance.png", put(ins.astype(np.uint16)))
+        base, dimmed = _overlay_base(v, frame, mapped)
+        legend = instance_legend(shown, shown_sem, scene.instances, table) + ([UNSEEN_LEGEND] if dimmed else [])
+        im.write_png(vdir / f"{v.name}_instance_overlay.png", with_legend(
+            overlay(base, put(instance_colors(ins)), mask=put(ins > 0)), legend, "instances"))
+    if sem is not None and ins is not None and sem.shape == ins.shape:
+        put = frame.labels_to_original if _at_model_size(sem, frame) else (lambda a: a)
+        im.write_png(vdir / f"{v.name}_panoptic.png", put(im.encode_panoptic(sem, ins)))
+    for k, mask in enumerate(v.text_masks.values()):
+        m = (np.asarray(mask) > 0).astype(np.uint8) * 255
+        im.write_png(vdir / f"{v.name}_text{k}.png", frame.labels_to_original(m) if _at_model_size(m, frame) else m)
 
 
 def _cameras_json(scene: Scene, names: list[str]) -> dict:
