@@ -23,12 +23,5 @@ while [ $# -gt 0 ]; do
     *) echo "error: unknown option $1" >&2; exit 2 ;;
   esac
 done
-mkdir -p "$OUT"
-if [ -n "${WHEELS:-}" ]; then
-  "$PY" -m pip install --no-index --no-deps "$WHEELS"/*.whl >"$OUT/pip_install.log" 2>&1 \
-    || { echo "error: installing the wheels from $WHEELS failed (see $OUT/pip_install.log)" >&2; exit 2; }
-fi
-# the checkout's sources win over an installed wheel of an older commit
-export PYTHONPATH="$HERE/src${PYTHONPATH:+:$PYTHONPATH}"
-export OMP_WAIT_POLICY=PASSIVE
+source "$HERE/scripts/gpu_env.sh"
 exec "$PY" "$HERE/benchmarks/gpu_check.py" "$OUT" "${ARGS[@]}"

@@ -20,11 +20,5 @@ while [ $# -gt 0 ]; do
     *) echo "error: unknown option $1" >&2; exit 2 ;;
   esac
 done
-mkdir -p "$OUT"
-if [ -n "${WHEELS:-}" ]; then
-  "$PY" -m pip install --no-index --no-deps "$WHEELS"/*.whl >"$OUT/pip_install.log" 2>&1 \
-    || { echo "error: installing the wheels from $WHEELS failed (see $OUT/pip_install.log)" >&2; exit 2; }
-fi
-export PYTHONPATH="$HERE/src${PYTHONPATH:+:$PYTHONPATH}"
-export OMP_WAIT_POLICY=PASSIVE
+source "$HERE/scripts/gpu_env.sh"
 exec "$PY" "$HERE/benchmarks/gpu_train_tiny.py" "$MINUTES" "$OUT" "${ARGS[@]}"

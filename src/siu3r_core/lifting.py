@@ -172,7 +172,7 @@ def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gauss
         class_logits: [Q, K+1]; mask_logits: [Q, V, h, w].
         gaussians: the sample's pixel-aligned Gaussians, N = V*H*W, view-major then row-major pixels.
         cameras: the V context cameras (poses in the Gaussians' frame).
-        extra: optional [N, E] per-Gaussian channels aggregated in the same pass (``text_query_masks``);
+        extra: optional [N, E] per-Gaussian channels aggregated in the same pass (``query_mask`` of each text);
             rendered into ``context_render.extra`` (aggregation mode only).
     """
     config = config or LiftingConfig()
@@ -340,20 +340,17 @@ class TextSelection:
     note: str = ""
 
 
-def text_query_mask(text_logits: torch.Tensor, mask_logits: torch.Tensor, size: tuple[int, int]
-                    ) -> tuple[int, float, torch.Tensor]:
-    """The query a sentence refers to (largest text-query score), its softmax score and its mask probability.
-
-    Args:
-        text_logits: [Q] scores of the sentence against every query; mask_logits: [Q, V, h, w]; size: (H, W).
-    Returns:
-        (query, score, [V, H, W] mask probability at ``size``).
-    """
+def referred_query(text_logits: torch.Tensor) -> tuple[int, float]:
+    """The query a sentence refers to (largest text-query score, logits [Q]) and its softmax score."""
     text_logits = text_logits.detach().float().cpu()
     q = int(text_logits.argmax())
-    m = mask_logits[q].detach().float().cpu()[None]
-    m = F.interpolate(m, size=size, mode="bilinear", align_corners=False)[0].sigmoid()
-    return q, float(text_logits.softmax(-1)[q]), m
+    return q, float(text_logits.softmax(-1)[q])
+
+
+def query_mask(mask_logits: torch.Tensor, query: int, size: tuple[int, int]) -> torch.Tensor:
+    """[V, H, W] mask probability of one query (mask_logits [Q, V, h, w]) at ``size`` (H, W)."""
+    m = mask_logits[query].detach().float().cpu()[None]
+    return F.interpolate(m, size=size, mode="bilinear", align_corners=False)[0].sigmoid()
 
 
 def select_by_text_module(text: str, text_logits: torch.Tensor, mask_logits: torch.Tensor, result: LiftResult,
@@ -368,13 +365,13 @@ def select_by_text_module(text: str, text_logits: torch.Tensor, mask_logits: tor
     """
     config = config or LiftingConfig()
     h, w = int(cameras.heights[0]), int(cameras.widths[0])
-    q, score, m = text_query_mask(text_logits, mask_logits, (h, w))
-    if result.method != "aggregation":
-        prob = m
-    elif lifted is not None:
+    q, score = referred_query(text_logits)
+    if result.method == "aggregation" and lifted is not None:
         prob = lifted
     else:
-        prob = render_labelled(gaussians, cameras, extra=m.reshape(-1, 1), rgb=False).extra[..., 0]
+        prob = query_mask(mask_logits, q, (h, w))
+        if result.method == "aggregation":
+            prob = render_labelled(gaussians, cameras, extra=prob.reshape(-1, 1), rgb=False).extra[..., 0]
     masks = prob >= config.text_mask_threshold
     gmask = masks.reshape(-1).clone()
     iid = result.query_to_instance.get(q, 0)

@@ -46,6 +46,17 @@ def _read_depth(path: Path, where: str) -> np.ndarray:
     return read_depth_png(path, f"sample {where}", uint16_only=False)
 
 
+def _read_pair(read: Callable[[Path, str], np.ndarray], pred_path: Path, gt_path: Path, what: str, where: str,
+               preds: list, gts: list) -> None:
+    """Read a predicted image and its ground truth (same size, else BadInputError) onto ``preds`` / ``gts``."""
+    pr, gr = read(pred_path, where), read(gt_path, where)
+    if pr.shape != gr.shape:
+        raise BadInputError(gt_path, f"size {gr.shape[1::-1]} differs from the {what}'s {pr.shape[1::-1]} "
+                                     f"(sample {where})")
+    preds.append(pr)
+    gts.append(gr)
+
+
 def _read_ids(path: Path, where: str) -> np.ndarray:
     """[H, W] int64 ids of an RGB-encoded id PNG."""
     return rgb_to_ids(_read_rgb(path, where))
@@ -140,19 +151,9 @@ def read_sample_dir(sd: SampleDir) -> tuple[Sample, Sample]:
         vid = _view_id(name, sd.scene, "", sd.path)
         target_ids.append(vid)
         if rgb_dir.is_dir():
-            pr = _read_rgb(rgb_dir / name, where)
-            gr = _read_rgb(sd.path / "rgb_gt" / name, where)
-            if pr.shape != gr.shape:
-                raise BadInputError(sd.path / "rgb_gt" / name, f"size {gr.shape[1::-1]} differs from the rendering's {pr.shape[1::-1]} (sample {where})")
-            p_rgb.append(pr)
-            g_rgb.append(gr)
+            _read_pair(_read_rgb, rgb_dir / name, sd.path / "rgb_gt" / name, "rendering", where, p_rgb, g_rgb)
         if depth_dir.is_dir():
-            pd = _read_depth(depth_dir / name, where)
-            gd = _read_depth(sd.path / "depth_gt" / name, where)
-            if pd.shape != gd.shape:
-                raise BadInputError(sd.path / "depth_gt" / name, f"size {gd.shape[::-1]} differs from the prediction's {pd.shape[::-1]} (sample {where})")
-            p_d.append(pd)
-            g_d.append(gd)
+            _read_pair(_read_depth, depth_dir / name, sd.path / "depth_gt" / name, "prediction", where, p_d, g_d)
 
     def rgb_t(xs):
         return torch.from_numpy(np.stack(xs)).to(torch.float32) / 255.0 if xs else None

@@ -27,10 +27,11 @@ from .lifting import (
     LiftResult,
     TextSelection,
     lift,
+    query_mask,
+    referred_query,
     scene_channels,
     select_by_class_name,
     select_by_text_module,
-    text_query_mask,
 )
 from .pose import estimate_pose, near_duplicate_views
 from .render.labelled import LabelledViews, render_labelled
@@ -341,7 +342,7 @@ class Predictor:
         t = time.perf_counter()
         text_masks = None
         if use_module and self.lifting.aggregation:  # aggregated in the lifting's own render pass
-            text_masks = torch.stack([text_query_mask(out.text_logits[0, ti], out.mask_logits[0], (h, w))[2]
+            text_masks = torch.stack([query_mask(out.mask_logits[0], referred_query(out.text_logits[0, ti])[0], (h, w))
                                       for ti in range(len(texts))], -1).reshape(-1, len(texts))
         res = lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, self.classes, self.lifting,
                    extra=text_masks)
