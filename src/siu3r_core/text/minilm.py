@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from ..errors import BadInputError
 from .base import CachedTextEncoder
+from .tokenizer import load_token_ids
 
 __all__ = ["BertEncoder", "MiniLMEncoder", "default_model_dir"]
 
@@ -185,17 +186,14 @@ class MiniLMEncoder(CachedTextEncoder):
 
     def _load(self) -> None:
         from safetensors.torch import load_file
-        from tokenizers import Tokenizer
 
         d = self._model_dir()
         cfg = self._read_config()
         try:
-            tok = Tokenizer.from_file(str(d / "tokenizer.json"))
+            tok = load_token_ids(d / "tokenizer.json", self._max_length)
             weights = load_file(str(d / "model.safetensors"))
         except Exception as exc:  # tokenizers / safetensors raise their own exception types
             raise BadInputError(d, f"cannot load the text-encoder files ({exc})") from exc
-        tok.no_padding()
-        tok.enable_truncation(self._max_length)
         model = BertEncoder(cfg)
         # the checkpoint also holds the unused pooler and a position-id buffer
         weights = {k: v for k, v in weights.items() if not k.startswith("pooler.") and not k.endswith("position_ids")}
@@ -214,8 +212,7 @@ class MiniLMEncoder(CachedTextEncoder):
         # must embed identically whatever it is batched with (exact training resume depends on it).
         out = []
         for text in texts:
-            e = self._tokenizer.encode(text)
-            ids = torch.tensor([e.ids], dtype=torch.long)
+            ids = torch.tensor([self._tokenizer(text)], dtype=torch.long)
             mask = torch.ones_like(ids, dtype=torch.bool)
             out.append(F.normalize(self._model(ids, mask), p=2, dim=1))
         return torch.cat(out)
