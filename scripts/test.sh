@@ -1,8 +1,26 @@
 #!/usr/bin/env bash
-# Set up .venv (scripts/setup.sh with the test extras) and run the whole test suite.
-# Usage: bash scripts/test.sh [extra pytest args]
+# The test command (README and .ci/run). Tiers:
+#   bash scripts/test.sh            CI: ruff, the whole suite in .venv (exactly requirements/test.lock), then the
+#                                   fast tier again in .venv-latest (the newest releases pyproject.toml allows)
+#   bash scripts/test.sh --fast     ruff + the fast tier (pytest -m "not slow") in .venv: everyday work
+#   bash scripts/test.sh --latest   the latest-versions tier alone
+# Further arguments go to pytest (e.g. bash scripts/test.sh --fast tests/test_ply.py -x).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+tier=full
+case "${1:-}" in --fast|--latest) tier=${1#--}; shift ;; esac
+export OMP_WAIT_POLICY=PASSIVE
+
+latest_tier() {
+    echo "== latest-versions tier: the fast tests with the newest releases that pyproject.toml allows"
+    bash scripts/setup.sh --latest .venv-latest
+    # what differs from the lock (information, not a failure): the releases this tier is trying out
+    .venv-latest/bin/python scripts/check_lock.py requirements/test.lock 2>&1 | sed 's/^error: this environment/newer than the lock: this environment/' || true
+    .venv-latest/bin/python -m pytest -q -m "not slow" -p no:cacheprovider "$@"
+}
+
+if [ "$tier" = latest ]; then latest_tier "$@"; exit; fi
+
 bash scripts/setup.sh test
 # The viewer test drives a real headless Chromium. CI runs as root on Debian/Ubuntu: install it from the system
 # packages when it is missing (elsewhere the test skips and says why; nothing is installed without root + apt).
@@ -11,7 +29,9 @@ if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null \
         || echo "warning: could not install chromium; the browser test will skip" >&2
 fi
-export OMP_WAIT_POLICY=PASSIVE
 # lint first: CI fails on a lint error (ruff comes with the test extra; rules in pyproject.toml [tool.ruff])
 .venv/bin/ruff check src tests benchmarks scripts examples
-exec .venv/bin/python -m pytest -q "$@"
+if [ "$tier" = fast ]; then exec .venv/bin/python -m pytest -q -m "not slow" "$@"; fi
+echo "== locked tier: the whole suite in .venv (requirements/test.lock)"
+.venv/bin/python -m pytest -q "$@"
+latest_tier "$@"

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import siu3r_core
+from conftest import REPO, run_cli
 from siu3r_core.data import layout
 from siu3r_core.errors import BadInputError
 from siu3r_core.io import images as im
@@ -100,3 +101,45 @@ def test_no_other_module_encodes_or_decodes_images():
                  if p.parent != root / "io" and p != root / "infer_job.py"
                  and codec.search(p.read_text(encoding="utf-8"))]
     assert offenders == []
+
+
+def _png_claiming(path: Path, width: int, height: int) -> Path:
+    """A tiny PNG whose header claims width x height pixels (a decompression bomb)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+                     + chunk(b"IDAT", zlib.compress(b"\x00" * 64)) + chunk(b"IEND", b""))
+    return path
+
+
+def test_decompression_bomb_is_bad_input_naming_file_and_pixel_count(tmp_path):
+    bomb = _png_claiming(tmp_path / "bomb.png", 100000, 100000)
+    with pytest.raises(BadInputError) as err:
+        im.load_rgb(bomb)
+    assert str(bomb) in str(err.value) and "10,000,000,000 pixels" in str(err.value)
+
+
+@pytest.mark.parametrize("message", [
+    "Image size (10000000000 pixels) exceeds limit of 178956970 pixels, could be decompression bomb DOS attack.",
+    "image of 10,000,000,000 pixels is over the limit",  # another wording
+    "too big",  # no number at all
+])
+def test_bomb_message_holds_for_any_pillow_wording(message):
+    line = im._bomb_message(message, 89478485)
+    assert "\n" not in line and "decompression bomb" in line and "178,956,970" in line
+    assert ("10,000,000,000 pixels" in line) == ("10" in message)
+
+
+def test_decompression_bomb_through_the_cli_is_exit_2_with_one_line(tmp_path):
+    bomb = _png_claiming(tmp_path / "bomb.png", 100000, 100000)
+    before = bomb.read_bytes()
+    photo = sorted((REPO / "examples" / "room1").glob("*.jpg"))[0]
+    r = run_cli("infer", str(bomb), str(photo), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2, r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error")]
+    assert len(errors) == 1 and str(bomb) in errors[0] and "10,000,000,000 pixels" in errors[0]
+    assert "Traceback" not in r.stderr and not (tmp_path / "o").exists() and bomb.read_bytes() == before

@@ -150,3 +150,27 @@ def test_nan_values_dropped_or_refused(tmp_path):
     assert len(back) == 9 and any("NaN" in w for w in info.warnings)
     with pytest.raises(BadInputError, match="NaN"):
         read_ply(tmp_path / "n.ply", drop_nonfinite=False)
+
+
+def test_binary_read_never_parses_vertices_in_python(tmp_path, monkeypatch):
+    """plyfile's non-mapped binary read loops over every vertex in Python (seconds per bundle): never used."""
+    import plyfile
+
+    g = make_gaussians(n=300)
+    write_ply(tmp_path / "p.ply", g, min_opacity=None)
+
+    def per_vertex_read(self, *args, **kwargs):
+        raise AssertionError("plyfile's per-vertex binary read was used")
+
+    monkeypatch.setattr(plyfile.PlyElement, "_read_bin", per_vertex_read)
+    back, _ = read_ply(tmp_path / "p.ply")
+    assert torch.equal(back.means, g.means) and torch.equal(back.sh, g.sh)
+
+
+@pytest.mark.parametrize("cut", [1, 37, 5000])
+def test_truncated_binary_ply_is_refused_not_mapped(tmp_path, cut):
+    p = tmp_path / "t.ply"
+    write_ply(p, make_gaussians(n=200), min_opacity=None)
+    p.write_bytes(p.read_bytes()[:-cut])
+    with pytest.raises(BadInputError, match="truncated"):
+        read_ply(p)

@@ -16,6 +16,7 @@ Formats:
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import cv2
@@ -183,6 +184,14 @@ DEFAULT_NORMALIZED_FOCAL = 318.0 / 256.0
 """The authors' demo default: fx = fy = 318 px for the 256x256 crop, i.e. a horizontal field of view of ~43.8 deg."""
 
 
+def _bomb_message(pillow_message: str, max_pixels: int | None) -> str:
+    """One line for an image whose header claims more pixels than Pillow will decode (its wording varies)."""
+    m = re.search(r"(\d[\d,_]*) pixels", pillow_message)
+    claimed = f"{int(re.sub(r'[,_]', '', m.group(1))):,} pixels" if m else "more pixels than allowed"
+    limit = f" (the limit is {2 * max_pixels:,})" if max_pixels else ""
+    return f"the image claims {claimed}{limit}: refused as a possible decompression bomb"
+
+
 def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
     """Read an image for the model: EXIF orientation applied, any bit depth / channel count -> float32 RGB [H,W,3].
 
@@ -201,6 +210,8 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
             exif = pil.getexif()
             orientation = int(exif.get(0x0112, 1)) if exif else 1
             info.update(_exif_focal(exif))
+    except Image.DecompressionBombError as exc:
+        raise BadInputError(path, _bomb_message(str(exc), Image.MAX_IMAGE_PIXELS)) from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
         pass
     img = read_image_raw(path)

@@ -138,6 +138,20 @@ def write_ply(
     return PlyWriteInfo(n, dropped_nonfinite, dropped_transparent, degree)
 
 
+def _read_vertices(path: Path) -> tuple[PlyData, np.ndarray]:
+    """The parsed file and a private copy of its ``vertex`` records (a structured array, one row per vertex).
+
+    A binary file is memory-mapped and copied: plyfile's non-mapped binary read parses every vertex in Python
+    (seconds for a few 100k Gaussians). plyfile maps only after checking that the file holds all the records
+    it announces, so a truncated file is an error here, never a SIGBUS; the copy is made at once, so nothing
+    keeps the mapping open afterwards.
+    """
+    ply = PlyData.read(str(path), mmap="r")
+    if "vertex" not in [e.name for e in ply.elements]:
+        raise BadInputError(path, "PLY has no 'vertex' element")
+    return ply, np.array(ply["vertex"].data)
+
+
 def read_ply(path: str | Path, *, drop_nonfinite: bool = True,
              opacity_convention: str = "auto") -> tuple[Gaussians, PlyReadInfo]:
     """Read a 3DGS PLY (ours, the authors', or any standard one) into activated ``Gaussians``.
@@ -161,12 +175,11 @@ def read_ply(path: str | Path, *, drop_nonfinite: bool = True,
     if magic[:3] != b"ply":
         raise BadInputError(path, "not a PLY file (missing 'ply' header)")
     try:
-        ply = PlyData.read(str(path), mmap=False)  # a memory map of a truncated file crashes (SIGBUS)
+        ply, v = _read_vertices(path)
+    except BadInputError:
+        raise
     except Exception as exc:  # plyfile raises several types for truncation / bad headers
         raise BadInputError(path, f"unreadable or truncated PLY ({type(exc).__name__}: {exc})") from None
-    if "vertex" not in [e.name for e in ply.elements]:
-        raise BadInputError(path, "PLY has no 'vertex' element")
-    v = ply["vertex"].data
     names = list(v.dtype.names or ())
     missing = [p for p in REQUIRED if p not in names]
     if missing:
