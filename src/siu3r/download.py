@@ -10,6 +10,9 @@ _EXPORTS = {
     "default_data_dir": ("siu3r_core.download", "default_data_dir"),
     "DownloadError": ("siu3r_core.download", "DownloadError"),
     "NetworkError": ("siu3r_core.download", "NetworkError"),
+    "DiskFullError": ("siu3r_core.download", "DiskFullError"),
+    "DownloadBusyError": ("siu3r_core.download", "DownloadBusyError"),
+    "human_bytes": ("siu3r_core.download", "human_bytes"),
 }
 __all__ = list(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

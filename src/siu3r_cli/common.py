@@ -54,7 +54,7 @@ PARAM_FLAGS: dict[str, dict[str, str]] = {
     "export": {"color_by": "--color-by"},
     "train": {"resume": "--resume"},
     "eval": {"allow_missing": "--allow-missing", "limit": "--limit", "split": "--split"},
-    "download": {"split": "--split", "limit": "--limit", "scenes": "--scene"},
+    "download": {"split": "--split", "limit": "--limit", "scenes": "--scene", "source": "--from"},
     "prepare": {"labels": "--labels", "scenes": "--scenes", "split": "--split"},
 }
 

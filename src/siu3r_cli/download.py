@@ -19,17 +19,14 @@ from .common import JsonOption, QuietOption, Reporter, _stderr, fail, handle_err
 
 
 def _human(n: int | None) -> str:
-    if not n:
-        return "?"
-    for unit in ("B", "kB", "MB", "GB", "TB"):
-        if n < 1000 or unit == "TB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000
-    return "?"
+    from siu3r.download import human_bytes
+
+    return human_bytes(n) if n else "?"
 
 
 class _Bar:
-    """One download's progress: a rich bar (size, speed, ETA) on a TTY, a line per 10% otherwise."""
+    """One download's progress: a rich bar (size, speed, ETA) on a TTY, a line per 10% otherwise. The rich bar
+    starts with the first bytes and is stopped by :meth:`finish` (the command stops every bar on any exit)."""
 
     def __init__(self, label: str, total: int | None, quiet: bool):
         self.label, self.total, self.quiet, self.done = label, total, quiet, 0
@@ -37,24 +34,27 @@ class _Bar:
         self._rich = None
         self._last = -1
         self._t0 = time.perf_counter()
-        if not quiet and sys.stderr.isatty():
-            from rich.progress import (
-                BarColumn,
-                DownloadColumn,
-                Progress,
-                TextColumn,
-                TimeRemainingColumn,
-                TransferSpeedColumn,
-            )
 
-            self._rich = Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(),
-                                  TransferSpeedColumn(), TimeRemainingColumn(), console=_stderr, transient=True)
-            self._rich.start()
-            self._task = self._rich.add_task(label, total=total)
+    def _start_rich(self) -> None:
+        from rich.progress import (
+            BarColumn,
+            DownloadColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+            TransferSpeedColumn,
+        )
+
+        self._rich = Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(),
+                              TransferSpeedColumn(), TimeRemainingColumn(), console=_stderr, transient=True)
+        self._rich.start()
+        self._task = self._rich.add_task(self.label, total=self.total)
 
     def start(self, label: str, total: int | None, done: int) -> None:
         with self.lock:
             self.total, self.done = total, done
+            if self._rich is None and not self.quiet and sys.stderr.isatty():
+                self._start_rich()
             if self._rich is not None:
                 self._rich.update(self._task, total=total, completed=done)
             elif not self.quiet and done:
@@ -63,6 +63,8 @@ class _Bar:
     def advance(self, n: int) -> None:
         with self.lock:
             self.done += n
+            if self._rich is None and not self.quiet and sys.stderr.isatty():
+                self._start_rich()
             if self._rich is not None:
                 self._rich.update(self._task, advance=n)
             elif not self.quiet and self.total:
@@ -74,9 +76,10 @@ class _Bar:
                                   f"({_human(int(rate))}/s)", markup=False)
 
     def finish(self) -> None:
-        if self._rich is not None:
-            self._rich.stop()
-            self._rich = None
+        with self.lock:
+            if self._rich is not None:
+                self._rich.stop()  # restores the cursor
+                self._rich = None
 
 
 @handle_errors
@@ -86,11 +89,17 @@ def download(
     dest: Optional[Path] = typer.Option(None, "--dest", help="scannet: dataset folder (default $SIU3R_DATA or "
                                         "./data/scannet); checkpoints: folder for the converted file (default "
                                         "the cache)."),
-    force: bool = typer.Option(False, "--force", help="Download and convert again even if present."),
+    force: bool = typer.Option(False, "--force", help="Download and convert again even if present (drops any "
+                               "partial download of the name)."),
     split: str = typer.Option("val", "--split", help="scannet: val | train."),
     scene: Optional[List[str]] = typer.Option(None, "--scene", help="scannet: only this scene (repeatable)."),
     limit: Optional[int] = typer.Option(None, "--limit", help="scannet: only the first N scenes (val: in "
                                         "val_pair.json order)."),
+    source: Optional[Path] = typer.Option(None, "--from", help="A checkpoint file fetched by hand: checked "
+                                          "against the known size and SHA-256 (when known), converted and "
+                                          "registered under NAME (the file itself is left as it is)."),
+    no_wait: bool = typer.Option(False, "--no-wait", help="Exit 2 if another download of the same name is "
+                                 "running in this SIU3R_HOME (default: wait for it)."),
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
@@ -105,20 +114,39 @@ def download(
         fail("--limit must be positive")
     if (scene or limit) and not any(e.kind == "dataset" for e in entries):
         fail("--scene and --limit apply to scannet only")
+    if source is not None and len(entries) != 1:
+        fail("--from registers one file: give exactly one NAME")
+    bars: list[_Bar] = []
+
+    def new_bar(label: str, total: int | None) -> _Bar:
+        bars.append(_Bar(label, total, quiet))
+        return bars[-1]
+
     results = []
-    for e in entries:
-        rep.info(f"{e.name}: {e.source_url()} ({e.licence})")
-        res = fetch_one(e.name, dest=dest, force=force, split=split, scenes=list(scene or []) or None, limit=limit,
-                        progress_factory=lambda label, total: _Bar(label, total, quiet), info=rep.info)
-        results.append(res)
-        if res.get("status") == "present":
-            rep.info(f"{e.name}: already present at {res['path']} (--force to fetch again)")
-        elif e.kind == "dataset":
-            rep.info(f"{e.name}: {len(res['scenes'])} {split} scenes, {res['frames']} frames in {res['path']} "
-                     f"({_human(res['bytes'])} fetched; {res['check']})")
-        elif res.get("status") == "downloaded":
-            rep.info(f"{e.name}: {_human(res['size'])} verified (sha256 {res['sha256'][:12]}...), converted to "
-                     f"{res['path']}")
+    try:
+        for e in entries:
+            rep.info(f"{e.name}: {e.source_url()} ({e.licence})")
+            res = fetch_one(e.name, dest=dest, force=force, split=split, scenes=list(scene or []) or None,
+                            limit=limit, progress_factory=new_bar, info=rep.info, source=source, wait=not no_wait)
+            results.append(res)
+            if res.get("status") == "present":
+                rep.info(f"{e.name}: already present at {res['path']} (--force to fetch again)")
+            elif res.get("status") == "registered":
+                how = f"verified ({res['sha256_source']})" if res.get("verified") else "not verified (no known hash)"
+                rep.info(f"{e.name}: {source} {how}, converted to {res['path']}")
+            elif e.kind == "dataset":
+                rep.info(f"{e.name}: {len(res['scenes'])} {split} scenes, {res['frames']} frames in {res['path']} "
+                         f"({_human(res['bytes'])} fetched; {res['check']})")
+            elif res.get("status") == "downloaded":
+                rep.info(f"{e.name}: {_human(res['size'])} verified (sha256 {res['sha256'][:12]}...), converted to "
+                         f"{res['path']}")
+    except KeyboardInterrupt:
+        for bar in bars:
+            bar.finish()
+        fail("interrupted; what was fetched is kept: run the same command again to resume", 130)
+    finally:
+        for bar in bars:
+            bar.finish()
     human = "\n".join(f"{r['name']}\t{r.get('status')}\t{r.get('path')}" for r in results)
     rep.result({"downloads": results}, human)
 

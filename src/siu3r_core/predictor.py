@@ -135,7 +135,8 @@ class Predictor:
     """Load a checkpoint once; predict many scenes.
 
     Args:
-        checkpoint: any format the loader reads; None = the bundled default model.
+        checkpoint: any format the loader reads, or a name of ``siu3r download`` (``"siu3r-large"``: its
+            downloaded file, checked against the manifest); None = the bundled default model.
         device: "cpu", "cuda", ...
         config: optional model config (name or SIU3RConfig) for formats that carry none.
         lifting: thresholds and the aggregation switch.
@@ -160,6 +161,10 @@ class Predictor:
                                                  f"(got {output_size!r})")
         self.crop = crop
         self.output_size = output_size
+        if checkpoint is not None and not Path(checkpoint).exists():  # a name: "siu3r-large", as the CLI takes
+            from .download.resolve import resolve_checkpoint
+
+            checkpoint = resolve_checkpoint(checkpoint, use_env=False)
         self.checkpoint = Path(checkpoint) if checkpoint is not None else default_checkpoint()
         if not self.checkpoint.exists():
             raise BadInputError(self.checkpoint, "no such checkpoint file")

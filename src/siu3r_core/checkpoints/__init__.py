@@ -53,7 +53,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu", config=None
     ``report.optional_missing``.
 
     Args:
-        path: checkpoint file (format detected by content).
+        path: checkpoint file (format detected by content), or a name of ``siu3r download`` (``"siu3r-large"``).
         device: where the weights live.
         config: :class:`~siu3r_core.model.configs.SIU3RConfig`; default: the native file's own config, else ``large``.
 
@@ -67,6 +67,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu", config=None
     from ..model.configs import SIU3RConfig, large
     from ..model.siu3r import SIU3R
 
+    path = _resolve_name(path)
     device = torch.device(device)
     raw = read_checkpoint(path, device)
     if raw.format in PARTIAL_FORMATS:
@@ -91,6 +92,16 @@ def load_model(path: str | Path, device: str | torch.device = "cpu", config=None
     return model, report
 
 
+def _resolve_name(path: str | Path) -> str | Path:
+    """A name of ``siu3r download`` (``"siu3r-large"``) -> its downloaded file, as the CLI resolves it; an existing
+    file of that spelling wins, and anything else is returned unchanged."""
+    if isinstance(path, (str, Path)) and not Path(path).exists():
+        from ..download.resolve import resolve_checkpoint
+
+        return resolve_checkpoint(path, use_env=False)
+    return path
+
+
 @torch.no_grad()
 def load_pretrained(model: torch.nn.Module, path: str | Path) -> LoadReport:
     """Copy a DUSt3R / MASt3R / COCO-seg initialisation (or a full SIU3R checkpoint) into ``model``.
@@ -109,11 +120,14 @@ def load_pretrained(model: torch.nn.Module, path: str | Path) -> LoadReport:
 
 
 def convert_checkpoint(src: str | Path, dst: str | Path, config=None, overwrite: bool = False,
-                       half: bool = False) -> LoadReport:
+                       half: bool = False, source_name: str | None = None) -> LoadReport:
     """Convert any full SIU3R checkpoint to the native format (safetensors + JSON metadata), atomically.
 
     ``half`` stores floating-point tensors as float16 (half the size; loads back into float32 models).
     A native source keeps its provenance (for example whether its text module was trained).
+    Optional parts the source lacks (the release's text module) are left out of the file, not filled with fresh
+    random values: one source always converts to the same bytes. ``source_name``: the name provenance records
+    (default ``src``'s file name).
 
     Raises:
         BadInputError / CheckpointError: ``dst`` exists without ``overwrite``, or ``src`` cannot be loaded.
@@ -133,7 +147,7 @@ def convert_checkpoint(src: str | Path, dst: str | Path, config=None, overwrite:
         **inherited,
         "text_module_trained": bool(inherited.get("text_module_trained", False)),
         "stored_dtype": "float16" if half else "float32",
-        "source": str(Path(src).name),
+        "source": source_name or str(Path(src).name),
         "source_format": report.format,
         "load_report": report.summary(),
         "torch": torch.__version__,
@@ -141,5 +155,5 @@ def convert_checkpoint(src: str | Path, dst: str | Path, config=None, overwrite:
     }
     if half:
         model = model.half()
-    save_native(model, dst, classes=model.classes, provenance=provenance)
+    save_native(model, dst, classes=model.classes, provenance=provenance, exclude=report.optional_missing)
     return report

@@ -79,13 +79,30 @@ def check_safetensors_complete(path: str | Path) -> None:
                                     f"{8 + n + end})")
 
 
+def canonical_header(path: str | Path) -> None:
+    """Rewrite a safetensors header in place with its keys sorted: the writer emits them in hash-map order, so one
+    state dict would otherwise give different bytes on each save (and a different SHA-256)."""
+    with open(path, "r+b") as fh:
+        (n,) = struct.unpack("<Q", fh.read(8))
+        header = json.loads(fh.read(n))
+        new = json.dumps(header, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+        if len(new) > n:  # not expected (same content, same escaping); keep the writer's bytes then
+            return
+        fh.seek(8)
+        fh.write(new + b" " * (n - len(new)))  # the format pads its header with spaces
+
+
 def save_native(model: nn.Module, path: str | Path, classes: ClassTable = SCANNET20,
-                provenance: dict | None = None) -> Path:
-    """Write ``model`` (an :class:`~siu3r_core.model.SIU3R`) atomically to ``path`` in the native format."""
+                provenance: dict | None = None, exclude=()) -> Path:
+    """Write ``model`` (an :class:`~siu3r_core.model.SIU3R`) atomically to ``path`` in the native format.
+
+    ``exclude``: state-dict keys left out (optional parts the source did not have; they load as missing)."""
     from safetensors.torch import save_file
 
     path = Path(path)
     sd = model.state_dict()
+    for k in exclude:
+        sd.pop(k, None)
     for names in alias_groups(model):
         for n in names[1:]:
             sd.pop(n, None)
@@ -99,6 +116,7 @@ def save_native(model: nn.Module, path: str | Path, classes: ClassTable = SCANNE
     }
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
+        canonical_header(tmp)
     return path
 
 
@@ -156,6 +174,7 @@ def save_init(state_dict, source_format: str, path: str | Path, provenance: dict
             "provenance": json.dumps(provenance or {})}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
+        canonical_header(tmp)
     return Path(path)
 
 

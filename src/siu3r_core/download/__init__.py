@@ -4,10 +4,12 @@ Public API::
 
     entries()                                   # the registry (names, licences, sources), overrides applied
     download(name, ...)                          # fetch + verify + convert + record; returns the manifest record
+    download(name, source=FILE)                  # register a file fetched by hand (verified when a hash is known)
     status(entry)                                # present? where?
     resolve_checkpoint(value)                    # --checkpoint / --init values and SIU3R_CHECKPOINT -> a file
 
-Modules: ``registry`` (names), ``cache`` ($SIU3R_HOME + manifest), ``transfer`` (resumable HTTP),
+Modules: ``registry`` (names), ``cache`` ($SIU3R_HOME + manifest), ``transfer`` (resumable HTTP), ``retry``
+(backoff), ``space`` (free disk space, a full disk), ``lock`` (one download per name), ``errors``,
 ``hub`` (huggingface_hub), ``models`` (checkpoints), ``scannet`` (the dataset), ``resolve`` (names -> files).
 """
 from __future__ import annotations
@@ -18,12 +20,14 @@ from typing import Any
 
 from ..errors import BadInputError
 from .cache import Cache, cache_home
+from .errors import DiskFullError, DownloadBusyError, DownloadError, NetworkError
 from .registry import Entry, entries, get, names
 from .resolve import ENV_CHECKPOINT, resolve_checkpoint
-from .transfer import DownloadError, NetworkError
+from .space import human_bytes
 
-__all__ = ["Cache", "DownloadError", "ENV_CHECKPOINT", "Entry", "NetworkError", "cache_home", "default_data_dir",
-           "download", "entries", "get", "names", "resolve_checkpoint", "status"]
+__all__ = ["Cache", "DiskFullError", "DownloadBusyError", "DownloadError", "ENV_CHECKPOINT", "Entry", "NetworkError",
+           "cache_home", "default_data_dir", "download", "entries", "get", "human_bytes", "names",
+           "resolve_checkpoint", "status"]
 
 
 def default_data_dir() -> Path:
@@ -39,22 +43,36 @@ def lookup(name: str) -> Entry:
 
 
 def download(name: str, *, dest: Path | None = None, force: bool = False, progress_factory=None, info=None,
-             split: str = "val", scenes: list[str] | None = None, limit: int | None = None) -> dict[str, Any]:
-    """Download ``name``; see :func:`models.download_model` and :func:`scannet.download_scannet`."""
+             split: str = "val", scenes: list[str] | None = None, limit: int | None = None,
+             source: str | Path | None = None, wait: bool = True) -> dict[str, Any]:
+    """Download ``name`` (or, with ``source``, register that hand-fetched file under it); see
+    :func:`models.download_model`, :func:`models.register_file` and :func:`scannet.download_scannet`.
+
+    One process at a time per name and ``$SIU3R_HOME``: a second one waits (``info`` says so) or, with
+    ``wait=False``, raises :class:`DownloadBusyError`.
+    """
+    from .lock import name_lock
+
     entry = lookup(name)
     if entry.kind == "bundled":
         from ..predictor import default_checkpoint
 
-        return {"name": name, "status": "bundled", "path": str(default_checkpoint())}
-    if entry.kind == "dataset":
-        from .scannet import download_scannet
+        return {"name": name, "status": "bundled", "path": str(default_checkpoint()), "bytes_fetched": 0}
+    if source is not None and entry.kind not in ("model", "init"):
+        from ..errors import ParameterError
 
-        return download_scannet(entry, dest or default_data_dir(), split, scenes, limit, force=force,
-                                progress_factory=progress_factory, info=info)
-    from .models import download_model
+        raise ParameterError("source", f"{{source}} registers a checkpoint file; {name} is a {entry.kind}")
+    with name_lock(name, wait=wait, note=info):
+        if entry.kind == "dataset":
+            from .scannet import download_scannet
 
-    prog = progress_factory(name, None) if progress_factory else None
-    return download_model(entry, force=force, dest=dest, progress=prog)
+            return download_scannet(entry, dest or default_data_dir(), split, scenes, limit, force=force,
+                                    progress_factory=progress_factory, info=info)
+        from .models import download_model, register_file
+
+        if source is not None:
+            return register_file(entry, source, dest=dest, note=info)
+        return download_model(entry, force=force, dest=dest, note=info, progress_factory=progress_factory)
 
 
 def status(entry: Entry, cache: Cache | None = None) -> dict[str, Any]:

@@ -10,7 +10,9 @@ from __future__ import annotations
 import posixpath
 from dataclasses import dataclass
 
-from .transfer import DownloadError, Expected, NetworkError, is_offline
+from .errors import DownloadError, NetworkError
+from .retry import RETRY_STATUS, RetryPolicy, Transient, parse_retry_after, run_with_retries
+from .transfer import Expected, is_offline
 
 
 @dataclass(frozen=True)
@@ -76,16 +78,43 @@ class Hub:
     """A dataset (or model) repo on the Hub, pinned to one commit once :meth:`commit` ran."""
 
     def __init__(self, repo: str, repo_type: str = "dataset", revision: str = "main",
-                 manual: str = "{checkpoint} PATH", target: str | None = None):
-        """``target``: the repo path errors name (a file: its download URL; default the repo's tree page)."""
+                 manual: str = "{checkpoint} PATH", target: str | None = None, note=None):
+        """``target``: the repo path errors name (a file: its download URL; default the repo's tree page).
+        ``note``: callable for one-line notices (a retry after a 5xx / 429 / lost connection)."""
         from huggingface_hub import HfApi, constants, hf_hub_url
 
         self.repo, self.repo_type, self.revision, self.manual = repo, repo_type, revision, manual
+        self.note = note
         self.api = HfApi()
         self.endpoint = constants.ENDPOINT
         self.shown = (hf_hub_url(repo, target, repo_type=repo_type, revision=revision) if target
                       else self.page_url())
         self._commit: str | None = None
+
+    def _call(self, fn):
+        """``fn()`` (one Hub API call), retried on 5xx / 429 (``Retry-After`` honoured) and connection errors."""
+        from huggingface_hub import errors as hf_errors
+
+        transport = _transport_errors()
+
+        def attempt(progressed):
+            try:
+                return fn()
+            except hf_errors.OfflineModeIsEnabled:
+                raise
+            except hf_errors.HfHubHTTPError as exc:
+                resp = getattr(exc, "response", None)
+                code = getattr(resp, "status_code", None)
+                if code in RETRY_STATUS:
+                    after = parse_retry_after(getattr(resp, "headers", {}).get("Retry-After"))
+                    raise Transient(f"Hub error HTTP {code}", after) from None
+                raise
+            except transport as exc:
+                raise Transient(f"{type(exc).__name__}: {exc}") from None
+
+        with _map_errors(self.shown, self.manual):
+            return run_with_retries(attempt, RetryPolicy.from_env(), what=self.shown, note=self.note,
+                                    give_up=lambda why: NetworkError(self.shown, why, self.manual))
 
     def page_url(self, path: str = "") -> str:
         kind = "datasets/" if self.repo_type == "dataset" else ""
@@ -96,8 +125,8 @@ class Hub:
         if self._commit is None:
             if is_offline():
                 raise NetworkError(self.shown, "offline mode (HF_HUB_OFFLINE=1)", self.manual)
-            with _map_errors(self.shown, self.manual):
-                info = self.api.repo_info(self.repo, repo_type=self.repo_type, revision=self.revision)
+            info = self._call(lambda: self.api.repo_info(self.repo, repo_type=self.repo_type,
+                                                         revision=self.revision))
             if not info.sha:
                 raise DownloadError(f"{self.page_url()}: the Hub did not report a commit for {self.revision!r}")
             self._commit = info.sha
@@ -110,15 +139,15 @@ class Hub:
 
         commit = self.commit()
         files, folders = [], []
-        with _map_errors(self.shown, self.manual):
-            for e in self.api.list_repo_tree(self.repo, path_in_repo=path or None, recursive=recursive,
-                                             repo_type=self.repo_type, revision=commit):
-                if isinstance(e, RepoFile):
-                    files.append(RemoteFile(e.path, int(e.size), e.lfs.sha256 if e.lfs else None, e.blob_id,
-                                            hf_hub_url(self.repo, e.path, repo_type=self.repo_type,
-                                                       revision=commit)))
-                else:
-                    folders.append(e.path)
+        listing = self._call(lambda: list(self.api.list_repo_tree(
+            self.repo, path_in_repo=path or None, recursive=recursive, repo_type=self.repo_type, revision=commit)))
+        for e in listing:
+            if isinstance(e, RepoFile):
+                files.append(RemoteFile(e.path, int(e.size), e.lfs.sha256 if e.lfs else None, e.blob_id,
+                                        hf_hub_url(self.repo, e.path, repo_type=self.repo_type,
+                                                   revision=commit)))
+            else:
+                folders.append(e.path)
         return files, folders
 
     def file(self, path: str) -> RemoteFile:

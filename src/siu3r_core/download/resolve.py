@@ -1,5 +1,6 @@
 """Checkpoint arguments that may be names: ``--checkpoint siu3r-large``, ``--init mast3r-init``, ``SIU3R_CHECKPOINT``.
 
+A name's converted file is checked against the size and SHA-256 its manifest record holds before it is used.
 An existing file always wins over a name of the same spelling; anything that is neither a file nor a known name is
 passed through unchanged, so the loaders report the missing file as before.
 """
@@ -42,6 +43,26 @@ def resolve_checkpoint(value: str | Path | None, *, use_env: bool = True) -> Pat
                                      f"`siu3r download {text}`)")
     rec = Cache().record(text)
     if rec and Path(rec.get("path", "")).is_file():
-        return Path(rec["path"])
+        return _checked(text, rec)
     raise BadInputError(None, f"{text} is not downloaded: run `siu3r download {text}` first "
                               f"(or pass a checkpoint file path)")
+
+
+def _checked(name: str, rec: dict) -> Path:
+    """The recorded converted file, once its size and SHA-256 match the manifest (a changed file is refused)."""
+    from .models import sha256_file
+
+    path = Path(rec["path"])
+    want_size, want_sha = rec.get("converted_size"), rec.get("converted_sha256")
+    size = path.stat().st_size
+    problem = None
+    if want_size is not None and size != want_size:
+        problem = f"{size} bytes, the manifest records {want_size}"
+    elif want_sha:
+        got = sha256_file(path)
+        if got != want_sha:
+            problem = f"SHA-256 {got}, the manifest records {want_sha}"
+    if problem:
+        raise BadInputError(path, f"{name}: the converted file changed since it was downloaded ({problem}); run "
+                                  f"`siu3r download {name} --force`")
+    return path

@@ -6,7 +6,9 @@ per-scene folders (``scannet/<split>/<scene>/color/...``: only our loader's file
 :data:`SCENE_PARTS`) and archives (``scannet/<split>/<scene>.tar|.tar.gz|.tgz|.zip`` per scene, or one
 ``scannet/<split>.<ext>`` for the split). The JSON files are taken from ``scannet/`` or the repo root.
 
-Every file is checked against the Hub's size and hash (LFS SHA-256 or git blob SHA-1). A scene is assembled in
+Every file is checked against the Hub's size and hash (LFS SHA-256 or git blob SHA-1) and retried with backoff on
+connection errors, stalls, 5xx and 429. The pair/referral JSON files are installed first; the bytes still to fetch
+are announced (and checked against the free space) before the first scene byte. A scene is assembled in
 ``<dest>/.siu3r-partial/`` (files there survive a kill and are reused), checked with our own loader, then renamed
 into ``<dest>/<split>/<scene>``; the finished dataset is opened with :class:`ProcessedScanNet` before it is recorded.
 """
@@ -28,9 +30,11 @@ from typing import Any
 from ..errors import BadInputError, ParameterError
 from ..io.atomic import replace_directory
 from .cache import Cache
+from .errors import DownloadError, NetworkError
 from .hub import Hub, RemoteFile
 from .registry import Entry
-from .transfer import DownloadError, Progress, discard, fetch, finish_part
+from .space import check_free, disk_errors, human_bytes
+from .transfer import Progress, discard, fetch, finish_part
 
 SCENE_PARTS = ("color/", "depth/", "extrinsic/", "panoptic/")  # instance/, semantic/, iou.png: never read
 SCENE_FILES = ("intrinsic.txt", "iou.pt")
@@ -82,13 +86,15 @@ def _file_ok(path: Path, f: RemoteFile) -> bool:
     return f.blob_id is None or hashlib.sha1(f"blob {len(data)}\0".encode() + data).hexdigest() == f.blob_id
 
 
-def _fetch_file(hub: Hub, f: RemoteFile, target: Path, progress: Progress | None) -> int:
+def _fetch_file(hub: Hub, f: RemoteFile, target: Path, progress: Progress | None, note=None) -> int:
+    """Fetch one listed file to ``target`` (reused when already there and matching); returns the bytes received."""
     if _file_ok(target, f):
         return 0
     got = fetch(f.url, target.with_name(target.name + ".part"), f.expected(), headers=hub.headers(),
-                auth=hub.auth_header(), progress=progress, manual="{data} DIR")
+                auth=hub.auth_header(), progress=progress, manual="{data} DIR", note=note,
+                label=posixpath.basename(f.path))
     finish_part(got.path, target)
-    return got.size
+    return got.received
 
 
 def _safe_member(name: str) -> str | None:
@@ -203,10 +209,41 @@ def _order(available: list[str], meta_dir: Path, split: str) -> list[str]:
     return order + [s for s in sorted(available) if s not in order]
 
 
+def _present_offline(entry: Entry, dest: Path, split: str, scenes: list[str] | None, limit: int | None,
+                     cache: Cache) -> dict[str, Any] | None:
+    """Without the Hub: the summary of a request that ``dest`` already satisfies (None when it does not, or when
+    that cannot be known offline, as for a whole split)."""
+    if any(not (dest / name).is_file() for name in REQUIRED_META[split]):
+        return None
+    wanted = list(dict.fromkeys(scenes)) if scenes else None
+    if wanted is None and limit:
+        rec = cache.record(entry.name) or {}
+        known = (rec.get("splits") or {}).get(split, {}).get("scenes", []) if rec.get("path") == str(
+            dest.resolve()) else []
+        ordered = _order(list(known), dest, split)
+        wanted = ordered[:limit] if len(ordered) >= limit else None
+    if not wanted:
+        return None
+    info: dict[str, int] = {}
+    for scene in wanted:
+        try:
+            info[scene] = check_scene(dest / split / scene)
+        except (BadInputError, OSError):
+            return None
+    return {"name": entry.name, "status": "present", "path": str(dest.resolve()), "split": split,
+            "scenes": list(info), "frames": sum(info.values()), "bytes": 0, "total_bytes": 0, "layout": None,
+            "revision": None, "check": _check_dataset(dest, split, list(info)), "seconds": 0.0}
+
+
 def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[str] | None = None,
                      limit: int | None = None, *, force: bool = False, progress_factory=None,
                      info=None, cache: Cache | None = None) -> dict[str, Any]:
     """Fetch a split (or some scenes of it) into ``dest``; returns a summary (also recorded in the manifest).
+
+    Order: the repo is listed, the pair/referral JSON files are installed into ``dest`` first (so an aborted run
+    never leaves scenes without ``val_pair.json``), the total bytes still to fetch are announced through ``info``
+    and checked against the free space, then the scenes are fetched (each file retried with backoff).
+    Offline (or with the Hub unreachable), a request whose scenes are all present already is a success.
 
     Args:
         scenes: scene ids to fetch (None = all, or the first ``limit``).
@@ -220,10 +257,17 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
     cache = cache or Cache()
     note = info or (lambda msg: None)
     dest = Path(dest)
-    hub = Hub(entry.repo, entry.repo_type, entry.revision, "{data} DIR", target=None)
+    hub = Hub(entry.repo, entry.repo_type, entry.revision, "{data} DIR", target=None, note=note)
     sub = entry.subdir or "scannet"
     hub.shown = hub.page_url(sub)
-    top_files, top_folders = hub.list(sub)
+    try:
+        top_files, top_folders = hub.list(sub)
+    except NetworkError as exc:
+        local = None if force else _present_offline(entry, dest, split, scenes, limit, cache)
+        if local is None:
+            raise
+        note(f"{entry.name}: the Hub is not reachable ({exc.why}); every asked scene is present in {dest}")
+        return local
     root_files, _ = hub.list("")
     by_path = {f.path: f for f in top_files + root_files}
     staging_root = dest / PARTIAL_DIR
@@ -238,8 +282,16 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
                 raise DownloadError(f"{hub.page_url(sub)}: no {name} in {sub}/ or the repo root")
             note(f"note: {name} is not in the repo; skipped")
             continue
-        nbytes += _fetch_file(hub, f, meta_stage / name, None)
         meta_found.append(f)
+    meta_todo = [f for f in meta_found if not _file_ok(dest / posixpath.basename(f.path), f)]
+    if meta_todo:
+        meta_bytes = sum(f.size for f in meta_todo)
+        note(f"{entry.name}: pair/referral JSON first: {len(meta_todo)} files, {human_bytes(meta_bytes)}")
+        check_free([(dest, meta_bytes, "pair/referral JSON")], entry.name)
+    for f in meta_todo:  # installed first: scenes are never without val_pair.json
+        nbytes += _fetch_file(hub, f, meta_stage / posixpath.basename(f.path), None, note)
+        with disk_errors(dest, entry.name):
+            os.replace(meta_stage / posixpath.basename(f.path), dest / posixpath.basename(f.path))
 
     split_dir = f"{sub}/{split}"
     sources: dict[str, tuple[str, Any]] = {}
@@ -262,6 +314,7 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
         layout = "split archive"
 
     scene_info: dict[str, int] = {}
+    total = 0
     if split_archive is None:
         available = list(sources)
         if scenes:
@@ -272,8 +325,9 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
                                                f"{', '.join(sorted(available)[:3])})")
             chosen = list(dict.fromkeys(scenes))
         else:
-            chosen = _order(available, meta_stage, split)
+            chosen = _order(available, dest, split)
         chosen = chosen[:limit] if limit else chosen
+        plan: list[tuple[str, str, Any]] = []
         for scene in chosen:
             target = dest / split / scene
             if target.is_dir() and not force:
@@ -281,48 +335,70 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
                     scene_info[scene] = check_scene(target)
                     note(f"{scene}: present in {target}")
                     continue
-            staging = staging_root / split / scene
             kind, src = sources[scene]
             if kind == "folder":
                 files, _ = hub.list(src, recursive=True)
                 rels = [(f, _safe_member(f.path[len(src) + 1:])) for f in files]
-                todo = [(f, rel) for f, rel in rels if rel is not None and _wanted(rel)]
+                plan.append((scene, kind, [(f, rel) for f, rel in rels if rel is not None and _wanted(rel)]))
+            else:
+                plan.append((scene, kind, src))
+        staged = sum(f.size for scene, kind, todo in plan if kind == "folder" for f, rel in todo
+                     if _staged_size_ok(staging_root / split / scene / rel, f))
+        total = sum(sum(f.size for f, _ in todo) if kind == "folder" else todo.size for _, kind, todo in plan)
+        biggest = max([todo.size for _, kind, todo in plan if kind == "archive"] or [0])
+        note(f"{entry.name}: {len(plan)} of {len(chosen)} asked {split} scenes to fetch: {human_bytes(total - staged)}"
+             f" ({total - staged} bytes)" + (f", {human_bytes(staged)} already staged" if staged else ""))
+        check_free([(dest, total - staged, "scene files" if not biggest else "extracted scenes (at least)"),
+                    (cache.download_dir("scannet"), biggest, "largest archive (deleted after extraction)")],
+                   entry.name)
+        for scene, kind, src in plan:
+            target = dest / split / scene
+            staging = staging_root / split / scene
+            if kind == "folder":
+                todo = src
                 prog = progress_factory(scene, sum(f.size for f, _ in todo)) if progress_factory else None
                 shared = _Shared(prog)
                 pool = ThreadPoolExecutor(WORKERS)
                 try:
-                    futs = [pool.submit(_fetch_file, hub, f, staging / rel, shared) for f, rel in todo]
+                    futs = [pool.submit(_fetch_file, hub, f, staging / rel, shared, note) for f, rel in todo]
                     nbytes += sum(fu.result() for fu in futs)
                 except BaseException:  # Ctrl-C, SIGTERM or a failed file: do not fetch the rest of the queue
                     pool.shutdown(wait=True, cancel_futures=True)
                     raise
+                finally:
+                    if prog is not None:
+                        prog.finish()
                 pool.shutdown(wait=True)
-                if prog is not None:
-                    prog.finish()
             else:
-                nbytes += _fetch_archive(hub, src, cache, progress_factory, scene)
+                nbytes += _fetch_archive(hub, src, cache, progress_factory, scene, note)
                 archive = cache.download_dir("scannet") / posixpath.basename(src.path)
-                _extract(archive, split, scene, staging_root / split, None)
+                with disk_errors(staging, entry.name):
+                    _extract(archive, split, scene, staging_root / split, None)
                 archive.unlink()
             scene_info[scene] = check_scene(staging)
-            _install(staging, target)
+            with disk_errors(target, entry.name):
+                _install(staging, target)
     else:
-        nbytes += _fetch_archive(hub, split_archive, cache, progress_factory, f"{split} archive")
+        total = split_archive.size
+        note(f"{entry.name}: the {split} archive: {human_bytes(total)} ({total} bytes)")
         archive = cache.download_dir("scannet") / posixpath.basename(split_archive.path)
+        check_free([(archive, 0 if archive.is_file() else total, "split archive (deleted after extraction)"),
+                    (dest, total if not scenes else 0, "extracted scenes (at least)")], entry.name)
+        nbytes += _fetch_archive(hub, split_archive, cache, progress_factory, f"{split} archive", note)
         keep = set(scenes) if scenes else None
-        seen = _extract(archive, split, None, staging_root / split, keep)
+        with disk_errors(staging_root, entry.name):
+            seen = _extract(archive, split, None, staging_root / split, keep)
         if scenes and set(scenes) - seen:
             raise ParameterError("scenes", f"{{scenes}} {sorted(set(scenes) - seen)[0]}: not in {split_archive.path}")
-        chosen = list(dict.fromkeys(scenes)) if scenes else _order(sorted(seen), meta_stage, split)
+        chosen = list(dict.fromkeys(scenes)) if scenes else _order(sorted(seen), dest, split)
         chosen = chosen[:limit] if limit else chosen
         for scene in chosen:
             staging = staging_root / split / scene
             scene_info[scene] = check_scene(staging)
-            _install(staging, dest / split / scene)
+            with disk_errors(dest, entry.name):
+                _install(staging, dest / split / scene)
         archive.unlink()
 
-    for f in meta_found:
-        os.replace(meta_stage / posixpath.basename(f.path), dest / posixpath.basename(f.path))
     shutil.rmtree(staging_root, ignore_errors=True)
     check = _check_dataset(dest, split, list(scene_info))
     rec = cache.record(entry.name) or {"name": entry.name, "kind": "dataset", "splits": {}}
@@ -334,23 +410,36 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
               "revision": hub.commit(), "layout": layout, "path": str(dest.resolve()), "splits": splits,
               "meta_files": {posixpath.basename(f.path): f.sha256 or f.blob_id for f in meta_found},
               "downloaded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    cache.put(entry.name, record)
+    with disk_errors(cache.manifest_path, entry.name):
+        cache.put(entry.name, record)
     return {"name": entry.name, "status": "downloaded", "path": str(dest.resolve()), "split": split,
-            "scenes": list(scene_info), "frames": sum(scene_info.values()), "bytes": nbytes, "layout": layout,
+            "scenes": list(scene_info), "frames": sum(scene_info.values()), "bytes": nbytes,
+            "total_bytes": total + sum(f.size for f in meta_todo), "layout": layout,
             "revision": hub.commit(), "check": check, "seconds": round(time.perf_counter() - t0, 3)}
 
 
-def _fetch_archive(hub: Hub, f: RemoteFile, cache: Cache, progress_factory, label: str) -> int:
-    part = cache.download_dir("scannet") / (posixpath.basename(f.path) + ".part")
+def _staged_size_ok(path: Path, f: RemoteFile) -> bool:
+    """A staged file of the right size (checked by hash when used): counted as not to fetch in the announcement."""
+    try:
+        return path.stat().st_size == f.size
+    except OSError:
+        return False
+
+
+def _fetch_archive(hub: Hub, f: RemoteFile, cache: Cache, progress_factory, label: str, note=None) -> int:
+    target = cache.download_dir("scannet") / posixpath.basename(f.path)
+    if _file_ok(target, f):  # fetched by an earlier run that stopped before extracting it
+        return 0
+    part = target.with_name(target.name + ".part")
     prog = progress_factory(label, f.size) if progress_factory else None
     try:
         got = fetch(f.url, part, f.expected(), headers=hub.headers(), auth=hub.auth_header(),
-                    progress=_Shared(prog), manual="{data} DIR")
+                    progress=_Shared(prog), manual="{data} DIR", note=note, label=label)
     finally:
         if prog is not None:
             prog.finish()
-    finish_part(got.path, part.with_name(posixpath.basename(f.path)))
-    return got.size
+    finish_part(got.path, target)
+    return got.received
 
 
 def _check_dataset(dest: Path, split: str, scenes: list[str]) -> str:

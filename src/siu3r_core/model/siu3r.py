@@ -138,7 +138,9 @@ class SIU3R(nn.Module):
         self.gaussian_adapter = GaussianAdapter(g.sh_degree, g.scale_factor, g.scale_max).to(device)
         rebuilt = []
         if self.text_referral is not None and any(t.is_meta for t in self.text_referral.state_dict().values()):
-            self.text_referral = self._make_text_referral().to(device)
+            with torch.random.fork_rng(devices=[]):  # a fixed init (the module is unused untrained): same every load
+                torch.manual_seed(0)
+                self.text_referral = self._make_text_referral().to(device)
             rebuilt.append("text_referral")
         left = [n for n, t in self.state_dict(keep_vars=True).items() if t.is_meta]
         left += [n for n, t in self.named_buffers() if t.is_meta]
