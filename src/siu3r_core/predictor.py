@@ -18,6 +18,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from .bundled import ASSETS, BUNDLED_MODEL, default_checkpoint  # noqa: F401 - re-exported (their old home)
 from .errors import BadInputError, CheckpointError, ParameterError
 from .framing import CROP_MODES, ImageFrame, fit_image
 from .intrinsics import IntrinsicsSpec, as_intrinsics_list, check_intrinsics, resolve_intrinsics
@@ -38,21 +39,9 @@ from .render.labelled import LabelledViews, render_labelled
 from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
 from .types import Cameras, Gaussians
 
-ASSETS = Path(__file__).resolve().parent / "assets"
-BUNDLED_MODEL = ASSETS / "models" / "siu3r_tiny_synthetic.safetensors"
-
-
 OUTPUT_SIZES = ("original", "model")
 CROP_WARN_FRACTION = 0.10
 """Warn when the centre crop drops more than this share of an image's area."""
-
-
-def default_checkpoint() -> Path:
-    """The bundled tiny model (trained by us on synthetic rooms)."""
-    if not BUNDLED_MODEL.is_file():
-        raise ParameterError("checkpoint", "the bundled default model is missing from this installation; "
-                                           "pass {checkpoint}", BUNDLED_MODEL)
-    return BUNDLED_MODEL
 
 
 def sha256_file(path: str | Path, chunk: int = 1 << 22) -> str:

@@ -55,7 +55,7 @@ def download(name: str, *, dest: Path | None = None, force: bool = False, progre
 
     entry = lookup(name)
     if entry.kind == "bundled":
-        from ..predictor import default_checkpoint
+        from ..bundled import default_checkpoint
 
         return {"name": name, "status": "bundled", "path": str(default_checkpoint()), "bytes_fetched": 0}
     if source is not None and entry.kind not in ("model", "init"):
@@ -79,7 +79,7 @@ def status(entry: Entry, cache: Cache | None = None) -> dict[str, Any]:
     """``{"present": bool, "where": path or None, ...}`` for ``siu3r models``."""
     cache = cache or Cache()
     if entry.kind == "bundled":
-        from ..predictor import BUNDLED_MODEL
+        from ..bundled import BUNDLED_MODEL
 
         return {"present": BUNDLED_MODEL.is_file(), "where": str(BUNDLED_MODEL),
                 "size": BUNDLED_MODEL.stat().st_size if BUNDLED_MODEL.is_file() else None}

@@ -26,15 +26,7 @@ from .errors import DownloadError, NetworkError
 from .hub import Hub
 from .registry import Entry
 from .space import check_free, disk_errors, human_bytes
-from .transfer import Expected, Fetched, Progress, discard, fetch, finish_part, reuse_verified
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for buf in iter(lambda: fh.read(1 << 20), b""):
-            h.update(buf)
-    return h.hexdigest()
+from .transfer import Expected, Fetched, Progress, discard, fetch, finish_part, reuse_verified, sha256_file
 
 
 def present(entry: Entry, cache: Cache | None = None) -> dict[str, Any] | None:

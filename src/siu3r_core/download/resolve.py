@@ -12,6 +12,7 @@ from pathlib import Path
 from ..errors import BadInputError, ParameterError
 from . import registry
 from .cache import Cache
+from .transfer import sha256_file
 
 ENV_CHECKPOINT = "SIU3R_CHECKPOINT"
 
@@ -35,7 +36,7 @@ def resolve_checkpoint(value: str | Path | None, *, use_env: bool = True) -> Pat
     if entry is None:
         return path
     if entry.kind == "bundled":
-        from ..predictor import default_checkpoint
+        from ..bundled import default_checkpoint
 
         return default_checkpoint()
     if entry.kind == "dataset":
@@ -50,8 +51,6 @@ def resolve_checkpoint(value: str | Path | None, *, use_env: bool = True) -> Pat
 
 def _checked(name: str, rec: dict) -> Path:
     """The recorded converted file, once its size and SHA-256 match the manifest (a changed file is refused)."""
-    from .models import sha256_file
-
     path = Path(rec["path"])
     want_size, want_sha = rec.get("converted_size"), rec.get("converted_sha256")
     size = path.stat().st_size

@@ -31,7 +31,7 @@ from .space import disk_errors
 CHUNK = 1 << 20
 
 __all__ = ["DownloadError", "Expected", "Fetched", "NetworkError", "Progress", "discard", "fetch", "finish_part",
-           "is_offline", "reuse_verified"]
+           "is_offline", "reuse_verified", "sha256_file"]
 
 
 class Progress(Protocol):
@@ -85,6 +85,14 @@ def is_offline() -> bool:
     """``HF_HUB_OFFLINE`` / ``TRANSFORMERS_OFFLINE`` (as huggingface_hub reads them): no network at all."""
     return os.environ.get("HF_HUB_OFFLINE", os.environ.get("TRANSFORMERS_OFFLINE", "")).strip().upper() in (
         "1", "ON", "YES", "TRUE")
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for buf in iter(lambda: fh.read(CHUNK), b""):
+            h.update(buf)
+    return h.hexdigest()
 
 
 def _sidecar(part: Path) -> Path:
@@ -295,7 +303,7 @@ def _attempt(url, part, expected, side, headers, auth, progress, label, manual, 
             with open(part, "ab" if offset else "wb") as fh:
                 while True:
                     try:
-                        buf = resp.read(CHUNK)
+                        buf = resp.read1(CHUNK)  # what has arrived: a stall loses no received byte
                     except (OSError, http.client.HTTPException) as exc:  # a stall (timeout) or a reset
                         fh.flush()
                         raise Transient(f"connection lost after {got} bytes ({type(exc).__name__}: {exc})") from None
