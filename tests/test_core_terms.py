@@ -28,6 +28,8 @@ ALLOWED_FLAG_TEXT = {
     ("intrinsics.py", "intrinsics from --fov "): "provenance note stored in scene.json (bundle content)",
     ("intrinsics.py", "(no --fx/--fov/EXIF given)"): "provenance note stored in scene.json (bundle content)",
     ("predictor.py", "--crop pad keeps all of it"): "a warning printed by the CLI and stored in the bundle's notes",
+    ("download/resolve.py", " --force`"): "the `siu3r download NAME --force` command for the user to copy (the "
+                                          "error comes from any command that takes a name)",
 }
 
 

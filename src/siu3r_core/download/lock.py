@@ -31,7 +31,7 @@ def name_lock(name: str, cache: Cache | None = None, *, wait: bool = True, note=
             holder = fh.read().strip() or "?"
             if not wait:
                 raise DownloadBusyError(f"{name}: another siu3r download of it is running (pid {holder}, lock "
-                                        f"{path}); wait for it to finish, or run without --no-wait to queue") from None
+                                        f"{path}); wait for it to finish, or let this run wait for it") from None
             if note is not None:
                 note(f"{name}: another siu3r download of it is running (pid {holder}); waiting for it to finish")
             fcntl.flock(fh, fcntl.LOCK_EX)

@@ -57,7 +57,7 @@ def check_free(needs: list[tuple[Path, int, str]], what: str) -> None:
             parts = " + ".join(f"{human_bytes(n)} {label}" for _, n, label in items)
             raise DiskFullError(f"{what}: not enough free space in {_existing(items[0][0])}: needs "
                                 f"{human_bytes(need)} ({need} bytes: {parts}), {human_bytes(free)} ({free} bytes) "
-                                f"free; free some space or point SIU3R_HOME / --dest elsewhere")
+                                f"free; free some space, or download to another disk (SIU3R_HOME, or the destination folder)")
 
 
 def is_disk_full(exc: BaseException) -> bool:
