@@ -4,7 +4,10 @@ Layout::
 
     manifest.json                      {"version": 1, "entries": {name: record}}
     models/<name>.safetensors          converted checkpoints (native or init safetensors, memory-mapped on load)
-    downloads/<name>/<file>.part       partial downloads (+ ``.part.json``: url, etag, size) that a rerun resumes
+    downloads/<name>/<file>.part       partial downloads (+ ``.part.json``: size + SHA-256 key, url, etag) that a
+                                       rerun resumes; ``<file>`` (+ ``.json``): the verified raw file, kept until
+                                       the converted file is verified and recorded
+    locks/<name>.lock                  the per-name download lock (flock; see ``lock``)
 
 A record is written only after the file passed its size and hash checks and its conversion; the manifest is
 rewritten atomically under an exclusive lock, so two concurrent downloads never lose each other's entry.
