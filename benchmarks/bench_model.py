@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -34,6 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 FIXTURE = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "official_siu3r"  # the shipped cut
 
 
@@ -41,14 +41,11 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+def _cpu() -> str:
+    """The CPU as every figure is labelled (model, avx2 / avx512f / avx512_bf16 / amx, torch's kernels)."""
+    from bench_cpu_paths import cpu_line
+
+    return cpu_line()
 
 
 # ----------------------------------------------------------------------------- workers (run in subprocesses)
@@ -200,7 +197,7 @@ def profile_large(fixture: Path, fast: bool, views: int, flops: bool, ops: int, 
         for h in hooks:
             h.remove()
         print(f"{'fast' if fast else 'exact'} forward, {views} views: {total:.3f} s "
-              f"(load average {os.getloadavg()[0]:.2f})")
+              f"(load average {os.getloadavg()[0]:.2f}) [{_cpu()}]")
         for stage, v in spent.items():
             print(f"  {stage:20s} {v:7.3f} s  {100 * v / total:5.1f} %")
         print(f"  {'rest':20s} {total - sum(spent.values()):7.3f} s")
@@ -266,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    result: dict = {"threads": args.threads, "cpu": _cpu_name(), "torch": torch.__version__,
+    result: dict = {"threads": args.threads, "cpu": _cpu(), "torch": torch.__version__,
                     "nproc": os.cpu_count()}
     common = ["--threads", str(args.threads), "--repeats", str(args.repeats), "--fixture", str(fixture)]
     with tempfile.TemporaryDirectory(prefix="siu3r_bench_") as tmp:
@@ -296,11 +293,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result, indent=1))
     else:
+        cpu = f"  [{result['cpu']}]"
         for key, value in result.items():
             if isinstance(value, dict):
-                print(f"{key}:")
+                print(f"{key}:{cpu}")
                 for k2, v2 in value.items():
                     print(f"    {k2}: {v2:.4g}" if isinstance(v2, float) else f"    {k2}: {v2}")
+            elif key.endswith("_s") or key.endswith("_time"):  # a figure: the CPU it was measured on beside it
+                print(f"{key}: {value:.4g}{cpu}" if isinstance(value, float) else f"{key}: {value}{cpu}")
             else:
                 print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
     return 0

@@ -50,6 +50,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _util import peak_rss_mb, setup_threads  # noqa: E402
+from bench_cpu_paths import cpu_line  # noqa: E402
 
 FIXTURE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "official_siu3r"
 
@@ -236,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.official_src} is not a checkout of WU-CVGL/SIU3R (no src/models/model.py)",
               file=sys.stderr)
         return 2
-    result: dict = {"threads": args.threads, "torch": torch.__version__, "load_average_before": os.getloadavg(),
+    result: dict = {"threads": args.threads, "torch": torch.__version__, "cpu": cpu_line(),
+                    "load_average_before": os.getloadavg(),
                     "official": str(args.official_src) if args.official_src else None}
     if args.official_src is None:
         result["note"] = "no --official-src given: our model alone, no comparison with the authors' code"
@@ -267,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if "note" in result:
         print(result["note"])
+    cpu = f"  [{result['cpu']}]"
+    print(f"cpu: {result['cpu']}")
     print(f"threads {args.threads}, torch {result['torch']}, load average before "
           f"{result['load_average_before'][0]:.2f} after {result['load_average_after'][0]:.2f}, "
           f"peak RSS {result['peak_rss_mb']:.0f} MB (whole process)")
@@ -274,9 +278,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--- {r['views']} views, {args.repeats} alternating repeats after {args.warmup} warm-up")
         for name in r["min_s"]:
             print(f"  {name:9s} min {r['min_s'][name]:7.3f} s  median {r['median_s'][name]:7.3f} s  "
-                  f"all {' '.join(f'{x:.2f}' for x in r['times_s'][name])}")
+                  f"all {' '.join(f'{x:.2f}' for x in r['times_s'][name])}{cpu}")
         for name, q in r["ratios"].items():
-            print(f"  {name:14s} min {q['min']:.3f}x  median {q['median']:.3f}x")
+            print(f"  {name:14s} min {q['min']:.3f}x  median {q['median']:.3f}x{cpu}")
         for name, a in r["agreement"].items():
             print(f"  {name}: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                                              for k, v in a.items()))

@@ -27,6 +27,9 @@ _EXPORTS = {
     "LiftingConfig": ("siu3r_core.lifting", "LiftingConfig"),
     "IntrinsicsSpec": ("siu3r_core.intrinsics", "IntrinsicsSpec"),
     "load_model": ("siu3r_core.checkpoints", "load_model"),
+    "PrecisionChoice": ("siu3r_core.precision", "PrecisionChoice"),
+    "PrecisionWarning": ("siu3r_core.precision", "PrecisionWarning"),
+    "cpu_info": ("siu3r_core.precision", "cpu_info"),
     # the scene and its bundle on disk
     "Scene": ("siu3r_core.scene", "Scene"),
     "ViewMaps": ("siu3r_core.scene", "ViewMaps"),

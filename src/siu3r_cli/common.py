@@ -48,12 +48,12 @@ _SHARED_FLAGS = {
 }
 PARAM_FLAGS: dict[str, dict[str, str]] = {
     "infer": {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "fov_deg": "--fov", "file": "--intrinsics",
-              "crop": "--crop", "output_size": "--output-size"},
+              "crop": "--crop", "output_size": "--output-size", "precision": "--precision"},
     "edit": {"ids": "--id", "class_name": "--class", "text": "--text", "color": "--color", "hue_shift": "--hue-shift",
              "around": "--around", "snap_to_floor": "--snap-to-floor", "refill": "--refill"},
     "export": {"color_by": "--color-by"},
     "train": {"resume": "--resume"},
-    "eval": {"allow_missing": "--allow-missing", "limit": "--limit", "split": "--split"},
+    "eval": {"allow_missing": "--allow-missing", "limit": "--limit", "split": "--split", "precision": "--precision"},
     "download": {"split": "--split", "limit": "--limit", "scenes": "--scene"},
     "prepare": {"labels": "--labels", "scenes": "--scenes", "split": "--split"},
 }
@@ -130,6 +130,25 @@ def handle_errors(fn: Callable) -> Callable:
             fail(f"internal error: {type(exc).__name__}: {exc} (set SIU3R_DEBUG=1 for a traceback)", EXIT_INTERNAL)
 
     return wrapper
+
+
+def quiet_precision_warning(build: Callable[[], Any]) -> Any:
+    """Build a ``Predictor`` with its Python ``PrecisionWarning`` muted: the CLI says it as one
+    ``warning:`` line instead (``report_precision``)."""
+    import warnings
+
+    from siu3r import PrecisionWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PrecisionWarning)
+        return build()
+
+
+def report_precision(rep: "Reporter", choice: Any) -> None:
+    """The precision notice (what runs and why), and the warning when an explicit fast mode will be slow."""
+    if choice.warning:
+        rep.warn(choice.warning)
+    rep.info(choice.notice())
 
 
 class Reporter:

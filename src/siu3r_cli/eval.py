@@ -19,7 +19,17 @@ import typer
 
 from siu3r import BadInputError
 
-from .common import DeviceOption, JsonOption, QuietOption, Reporter, fail, handle_errors, resolve_device
+from .common import (
+    DeviceOption,
+    JsonOption,
+    QuietOption,
+    Reporter,
+    fail,
+    handle_errors,
+    quiet_precision_warning,
+    report_precision,
+    resolve_device,
+)
 
 
 @handle_errors
@@ -44,6 +54,9 @@ def eval_cmd(
                                        "missing scenes or predictions."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output directory (default: "
                                        "siu3r_eval/<time>); an existing one resumes from its cache."),
+    precision: str = typer.Option("exact", "--precision", help="exact (default: scores that do not depend on "
+                                  "the machine) | auto | fast: as in `siu3r infer --precision` (fast = bf16 "
+                                  "decoder + DPT heads; same labels, geometry within bf16)."),
     device: str = DeviceOption,
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
@@ -55,6 +68,8 @@ def eval_cmd(
         fail(f"--protocol must be corrected or official, got {protocol!r}")
     if views not in ("context", "novel", "all"):
         fail(f"--views must be context, novel or all, got {views!r}")
+    if precision not in ("auto", "exact", "fast"):
+        fail(f"--precision must be auto, exact or fast, got {precision!r}")
     if limit is not None and limit <= 0:
         fail("--limit must be positive")
     protocols = (protocol,) + tuple(p for p in ("corrected", "official") if p != protocol)
@@ -89,8 +104,10 @@ def eval_cmd(
     out = out or Path("siu3r_eval") / datetime.now().strftime("%Y%m%d-%H%M%S")
     dev = resolve_device(device)
     with rep.stage("loading model"):
-        predictor = Predictor(resolve_checkpoint(checkpoint), dev, config,
-                              LiftingConfig(aggregation=not no_aggregation))
+        predictor = quiet_precision_warning(lambda: Predictor(resolve_checkpoint(checkpoint), dev, config,
+                                                              LiftingConfig(aggregation=not no_aggregation),
+                                                              precision=precision))
+    report_precision(rep, predictor.precision)
     opts = EvalOptions(protocols=protocols, limit=limit, text=not no_text, allow_missing=allow_missing)
     seen = {"n": 0}
 

@@ -22,6 +22,8 @@ from .common import (
     error_message,
     fail,
     handle_errors,
+    quiet_precision_warning,
+    report_precision,
     resolve_device,
 )
 from .view import check_viewer_installed, serve
@@ -58,6 +60,11 @@ def infer(
                                     "model did not see are 0 = unknown) or at the model's resolution (model)."),
     crop: str = typer.Option("center", "--crop", help="Fit photos to the model's square input by a centre crop "
                              "(center; warns when it drops over 10%) or by letterboxing the whole photo (pad)."),
+    precision: str = typer.Option("auto", "--precision", help="auto | exact | fast. fast = decoder + DPT heads "
+                                  "in bf16 (same labels as exact on the golden inputs, geometry within bf16): "
+                                  "0.66x of exact's time on CPUs with AVX512-BF16/AMX, but 3.9x slower where "
+                                  "bf16 is emulated (AVX2-only CPUs). auto = fast only where bf16 is native "
+                                  "(those CPUs, CUDA from sm_80), else exact."),
     batch: Optional[Path] = typer.Option(None, "--batch", help="File with one scene per line: images, optional "
                                          "--text and --out. One model load; failures do not stop the rest."),
     view: bool = typer.Option(False, "--view", help="When done, serve the result in the browser viewer "
@@ -91,6 +98,8 @@ def infer(
         fail(f"--output-size must be original or model (got {output_size!r})")
     if crop not in ("center", "pad"):
         fail(f"--crop must be center or pad (got {crop!r})")
+    if precision not in ("auto", "exact", "fast"):
+        fail(f"--precision must be auto, exact or fast (got {precision!r})")
     spec = IntrinsicsSpec(fx, fy, cx, cy, fov, intrinsics_file)
     if batch is not None:
         jobs = parse_batch_file(batch, texts, out or Path("siu3r_out") / batch.stem)
@@ -108,8 +117,10 @@ def infer(
     lifting = LiftingConfig(class_threshold=class_threshold, pixel_threshold=pixel_threshold,
                             aggregation=not no_aggregation)
     with rep.stage("loading model"):
-        predictor = Predictor(resolve_checkpoint(checkpoint), dev, config, lifting, crop=crop,
-                              output_size=output_size)
+        predictor = quiet_precision_warning(lambda: Predictor(resolve_checkpoint(checkpoint), dev, config, lifting,
+                                                              crop=crop, output_size=output_size,
+                                                              precision=precision))
+    report_precision(rep, predictor.precision)
     if predictor.report.missing:
         rep.warn(f"checkpoint: {predictor.report.summary()}")
     if texts and not predictor.text_module_trained:
@@ -151,7 +162,7 @@ def infer(
             "segmentation": s.provenance["segmentation"], "pose_estimation": s.provenance["pose_estimation"],
             "intrinsics_source": s.provenance["intrinsics_source"], "notes": s.notes,
             "warnings": s.provenance.get("warnings", []), "timings_s": timings,
-            "output_frame": s.output_frame, "crop": s.provenance["crop"],
+            "output_frame": s.output_frame, "crop": s.provenance["crop"], "precision": s.provenance["precision"],
         })
         for w in s.provenance.get("warnings", []):
             rep.warn(f"{job.out}: {w}" if batch is not None else w)

@@ -208,7 +208,7 @@ def cache_fingerprint(predictor: Predictor, data: Path, split: str, pairs_path: 
     """Everything a cached per-pair score depends on (``limit`` and ``qualitative`` do not change a pair's score)."""
     import dataclasses
 
-    return {
+    fingerprint = {
         "cache_version": 1,
         "checkpoint_sha256": predictor.checkpoint_sha256,
         "model": predictor.cfg.name,
@@ -224,6 +224,9 @@ def cache_fingerprint(predictor: Predictor, data: Path, split: str, pairs_path: 
         "lpips_status": str(_lpips_kwargs().get("lpips_status")),
         "device": str(predictor.device.type),
     }
+    if predictor.precision.fast:  # only then: caches written in float32 before precision existed stay valid
+        fingerprint["precision"] = "fast"
+    return fingerprint
 
 
 _LPIPS: dict = {}

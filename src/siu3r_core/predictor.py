@@ -34,6 +34,7 @@ from .lifting import (
     select_by_text_module,
 )
 from .pose import estimate_pose, near_duplicate_views
+from .precision import PrecisionChoice, resolve_precision, warn_once
 from .render.labelled import LabelledViews, render_labelled
 from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
 from .types import Cameras, Gaussians
@@ -144,11 +145,16 @@ class Predictor:
             "pad" (fit + letterbox: nothing of the photo is dropped).
         output_size: "original" writes the per-view maps at each photo's own size and framing, "model" at the
             model's resolution (``Scene.output_frame``; the in-memory maps are always at model resolution).
+        precision: "auto" (default): the network's fast mode (decoder + DPT heads in bf16; labels equal exact
+            mode's on the golden inputs) only where bf16 is native (CPU with AVX512-BF16 / AMX, CUDA from sm_80),
+            else float32; "exact": float32 throughout; "fast": bf16 stages everywhere (warns once where bf16 is
+            emulated: 3.9x slower than exact on an AVX2-only CPU). ``self.precision`` says what was chosen and
+            why (also in the bundle's provenance).
     """
 
     def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu", config=None,
                  lifting: LiftingConfig | None = None, text_encoder: str = "minilm", crop: str = "center",
-                 output_size: str = "original"):
+                 output_size: str = "original", precision: str = "auto"):
         from .checkpoints import load_model, read_metadata
         from .model.configs import get_config
 
@@ -169,6 +175,9 @@ class Predictor:
             except ValueError as exc:
                 raise ParameterError("config", f"{{config}}: {exc}") from None
         self.device = torch.device(device)
+        self.precision: PrecisionChoice = resolve_precision(precision, self.device)
+        if self.precision.warning:
+            warn_once(self.precision.warning)
         self.model, self.report = load_model(self.checkpoint, self.device, config)
         self.cfg = self.model.cfg
         self.classes = self.model.classes
@@ -313,7 +322,8 @@ class Predictor:
             timings["text_encoder"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        out = self.model(prep.images[None].to(self.device), K_norm[None].to(self.device), text_embeddings=text_emb)
+        out = self.model(prep.images[None].to(self.device), K_norm[None].to(self.device), text_embeddings=text_emb,
+                         fast=self.precision.fast)
         timings["forward"] = time.perf_counter() - t
         gaussians = out.gaussians(0).to("cpu")
         shown = prep.scene_masks
@@ -420,6 +430,7 @@ class Predictor:
             "intrinsics_source": prep.notes,
             "model_resolution": [w, h],
             "crop": self.crop,
+            "precision": self.precision.to_json(),
             "output_frame": self.output_size,
             "segmentation": "multi-view mask aggregation" if res.method == "aggregation" else "2D-only decoding",
             "text_method": ("text_module" if self.text_module_trained else "class_name_fallback") if selections
