@@ -42,17 +42,25 @@ def test_auto_is_float32_without_native_bf16(cpu, info):
 @pytest.mark.parametrize("info", [SAPPHIRE_RAPIDS, COOPER_LAKE])
 def test_auto_is_bf16_with_native_bf16(cpu, info):
     cpu(info)
-    choice = resolve_precision("auto", torch.device("cpu"))
+    choice = resolve_precision("auto", torch.device("cpu"), "large")
     assert choice.fast and choice.used == "fast" and choice.warning is None
     assert "has native bf16" in choice.reason and info.model in choice.reason
     assert choice.to_json() == {"requested": "auto", "used": "fast", "reason": choice.reason}
+
+
+def test_auto_keeps_unverified_models_exact_even_with_native_bf16(cpu):
+    cpu(SAPPHIRE_RAPIDS)
+    choice = resolve_precision("auto", "cpu", "tiny")
+    assert not choice.fast and "verified" in choice.reason and "'tiny'" in choice.reason
+    assert resolve_precision("fast", "cpu", "tiny").fast  # asked for explicitly: honoured, no warning
+    assert resolve_precision("fast", "cpu", "tiny").warning is None
 
 
 def test_a_onednn_isa_cap_below_bf16_makes_it_emulated_again(cpu):
     capped = CpuInfo(SAPPHIRE_RAPIDS.model, SAPPHIRE_RAPIDS.flags, onednn_isa="AVX2")
     assert not capped.native_bf16
     cpu(capped)
-    assert not resolve_precision("auto", "cpu").fast
+    assert not resolve_precision("auto", "cpu", "large").fast
     assert CpuInfo(SAPPHIRE_RAPIDS.model, SAPPHIRE_RAPIDS.flags, onednn_isa="avx512_core_amx").native_bf16
 
 
@@ -71,7 +79,7 @@ def test_exact_and_fast_are_honoured_and_fast_warns_where_emulated(cpu):
 def test_cuda_by_device_capability(monkeypatch, capability, fast):
     monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: capability)
     monkeypatch.setattr(torch.cuda, "get_device_name", lambda device=None: "Test GPU")
-    choice = resolve_precision("auto", torch.device("cuda"))
+    choice = resolve_precision("auto", torch.device("cuda"), "large")
     assert choice.fast is fast
     assert f"sm_{capability[0]}{capability[1]}" in choice.reason
     assert (resolve_precision("fast", torch.device("cuda")).warning is None) is fast
@@ -133,6 +141,8 @@ def test_predictor_auto_with_bf16_runs_fast_mode(cpu, room1, monkeypatch):
     from siu3r_core.predictor import Predictor
 
     cpu(SAPPHIRE_RAPIDS)
+    assert not Predictor().precision.fast  # the bundled tiny model is not one auto runs fast
+    monkeypatch.setattr(precision, "AUTO_FAST_MODELS", ("large", "tiny"))
     pred = Predictor()
     assert pred.precision.fast and pred.precision.requested == "auto"
     seen = []
@@ -206,7 +216,35 @@ def test_cli_precision(cli, room1, tmp_path):
     exact_depth = np.load(tmp_path / "exact" / "views" / "view1_depth.npy")
     assert not np.array_equal(fast_depth, exact_depth)
 
+    r = _infer(cli, room1, tmp_path / "fast2", "--fast", "--quiet", env=emulated)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "fast2" / "scene.ply").read_bytes() == (tmp_path / "fast" / "scene.ply").read_bytes()
+
+    r = _infer(cli, room1, tmp_path / "bad", "--fast", "--precision", "exact")
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "error: --fast is --precision fast; it contradicts --precision exact"]
     r = _infer(cli, room1, tmp_path / "bad", "--precision", "half")
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == ["error: --precision must be auto, exact or fast (got 'half')"]
     assert not (tmp_path / "bad").exists()
+
+
+def test_cli_eval_precision_is_checked_first(cli, tmp_path):
+    r = cli("eval", "--precision", "half", "--data", str(tmp_path / "missing"))
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == ["error: --precision must be auto, exact or fast, got 'half'"]
+
+
+def test_eval_cache_fingerprint_only_changes_in_fast_mode(cpu, tmp_path):
+    from siu3r_core.evaluate import EvalOptions, cache_fingerprint
+    from siu3r_core.predictor import Predictor
+
+    pairs = tmp_path / "pairs.json"
+    pairs.write_text("[]")
+    cpu(AVX2_ONLY)
+    exact = cache_fingerprint(Predictor(precision="exact"), tmp_path, "val", pairs, EvalOptions())
+    assert "precision" not in exact  # caches written before precision existed stay valid
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PrecisionWarning)
+        fast = cache_fingerprint(Predictor(precision="fast"), tmp_path, "val", pairs, EvalOptions())
+    assert fast == {**exact, "precision": "fast"}

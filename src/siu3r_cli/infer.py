@@ -61,10 +61,12 @@ def infer(
     crop: str = typer.Option("center", "--crop", help="Fit photos to the model's square input by a centre crop "
                              "(center; warns when it drops over 10%) or by letterboxing the whole photo (pad)."),
     precision: str = typer.Option("auto", "--precision", help="auto | exact | fast. fast = decoder + DPT heads "
-                                  "in bf16 (same labels as exact on the golden inputs, geometry within bf16): "
-                                  "0.66x of exact's time on CPUs with AVX512-BF16/AMX, but 3.9x slower where "
-                                  "bf16 is emulated (AVX2-only CPUs). auto = fast only where bf16 is native "
-                                  "(those CPUs, CUDA from sm_80), else exact."),
+                                  "in bf16: 0.66x of exact's forward time on CPUs with AVX512-BF16/AMX, 3.9x "
+                                  "slower where bf16 is emulated (AVX2-only CPUs); the network's labels stay "
+                                  "exact's, the lifted labels move with the bf16 geometry (82-91% kept by the "
+                                  "bundled tiny model on the examples). auto = fast only for the large model "
+                                  "where bf16 is native (those CPUs, CUDA from sm_80), else exact."),
+    fast: bool = typer.Option(False, "--fast", help="Same as --precision fast."),
     batch: Optional[Path] = typer.Option(None, "--batch", help="File with one scene per line: images, optional "
                                          "--text and --out. One model load; failures do not stop the rest."),
     view: bool = typer.Option(False, "--view", help="When done, serve the result in the browser viewer "
@@ -100,6 +102,10 @@ def infer(
         fail(f"--crop must be center or pad (got {crop!r})")
     if precision not in ("auto", "exact", "fast"):
         fail(f"--precision must be auto, exact or fast (got {precision!r})")
+    if fast:
+        if precision not in ("auto", "fast"):
+            fail(f"--fast is --precision fast; it contradicts --precision {precision}")
+        precision = "fast"
     spec = IntrinsicsSpec(fx, fy, cx, cy, fov, intrinsics_file)
     if batch is not None:
         jobs = parse_batch_file(batch, texts, out or Path("siu3r_out") / batch.stem)

@@ -24,6 +24,11 @@ _BF16_ISAS = ("ALL", "DEFAULT", "AVX512_CORE_BF16", "AVX512_CORE_FP16", "AVX512_
               "AVX10_1_512", "AVX10_1_512_AMX", "AVX10_1_512_AMX_FP16")
 #: measured on an AVX2-only CPU (AMD EPYC, 2 threads, golden 2-view input): fast / exact forward time
 EMULATED_FAST_SLOWDOWN = 3.9
+#: model configs that ``auto`` may run in fast mode on native bf16 (docs/MODEL.md "Precision per machine"):
+#: ``large``, whose network labels are bit-identical in fast mode on the golden inputs and whose forward is most
+#: of a run (0.66x of exact's time on an AMX Xeon); not ``tiny``, whose forward is ~0.3 s of a ~3.4 s run and
+#: whose lifted labels moved for 9-18 % of the Gaussians on examples/room1-3 (bf16 geometry -> another PnP pose)
+AUTO_FAST_MODELS = ("large",)
 
 
 @dataclass(frozen=True)
@@ -164,21 +169,27 @@ class PrecisionChoice:
         return {"requested": self.requested, "used": self.used, "reason": self.reason}
 
 
-def resolve_precision(requested: str, device) -> PrecisionChoice:
-    """Turn ``"auto" | "exact" | "fast"`` into a :class:`PrecisionChoice` for ``device`` (a ``torch.device``).
-
-    ``auto``: fast only where bf16 is native (CPU: AVX512-BF16 or AMX; CUDA: capability >= 8.0), exact
-    elsewhere (any other device type included). ``exact`` always runs float32. ``fast`` is honoured everywhere
-    (its labels equal exact mode's), with a ``warning`` where bf16 is emulated and fast mode is slower.
-
-    Raises:
-        ParameterError: ``requested`` is not one of :data:`PRECISIONS`.
-    """
+def check_precision(requested: str) -> None:
+    """Raise ``ParameterError`` naming ``precision`` unless ``requested`` is one of :data:`PRECISIONS`."""
     from .errors import ParameterError
 
     if requested not in PRECISIONS:
         raise ParameterError("precision", f"{{precision}} must be one of {', '.join(PRECISIONS)} "
                                           f"(got {requested!r})")
+
+
+def resolve_precision(requested: str, device, model: str | None = None) -> PrecisionChoice:
+    """Turn ``"auto" | "exact" | "fast"`` into a :class:`PrecisionChoice` for ``device`` (a ``torch.device``).
+
+    ``auto``: fast only where bf16 is native (CPU: AVX512-BF16 or AMX; CUDA: capability >= 8.0) *and* ``model``
+    (the config name) is one of :data:`AUTO_FAST_MODELS`; exact elsewhere (any other device type included).
+    ``exact`` always runs float32. ``fast`` is honoured everywhere (the network's labels equal exact mode's), with
+    a ``warning`` where bf16 is emulated and fast mode is slower.
+
+    Raises:
+        ParameterError: ``requested`` is not one of :data:`PRECISIONS`.
+    """
+    check_precision(requested)
     dev_type = getattr(device, "type", str(device).split(":")[0])
     if dev_type == "cuda":
         native, what = cuda_native_bf16(device)
@@ -203,6 +214,9 @@ def resolve_precision(requested: str, device) -> PrecisionChoice:
             return PrecisionChoice(requested, True, f"as requested; {fact}")
         return PrecisionChoice(requested, True, f"as requested; {fact}",
                                warning=f"precision fast: {fact}; {slow}. Use precision auto or exact")
+    if native and model not in AUTO_FAST_MODELS:
+        return PrecisionChoice(requested, False, f"auto: {fact}, but fast mode is verified (and worth it) only for "
+                                                 f"the {', '.join(AUTO_FAST_MODELS)} model, not {model!r}")
     return PrecisionChoice(requested, native, f"auto: {fact}")
 
 

@@ -34,7 +34,7 @@ from .lifting import (
     select_by_text_module,
 )
 from .pose import estimate_pose, near_duplicate_views
-from .precision import PrecisionChoice, resolve_precision, warn_once
+from .precision import PrecisionChoice, check_precision, resolve_precision, warn_once
 from .render.labelled import LabelledViews, render_labelled
 from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
 from .types import Cameras, Gaussians
@@ -145,9 +145,9 @@ class Predictor:
             "pad" (fit + letterbox: nothing of the photo is dropped).
         output_size: "original" writes the per-view maps at each photo's own size and framing, "model" at the
             model's resolution (``Scene.output_frame``; the in-memory maps are always at model resolution).
-        precision: "auto" (default): the network's fast mode (decoder + DPT heads in bf16; labels equal exact
-            mode's on the golden inputs) only where bf16 is native (CPU with AVX512-BF16 / AMX, CUDA from sm_80),
-            else float32; "exact": float32 throughout; "fast": bf16 stages everywhere (warns once where bf16 is
+        precision: "auto" (default): the network's fast mode (decoder + DPT heads in bf16; the network's labels
+            equal exact mode's on the golden inputs) only for the ``large`` model where bf16 is native (CPU with
+            AVX512-BF16 / AMX, CUDA from sm_80), else float32 (so the bundled tiny model is float32 everywhere); "exact": float32 throughout; "fast": bf16 stages everywhere (warns once where bf16 is
             emulated: 3.9x slower than exact on an AVX2-only CPU). ``self.precision`` says what was chosen and
             why (also in the bundle's provenance).
     """
@@ -175,11 +175,12 @@ class Predictor:
             except ValueError as exc:
                 raise ParameterError("config", f"{{config}}: {exc}") from None
         self.device = torch.device(device)
-        self.precision: PrecisionChoice = resolve_precision(precision, self.device)
-        if self.precision.warning:
-            warn_once(self.precision.warning)
+        check_precision(precision)  # before the model loads
         self.model, self.report = load_model(self.checkpoint, self.device, config)
         self.cfg = self.model.cfg
+        self.precision: PrecisionChoice = resolve_precision(precision, self.device, self.cfg.name)
+        if self.precision.warning:
+            warn_once(self.precision.warning)
         self.classes = self.model.classes
         self.lifting = lifting or LiftingConfig()
         self.text_encoder_name = text_encoder
