@@ -56,12 +56,29 @@ def cpu_line() -> str:
     return f"{cpu_info().summary()}, torch kernels {cap}"
 
 
-def build_variants(names, sd, threads: int) -> tuple[dict, dict]:
-    """name -> callable(images, K) returning ``run_ours``'s dict; plus set-up notes (compile time, errors)."""
-    import torch
-    from bench_vs_official import build_ours, run_ours
+def tiny_model_and_inputs():
+    """The bundled tiny model (a fresh copy per call) and examples/room1 as model inputs ([1, V, 3, H, W], K)."""
+    from siu3r_core.checkpoints import load_model
+    from siu3r_core.intrinsics import IntrinsicsSpec
+    from siu3r_core.predictor import BUNDLED_MODEL, Predictor
 
-    base = build_ours(sd)
+    room = Path(__file__).resolve().parents[1] / "examples" / "room1"
+    prep = Predictor(precision="exact").prepare(sorted(room.glob("view*.jpg")),
+                                                IntrinsicsSpec(file=room / "intrinsics.json"))
+    k = prep.K_model.clone()
+    h, w = prep.images.shape[-2:]
+    k[:, 0] /= w
+    k[:, 1] /= h
+    return (lambda: load_model(BUNDLED_MODEL, "cpu")[0].eval()), prep.images[None], k[None]
+
+
+def build_variants(names, build) -> tuple[dict, dict]:
+    """name -> callable(images, K) returning ``run_ours``'s dict; plus set-up notes (compile time, errors).
+    ``build()`` makes a fresh model (sharing the weights where it can)."""
+    import torch
+    from bench_vs_official import run_ours
+
+    base = build()
     notes: dict = {}
     variants = {}
     for name in names:
@@ -70,17 +87,18 @@ def build_variants(names, sd, threads: int) -> tuple[dict, dict]:
         elif name == "fast":
             variants[name] = functools.partial(run_ours, base, fast=True)
         elif name == "channels_last":
-            nhwc = build_ours(sd)
-            nhwc.run_heads = functools.partial(type(nhwc).run_heads, nhwc, memory_format=torch.channels_last)
+            nhwc = build()
+            nhwc.run_heads = (lambda bb, im, mf=None, m=nhwc:  # forward passes a format: NHWC regardless
+                              type(m).run_heads(m, bb, im, torch.channels_last))
             variants[name] = functools.partial(run_ours, nhwc, fast=False)
         elif name == "int8_linear":
-            q = build_ours(sd)
+            q = build()
             t = time.perf_counter()
             torch.ao.quantization.quantize_dynamic(q, {torch.nn.Linear}, dtype=torch.qint8, inplace=True)
             notes["int8_linear_quantize_s"] = time.perf_counter() - t
             variants[name] = functools.partial(run_ours, q, fast=False)
         elif name == "compiled_heads":
-            c = build_ours(sd)
+            c = build()
             for head in HEADS:
                 setattr(c, head, torch.compile(getattr(c, head)))
             variants[name] = functools.partial(run_ours, c, fast=False)
@@ -95,21 +113,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", nargs="+", default=["exact", "channels_last", "int8_linear", "compiled_heads"],
                     choices=VARIANTS)
     ap.add_argument("--views", type=int, default=2, choices=[2, 3])
+    ap.add_argument("--tiny", action="store_true", help="the bundled tiny model on examples/room1 instead")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     setup_threads(args.threads)
     import torch
-    from bench_vs_official import agreement, fixture_inputs, fixture_state_dict
+    from bench_vs_official import agreement, build_ours, fixture_inputs, fixture_state_dict
 
     torch.set_num_threads(args.threads)
     names = ["exact"] + [n for n in args.variants if n != "exact"]
     result: dict = {"cpu": cpu_line(), "threads": args.threads, "torch": torch.__version__,
                     "load_average_before": os.getloadavg()}
-    sd = fixture_state_dict(args.fixture)
-    variants, notes = build_variants(names, sd, args.threads)
-    images, k = fixture_inputs(args.fixture, args.views)
+    if args.tiny:
+        build, images, k = tiny_model_and_inputs()
+        result["model"] = "tiny (bundled), examples/room1"
+    else:
+        sd = fixture_state_dict(args.fixture)
+        build = functools.partial(build_ours, sd)
+        images, k = fixture_inputs(args.fixture, args.views)
+        result["model"] = f"large (golden fixture weights), golden {args.views}-view input"
+    variants, notes = build_variants(names, build)
     times: dict[str, list[float]] = {n: [] for n in variants}
     outs: dict = {}
     warm: dict[str, float] = {}
@@ -142,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     cpu = result["cpu"]
     print(f"cpu: {cpu}")
-    print(f"{args.views} views, threads {args.threads}, torch {result['torch']}, load average before "
+    print(f"{result['model']}, threads {args.threads}, torch {result['torch']}, load average before "
           f"{result['load_average_before'][0]:.2f} after {result['load_average_after'][0]:.2f}, "
           f"peak RSS {result['peak_rss_mb']:.0f} MB")
     for n, t in times.items():
