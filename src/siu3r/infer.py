@@ -4,6 +4,7 @@ from ._lazy import lazy_exports
 _EXPORTS = {
     "run_scene": ("siu3r_core.infer_job", "run_scene"),
     "check_image_path": ("siu3r_core.infer_job", "check_image_path"),
+    "check_scene_inputs": ("siu3r_core.infer_job", "check_scene_inputs"),
     "orbit_animation": ("siu3r_core.infer_job", "orbit_animation"),
     "encode_animation": ("siu3r_core.io.video", "encode_animation"),
 }

@@ -7,6 +7,7 @@ _EXPORTS = {
     "scene_json": ("siu3r_core.io.bundle", "scene_json"),
     "check_output_free": ("siu3r_core.io.atomic", "check_output_free"),
     "check_output_writable": ("siu3r_core.io.atomic", "check_output_writable"),
+    "check_output": ("siu3r_core.io.ownership", "check_output"),
 }
 __all__ = list(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -34,9 +34,11 @@ def parse_batch_file(path: Path, default_texts: list[str], out_root: Path) -> li
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         try:
-            tokens = shlex.split(line)
+            tokens = shlex.split(line, comments=True)  # an inline "# comment" is not image paths
         except ValueError as exc:
             raise BadInputError(path, f"line {n}: {exc}") from None
+        if not tokens:
+            continue
         images, texts, out = [], [], None
         i = 0
         while i < len(tokens):

@@ -21,6 +21,7 @@ from typing import Any, Callable, Iterator
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from siu3r import Siu3rError
@@ -33,9 +34,17 @@ _stderr = Console(stderr=True, highlight=False, soft_wrap=True)
 _stdout = Console(highlight=False, soft_wrap=True)
 
 
+# set per invocation by handle_errors: the command was given --json, so a failure is also one JSON object on stdout
+_json_failures = [False]
+
+
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
-    """Print one error line on stderr and exit with ``code``."""
+    """Print one error line on stderr (and with ``--json`` one ``{"error", "exit_code"}`` object on stdout) and
+    exit with ``code``."""
     _stderr.print(f"error: {message}", markup=False)
+    if _json_failures[0]:
+        sys.stdout.write(json.dumps({"error": message, "exit_code": code}) + "\n")
+        sys.stdout.flush()
     raise typer.Exit(code)
 
 
@@ -50,7 +59,8 @@ PARAM_FLAGS: dict[str, dict[str, str]] = {
     "infer": {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "fov_deg": "--fov", "file": "--intrinsics",
               "crop": "--crop", "output_size": "--output-size"},
     "edit": {"ids": "--id", "class_name": "--class", "text": "--text", "color": "--color", "hue_shift": "--hue-shift",
-             "around": "--around", "snap_to_floor": "--snap-to-floor", "refill": "--refill"},
+             "around": "--around", "snap_to_floor": "--snap-to-floor", "refill": "--refill",
+             "translate": "--translate", "rotate_deg": "--rotate-deg"},
     "export": {"color_by": "--color-by"},
     "train": {"resume": "--resume"},
     "eval": {"allow_missing": "--allow-missing", "limit": "--limit", "split": "--split"},
@@ -103,13 +113,18 @@ def _exit_cleanly_on_sigterm() -> None:
         signal.signal(signal.SIGTERM, _on_sigterm)
 
 
+_READ_ONLY_COMMANDS = ("view", "info", "models")  # they write nothing, so an interruption removes nothing
+
+
 def handle_errors(fn: Callable) -> Callable:
     """Decorator for command functions: non-finite numbers refused; exceptions mapped to one line + exit code."""
 
     command = fn.__module__.rsplit(".", 1)[-1]  # siu3r_cli.infer -> infer (the PARAM_FLAGS key)
+    writes = fn.__name__ not in _READ_ONLY_COMMANDS
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        _json_failures[0] = bool(kwargs.get("json_out"))
         _exit_cleanly_on_sigterm()
         try:
             check_finite_options(kwargs)
@@ -121,7 +136,7 @@ def handle_errors(fn: Callable) -> Callable:
         except KeyboardInterrupt:
             fail("interrupted", 130)
         except Terminated:
-            fail("terminated (SIGTERM); partial outputs removed", 143)
+            fail("terminated (SIGTERM); partial outputs removed" if writes else "terminated (SIGTERM)", 143)
         except MemoryError:
             fail("out of memory", EXIT_INTERNAL)
         except Exception as exc:  # noqa: BLE001 - the CLI promises one line, never a traceback
@@ -135,7 +150,8 @@ def handle_errors(fn: Callable) -> Callable:
 class Reporter:
     """Progress and result output for one command invocation.
 
-    Human output goes to stderr (so ``--json`` stdout stays machine-readable); rich on a TTY, plain otherwise.
+    Notes and progress go to stderr; a command's data (its result, tables, lists) to stdout, so pipes and
+    ``| grep`` see it; with ``--json`` stdout holds only the one JSON object. Rich on a TTY, plain otherwise.
     """
 
     def __init__(self, json_mode: bool = False, quiet: bool = False):
@@ -187,18 +203,18 @@ class Reporter:
     def table(self, title: str, columns: list[str], rows: list[list[Any]]) -> None:
         if self.quiet or self.json_mode:
             return
-        if self.is_tty:
-            t = Table(title=title)
+        if sys.stdout.isatty():
+            t = Table(title=escape(title))
             for c in columns:
                 t.add_column(c)
             for r in rows:
-                t.add_row(*[str(v) for v in r])
-            _stderr.print(t)
+                t.add_row(*[escape(str(v)) for v in r])
+            _stdout.print(t)
         else:
-            _stderr.print(title, markup=False)
-            _stderr.print("\t".join(columns), markup=False)
+            _stdout.print(title, markup=False)
+            _stdout.print("\t".join(columns), markup=False)
             for r in rows:
-                _stderr.print("\t".join(str(v) for v in r), markup=False)
+                _stdout.print("\t".join(str(v) for v in r), markup=False)
 
     def result(self, data: dict, human: str | None = None) -> None:
         """The command's result: JSON on stdout with ``--json``, else a human line on stdout."""

@@ -46,16 +46,15 @@ def _report(rep: Reporter, res, op: str) -> None:
                      f"wrote {res.out}")
 
 
-def _out(scene_dir: Path, out: Optional[Path], op: str) -> Path:
+def _out(scene_dir: Path, out: Optional[Path], op: str, overwrite: bool) -> Path:
+    """The output bundle, checked before any work: never the input bundle (nor a path holding it or inside it);
+    an existing path only with --overwrite and only if it is a previous bundle."""
     from siu3r import edit
+    from siu3r.io import check_output
 
-    if out is None:
-        return edit.default_out(scene_dir, op)
-    src, dst = scene_dir.resolve(), out.resolve()
-    if dst == src or src in dst.parents or dst in src.parents:  # --overwrite must never replace the input
-        fail(f"{out}: is the input bundle {scene_dir} (or contains it / lies inside it); the input is never "
-             "modified: choose another --out")
-    return out
+    target = edit.default_out(scene_dir, op) if out is None else out
+    check_output(target, overwrite, "bundle", inputs=[scene_dir])
+    return target
 
 
 @app.command("remove")
@@ -73,10 +72,8 @@ def remove_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, cla
     from siu3r import edit
 
     rep = Reporter(json_out, quiet)
-    target = _out(scene_dir, out, "remove")
+    target = _out(scene_dir, out, "remove", overwrite)
     scene, sel = _load(scene_dir, ids, class_name, text)
-    if target.exists() and not overwrite:
-        fail(f"{target}: already exists (pass --overwrite to replace it)")
     if not refill:
         res = edit.finish(scene, edit.remove(scene.gaussians, sel), "remove", {}, sel, target, overwrite)
         _report(rep, res, "remove")
@@ -115,10 +112,11 @@ def recolor_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, cl
         fail("recolor needs exactly one of --color or --hue-shift")
     if color is not None:
         edit.parse_hex_color(color)
+    target = _out(scene_dir, out, "recolor", overwrite)
     scene, sel = _load(scene_dir, ids, class_name, text)
     g = edit.recolor(scene.gaussians, sel, color, hue_shift)
     res = edit.finish(scene, g, "recolor", {"color": color, "hue_shift": hue_shift}, sel,
-                      _out(scene_dir, out, "recolor"), overwrite)
+                      target, overwrite)
     _report(rep, res, "recolor")
 
 
@@ -137,11 +135,12 @@ def move_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, class
     from siu3r import edit
 
     rep = Reporter(json_out, quiet)
+    target = _out(scene_dir, out, "move", overwrite)
     scene, sel = _load(scene_dir, ids, class_name, text)
     g, notes = edit.move(scene, sel, translate, rotate_deg, around, snap_to_floor)
     params = {"translate": list(translate), "rotate_deg": list(rotate_deg), "around": around,
               "snap_to_floor": snap_to_floor}
-    res = edit.finish(scene, g, "move", params, sel, _out(scene_dir, out, "move"), overwrite, notes)
+    res = edit.finish(scene, g, "move", params, sel, target, overwrite, notes)
     _report(rep, res, "move")
 
 
@@ -154,9 +153,10 @@ def extract_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, cl
     from siu3r import edit
 
     rep = Reporter(json_out, quiet)
+    target = _out(scene_dir, out, "extract", overwrite)
     scene, sel = _load(scene_dir, ids, class_name, text)
     res = edit.finish(scene, edit.extract(scene.gaussians, sel), "extract", {}, sel,
-                      _out(scene_dir, out, "extract"), overwrite)
+                      target, overwrite)
     _report(rep, res, "extract")
 
 
@@ -170,9 +170,10 @@ def duplicate_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt,
     from siu3r import edit
 
     rep = Reporter(json_out, quiet)
+    target = _out(scene_dir, out, "duplicate", overwrite)
     scene, sel = _load(scene_dir, ids, class_name, text)
     g, mapping = edit.duplicate(scene.gaussians, sel, translate)
     res = edit.finish(scene, g, "duplicate", {"translate": list(translate), "new_ids": mapping}, sel,
-                      _out(scene_dir, out, "duplicate"), overwrite,
+                      target, overwrite,
                       [f"copy of {k} is instance {v}" for k, v in mapping.items()])
     _report(rep, res, "duplicate")

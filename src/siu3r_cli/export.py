@@ -26,13 +26,14 @@ def export(
     quiet: bool = QuietOption,
 ) -> None:
     from siu3r import read_bundle
-    from siu3r.export import export_scene
+    from siu3r.export import check_export_output, export_scene
 
     rep = Reporter(json_out, quiet)
     if fmt not in FORMATS:
         fail(f"--format: unknown format {fmt!r} (choose from {', '.join(FORMATS)})")
     if not 0 <= sh_degree <= 4:
         fail(f"--sh-degree must be 0..4, got {sh_degree}")
+    check_export_output(scene_dir, fmt, out, overwrite)  # before the bundle is read
     with rep.stage("reading bundle"):
         scene = read_bundle(scene_dir)
     with rep.stage(f"exporting {fmt}"):

@@ -61,7 +61,7 @@ def infer(
     batch: Optional[Path] = typer.Option(None, "--batch", help="File with one scene per line: images, optional "
                                          "--text and --out. One model load; failures do not stop the rest."),
     view: bool = typer.Option(False, "--view", help="When done, serve the result in the browser viewer "
-                              "(siu3r view; needs the [viewer] extra) until Ctrl-C."),
+                              "(siu3r view; needs the \\[viewer] extra) until Ctrl-C."),
     device: str = DeviceOption,
     overwrite: bool = OverwriteOption,
     json_out: bool = JsonOption,
@@ -70,8 +70,8 @@ def infer(
     # imported here, not at the top: `siu3r --help` must not pay for torch
     from siu3r import IntrinsicsSpec, LiftingConfig, Predictor, Siu3rError
     from siu3r.download import resolve_checkpoint
-    from siu3r.infer import check_image_path, run_scene
-    from siu3r.io import check_output_free, check_output_writable
+    from siu3r.infer import check_scene_inputs, run_scene
+    from siu3r.io import check_output, check_output_writable
 
     rep = Reporter(json_out, quiet)
     texts = list(text or [])
@@ -97,16 +97,42 @@ def infer(
     else:
         if len(images) < 2:
             fail(f"{images[0]}: SIU3R needs at least 2 images of the scene (got 1)")
-        for p in images:
-            check_image_path(p)
         jobs = [SceneJob(list(images), out or _default_out(images[0]), texts)]
-    for job in jobs:
-        if batch is None:
-            check_output_free(job.out, overwrite)
-            check_output_writable(job.out)  # before the model runs, not after
+    protected = [intrinsics_file, batch, checkpoint if checkpoint is not None and checkpoint.exists() else None]
+
+    def check_job(job: SceneJob) -> None:  # inputs and output, before the model loads
+        check_scene_inputs(job.images, spec, job.texts)
+        check_output(job.out, overwrite, "bundle", inputs=[*job.images, *protected])
+        check_output_writable(job.out)
+
+    results, failures, statuses = [], [], []
+
+    def record_failure(job: SceneJob, exc: Exception) -> None:
+        bad_input = isinstance(exc, Siu3rError) and exc.exit_code == 2
+        msg = error_message(exc, "infer") if isinstance(exc, Siu3rError) else \
+            f"internal error: {type(exc).__name__}: {exc}"
+        failures.append({"out": str(job.out), "images": [str(p) for p in job.images], "error": msg,
+                         "bad_input": bad_input})
+        statuses.append({"out": str(job.out), "status": "failed", "error": msg})
+        rep.warn(f"scene {job.out} failed: {msg}")
+
+    if batch is None:
+        check_job(jobs[0])
+    else:  # a bad scene is reported and skipped; the others still run
+        ready = []
+        for job in jobs:
+            try:
+                check_job(job)
+                ready.append(job)
+            except Siu3rError as exc:
+                record_failure(job, exc)
+        jobs = ready
     dev = resolve_device(device)
     lifting = LiftingConfig(class_threshold=class_threshold, pixel_threshold=pixel_threshold,
                             aggregation=not no_aggregation)
+    if not jobs:  # every scene of the batch failed its checks: no model load
+        _finish(rep, results, failures, statuses, batch, json_out, view)
+        return
     with rep.stage("loading model"):
         predictor = Predictor(resolve_checkpoint(checkpoint), dev, config, lifting, crop=crop,
                               output_size=output_size)
@@ -115,15 +141,11 @@ def infer(
     if texts and not predictor.text_module_trained:
         rep.info("note: this checkpoint has no trained text module; --text matches class names instead")
 
-    results, failures, statuses = [], [], []
     for job in rep.progress(jobs, total=len(jobs), description="scenes"):
         t0 = time.perf_counter()
         try:
-            if batch is not None:
-                check_output_free(job.out, overwrite)
-                for p in job.images:
-                    check_image_path(p)
-                check_output_writable(job.out)
+            if batch is not None:  # again: an earlier scene of the batch may have written there meanwhile
+                check_output(job.out, overwrite, "bundle", inputs=[*job.images, *protected])
             with rep.stage(f"inferring {job.out}"):
                 pred, write_s = run_scene(predictor, job.images, job.out, job.texts, spec, render_orbit, overwrite)
         except (KeyboardInterrupt, MemoryError):
@@ -131,13 +153,7 @@ def infer(
         except Exception as exc:  # noqa: BLE001 - batch: one scene's failure (even internal) never stops the rest
             if batch is None:
                 raise
-            bad_input = isinstance(exc, Siu3rError) and exc.exit_code == 2
-            msg = error_message(exc, "infer") if isinstance(exc, Siu3rError) else \
-                f"internal error: {type(exc).__name__}: {exc}"
-            failures.append({"out": str(job.out), "images": [str(p) for p in job.images], "error": msg,
-                             "bad_input": bad_input})
-            statuses.append({"out": str(job.out), "status": "failed", "error": msg})
-            rep.warn(f"scene {job.out} failed: {msg}")
+            record_failure(job, exc)
             continue
         statuses.append({"out": str(job.out), "status": "ok"})
         timings = {"model_load": round(predictor.load_seconds, 3),
@@ -146,6 +162,7 @@ def infer(
         s = pred.scene
         results.append({
             "out": str(job.out), "images": [str(p) for p in job.images], "gaussians": s.num_gaussians,
+            "gaussians_predicted": s.num_predicted,
             "instances": [i.to_json() for i in s.instances],
             "text_queries": [q.to_json() for q in s.text_queries],
             "segmentation": s.provenance["segmentation"], "pose_estimation": s.provenance["pose_estimation"],
@@ -162,11 +179,18 @@ def infer(
             for q in s.text_queries:
                 rep.info(f'text "{q.text}" -> no match ({q.method})' if q.instance_id == 0 else
                          f'text "{q.text}" -> instance {q.instance_id} (score {q.score:.2f}, {q.method})')
+            rep.info(f"gaussians: {s.num_gaussians} kept in scene.ply of {s.num_predicted} predicted (one per "
+                     "pixel; the others are transparent or invalid)")
             for n in s.notes:
                 rep.info(f"note: {n}")
             if len(set(s.provenance["intrinsics_source"])) == 1:
                 rep.info(s.provenance["intrinsics_source"][0])
             rep.info("timing: " + ", ".join(f"{k} {v:.2f}s" for k, v in timings.items()))
+    _finish(rep, results, failures, statuses, batch, json_out, view)
+
+
+def _finish(rep: Reporter, results: list, failures: list, statuses: list, batch: Optional[Path], json_out: bool,
+            view: bool) -> None:
     summary = {"scenes": results, "failed": failures, "ok": len(results), "errors": len(failures),
                "status": statuses}
     if batch is not None and not json_out:

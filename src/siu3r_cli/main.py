@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 import typer
+from rich.markup import escape
 
 from . import convert as convert_cmd
 from . import download as download_cmd
@@ -33,7 +34,9 @@ def _first_line(doc: str | None) -> str:
 
 
 def _command(name: str, module, fn, **kw) -> None:
-    app.command(name, help=module.__doc__, short_help=_first_line(module.__doc__), **kw)(fn)
+    # help is rendered as rich markup: escape it, or "pip install 'siu3r[viewer]'" loses its "[viewer]"
+    doc = escape(module.__doc__ or "")
+    app.command(name, help=doc, short_help=_first_line(doc), **kw)(fn)
 
 
 _command("infer", infer_cmd, infer_cmd.infer, no_args_is_help=True)
@@ -91,8 +94,13 @@ def main(argv: list[str] | None = None) -> None:
     except typer.Abort:
         code = 130
     except ClickException as exc:
-        print(_usage_line(exc), file=sys.stderr)
+        line = _usage_line(exc)
+        print(line, file=sys.stderr)
         code = exc.exit_code
+        if "--json" in args:  # a script asked for JSON: it gets the failure as one object too
+            import json
+
+            print(json.dumps({"error": line.removeprefix("error: "), "exit_code": code}))
     sys.exit(code if isinstance(code, int) else 0)
 
 

@@ -202,10 +202,20 @@ def move(scene: Scene, sel: Selection, translate: Sequence[float] = (0, 0, 0), r
         shift = torch.tensor(-low * n, dtype=moved.means.dtype)
         moved = replace(moved, means=moved.means + shift)
         notes.append(f"snapped to the floor plane (moved {abs(low):.3f} along its normal)")
+    _check_finite_positions(moved.means, ["translate", "rotate_deg"] if any(rotate_deg) else ["translate"])
     means = g.means.clone()
     quats, sh = g.quats.clone(), g.sh.clone()
     means[sel.mask], quats[sel.mask], sh[sel.mask] = moved.means, moved.quats, moved.sh
     return replace(g, means=means, quats=quats, sh=sh), notes
+
+
+def _check_finite_positions(means: torch.Tensor, params: list[str]) -> None:
+    """Refuse a move whose result does not fit float32 (the PLY's type): inf/NaN positions would be dropped on
+    write, deleting the object while the edit reports success."""
+    if not torch.isfinite(means).all():
+        named = " / ".join("{" + p + "}" for p in params)
+        raise ParameterError(params, f"{named}: the moved Gaussians' positions are not finite in float32 (largest "
+                                     "magnitude 3.4e38); give a smaller move")
 
 
 def duplicate(g: Gaussians, sel: Selection, translate: Sequence[float]) -> tuple[Gaussians, dict[int, int]]:
@@ -213,6 +223,7 @@ def duplicate(g: Gaussians, sel: Selection, translate: Sequence[float]) -> tuple
     part = g.filter(sel.mask)
     t = torch.as_tensor(translate, dtype=part.means.dtype)
     part = replace(part, means=part.means + t)
+    _check_finite_positions(part.means, ["translate"])
     next_id = int(g.instance_label.max()) + 1
     mapping = {}
     new_labels = part.instance_label.clone()

@@ -15,9 +15,10 @@ import numpy as np
 import torch
 
 from .errors import BadInputError, ParameterError
-from .io.atomic import atomic_directory, atomic_path, check_output_free, write_text_atomic
+from .io.atomic import atomic_directory, atomic_path, write_text_atomic
 from .io.colmap import point_observations, write_colmap_text
 from .io.nerfstudio import write_transforms_json
+from .io.ownership import COLMAP_EXPORT, INSTANCES_EXPORT, KINDS, NERFSTUDIO_EXPORT, check_output
 from .io.ply import write_ply, write_point_cloud_ply
 from .scene import Scene, instance_colors, semantic_colors
 
@@ -70,7 +71,7 @@ def _export_instances(scene: Scene, bundle: Path, out: Path, sh_degree: int = 3,
     by_id = {i.id: i for i in scene.instances}
     index = []
     files: list[Path] = []
-    with atomic_directory(out, overwrite=True) as tmp:
+    with atomic_directory(out, overwrite=True, kind=INSTANCES_EXPORT, inputs=[bundle]) as tmp:
         for iid in np.unique(ids):
             sel = np.nonzero(ids == iid)[0]
             if iid <= 0:
@@ -105,6 +106,13 @@ def _point_colors(scene: Scene, color_by: str) -> np.ndarray:
     raise ParameterError("color_by", f"{{color_by}} must be rgb, semantic or instance, not {color_by!r}")
 
 
+GLB_GENERATOR = "siu3r export (trimesh)"  # how a later --overwrite knows the file is ours (io/ownership.py)
+
+
+def _mark_glb(tree: dict) -> None:
+    tree.setdefault("asset", {})["generator"] = GLB_GENERATOR
+
+
 def _export_points(scene: Scene, bundle: Path, out: Path, color_by: str = "rgb",
                    min_opacity: float = POINTS_MIN_OPACITY, labels: bool = True, **_) -> ExportResult:
     g = scene.gaussians
@@ -115,11 +123,15 @@ def _export_points(scene: Scene, bundle: Path, out: Path, color_by: str = "rgb",
     suffix = out.suffix.lower()
     if suffix == ".glb":
         import trimesh
+        from trimesh.exchange.gltf import export_glb
 
+        if len(pts) == 0:
+            raise BadInputError(bundle, f"no point to export (no Gaussian has opacity >= {min_opacity:g}); a .glb "
+                                        "point cloud needs at least one: write .ply for an empty cloud")
         pc = trimesh.PointCloud(opencv_to_gltf(pts),
                                 colors=np.concatenate([np.round(cols * 255), np.full((len(cols), 1), 255)], 1)
                                 .astype(np.uint8))
-        data = trimesh.Scene(pc).export(file_type="glb")
+        data = export_glb(trimesh.Scene(pc), tree_postprocessor=_mark_glb)
         with atomic_path(out) as tmp:
             tmp.write_bytes(data)
     elif suffix == ".ply":
@@ -156,7 +168,7 @@ def _sparse_points(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _export_colmap(scene: Scene, bundle: Path, out: Path, **_) -> ExportResult:
-    with atomic_directory(out, overwrite=True) as tmp:
+    with atomic_directory(out, overwrite=True, kind=COLMAP_EXPORT, inputs=[bundle]) as tmp:
         rel = _camera_images(scene, bundle, tmp)
         pts, cols = _sparse_points(scene)
         depth_by_name = {v.name: v.depth for v in scene.views}
@@ -178,7 +190,7 @@ def _export_colmap(scene: Scene, bundle: Path, out: Path, **_) -> ExportResult:
 
 
 def _export_nerfstudio(scene: Scene, bundle: Path, out: Path, **_) -> ExportResult:
-    with atomic_directory(out, overwrite=True) as tmp:
+    with atomic_directory(out, overwrite=True, kind=NERFSTUDIO_EXPORT, inputs=[bundle]) as tmp:
         rel = _camera_images(scene, bundle, tmp)
         pts, cols = _sparse_points(scene)
         write_point_cloud_ply(tmp / "points3D.ply", pts, cols)
@@ -197,11 +209,20 @@ EXPORTERS: dict[str, Callable[..., ExportResult]] = {
 }
 
 
+def check_export_output(bundle: str | Path, fmt: str, out: str | Path, overwrite: bool = False) -> None:
+    """Refuse ``out`` before the bundle is read: an existing path that is not a previous ``fmt`` export (with
+    ``overwrite``), or the bundle itself, a path holding it or one inside it."""
+    check_output(out, overwrite, KINDS[fmt], inputs=[bundle])
+    if fmt == "points" and Path(out).suffix.lower() not in (".ply", ".glb"):
+        raise BadInputError(out, "points export writes .ply or .glb; choose one of those extensions")
+
+
 def export_scene(scene: Scene, bundle: str | Path, fmt: str, out: str | Path, overwrite: bool = False,
                  **options) -> ExportResult:
-    """Export a loaded bundle ``scene`` (read from ``bundle``) as ``fmt`` to ``out``."""
+    """Export a loaded bundle ``scene`` (read from ``bundle``) as ``fmt`` to ``out``. ``overwrite`` replaces only
+    a previous export of the same format, never the bundle or a path holding it."""
     if fmt not in EXPORTERS:
         raise BadInputError(None, f"unknown export format {fmt!r} (choose from {', '.join(EXPORTERS)})")
     out = Path(out)
-    check_output_free(out, overwrite)
+    check_export_output(bundle, fmt, out, overwrite)
     return EXPORTERS[fmt](scene, Path(bundle), out, **options)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -56,58 +56,169 @@ def _per_view(values: Sequence[float] | None, n: int, name: str) -> list[float] 
     return [float(v) for v in values]
 
 
-def _from_file(path: Path, n: int) -> list[np.ndarray]:
+# COLMAP camera models siu3r reads: parameter count, the indices of fx, fy, cx, cy, and the distortion
+# parameters it cannot apply (SIU3R assumes pinhole images; distortion is reported, never silently dropped)
+COLMAP_MODELS: dict[str, tuple[int, tuple[int, int, int, int], tuple[int, ...]]] = {
+    "SIMPLE_PINHOLE": (3, (0, 0, 1, 2), ()),
+    "PINHOLE": (4, (0, 1, 2, 3), ()),
+    "SIMPLE_RADIAL": (4, (0, 0, 1, 2), (3,)),
+    "RADIAL": (5, (0, 0, 1, 2), (3, 4)),
+    "OPENCV": (8, (0, 1, 2, 3), (4, 5, 6, 7)),
+    "FULL_OPENCV": (12, (0, 1, 2, 3), tuple(range(4, 12))),
+}
+# models whose projection is not a pinhole at all: a pinhole K from them would be wrong everywhere
+COLMAP_FISHEYE = ("SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "OPENCV_FISHEYE", "THIN_PRISM_FISHEYE", "FOV",
+                  "RAD_TAN_THIN_PRISM_FISHEYE")
+ASPECT_TOLERANCE = 0.01  # a camera of another size is rescaled when its aspect ratio matches within 1%
+
+
+@dataclass
+class FileCamera:
+    """One camera of an intrinsics file: pixel K, the image size it is for (when the file says), notes to report."""
+
+    K: np.ndarray
+    size: tuple[int, int] | None = None
+    label: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+
+def _colmap_camera(path: Path, n: int, line: str) -> FileCamera:
+    p = line.split()
+    where = f"line {n}"
+    if len(p) < 4:
+        raise BadInputError(path, f"{where}: a COLMAP camera line is CAMERA_ID MODEL WIDTH HEIGHT PARAMS..., "
+                                  f"got {line.strip()!r}")
+    cam_id, model = p[0], p[1].upper()
+    if model in COLMAP_FISHEYE:
+        raise BadInputError(path, f"{where}: camera {cam_id} is a {model} (fisheye) camera; siu3r needs pinhole "
+                                  "images: undistort them first (e.g. colmap image_undistorter)")
+    if model not in COLMAP_MODELS:
+        raise BadInputError(path, f"{where}: unknown COLMAP camera model {p[1]!r} (siu3r reads "
+                                  f"{', '.join(COLMAP_MODELS)})")
+    count, (ifx, ify, icx, icy), dist = COLMAP_MODELS[model]
+    try:
+        width, height = int(p[2]), int(p[3])
+        vals = [float(x) for x in p[4:]]
+    except ValueError:
+        raise BadInputError(path, f"{where}: WIDTH and HEIGHT must be integers and the parameters numbers, "
+                                  f"got {line.strip()!r}") from None
+    if len(vals) != count:
+        raise BadInputError(path, f"{where}: a {model} camera has {count} parameters, this line gives "
+                                  f"{len(vals)}")
+    if width <= 0 or height <= 0:
+        raise BadInputError(path, f"{where}: camera size {width}x{height} must be positive")
+    cam = FileCamera(np.array([[vals[ifx], 0, vals[icx]], [0, vals[ify], vals[icy]], [0, 0, 1]], dtype=np.float64),
+                     (width, height), f"camera {cam_id} ({model})")
+    coeffs = [vals[i] for i in dist]
+    if any(c != 0.0 for c in coeffs):
+        cam.warnings.append(f"{path}: camera {cam_id} ({model}) has lens distortion ({', '.join(f'{c:g}' for c in coeffs)}) "
+                            "that siu3r does not model; it is ignored, so geometry is only approximate: undistort "
+                            "the photos first (e.g. colmap image_undistorter) for accurate results")
+    return cam
+
+
+def _json_camera(path: Path, item: object, where: str) -> FileCamera:
+    if not isinstance(item, dict):
+        raise BadInputError(path, f"{where}: expected an object with fx, fy, cx, cy (or K_pixels), got "
+                                  f"{type(item).__name__}")
+    size = None
+    if "width" in item and "height" in item:
+        try:
+            size = (int(item["width"]), int(item["height"]))
+        except (TypeError, ValueError):
+            raise BadInputError(path, f"{where}: width and height must be integers") from None
+    if "K_pixels" in item:
+        try:
+            k = np.array(item["K_pixels"], dtype=np.float64)
+        except (TypeError, ValueError):
+            k = np.zeros(0)
+        if k.shape != (3, 3):
+            raise BadInputError(path, f"{where}: K_pixels must be a 3x3 matrix of numbers")
+        return FileCamera(k, size, where)
+    try:
+        fx = float(item["fx"])
+        fy = float(item.get("fy", fx))
+        k = np.array([[fx, 0, float(item["cx"])], [0, fy, float(item["cy"])], [0, 0, 1]])
+    except KeyError as exc:
+        raise BadInputError(path, f"{where}: missing {exc.args[0]} (give fx, fy, cx, cy, or K_pixels)") from None
+    except (TypeError, ValueError) as exc:
+        raise BadInputError(path, f"{where}: fx, fy, cx, cy must be numbers ({exc})") from None
+    return FileCamera(k, size, where)
+
+
+def read_intrinsics_file(path: Path, n: int) -> list[FileCamera]:
     """cameras.json (ours), a JSON with fx/fy/cx/cy (one dict or a list), or COLMAP cameras.txt."""
-    if not path.is_file():
-        raise BadInputError(path, "no such intrinsics file")
-    text = path.read_text()
-    ks: list[np.ndarray] = []
+    from .io.images import not_a_file_reason
+
+    reason = not_a_file_reason(path)
+    if reason is not None:
+        raise BadInputError(path, "no such intrinsics file" if reason == "no such image file" else
+                            reason.replace("an image file", "an intrinsics file"))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise BadInputError(path, f"not a UTF-8 text file (byte {exc.start}); expected cameras.json or COLMAP "
+                                  "cameras.txt") from None
+    except OSError as exc:
+        raise BadInputError(path, f"cannot be read ({exc.strerror or exc})") from None
+    cams: list[FileCamera] = []
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise BadInputError(path, f"invalid JSON ({exc})") from None
         if isinstance(data, dict) and "views" in data:
-            ks = [np.array(v["K_pixels"], dtype=np.float64) for v in data["views"]]
+            if not isinstance(data["views"], list):
+                raise BadInputError(path, f'"views" must be a list of cameras, got {type(data["views"]).__name__}')
+            cams = [_json_camera(path, v, f"views[{i}]") for i, v in enumerate(data["views"])]
         else:
             items = data if isinstance(data, list) else [data]
-            try:
-                for it in items:
-                    fx = float(it["fx"])
-                    fy = float(it.get("fy", fx))
-                    ks.append(np.array([[fx, 0, float(it["cx"])], [0, fy, float(it["cy"])], [0, 0, 1]]))
-            except (KeyError, TypeError, ValueError) as exc:
-                raise BadInputError(path, f"expected fx, fy, cx, cy ({exc})") from None
+            cams = [_json_camera(path, it, f"camera {i}" if isinstance(data, list) else "camera")
+                    for i, it in enumerate(items)]
     else:
-        for line in text.splitlines():
-            if not line.strip() or line.startswith("#"):
+        for num, line in enumerate(text.splitlines(), 1):
+            if not line.strip() or line.lstrip().startswith("#"):
                 continue
-            p = line.split()
-            try:
-                model, vals = p[1], [float(x) for x in p[4:]]
-            except (IndexError, ValueError):
-                raise BadInputError(path, f"unreadable COLMAP camera line: {line!r}") from None
-            if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
-                fx = fy = vals[0]
-                cx, cy = vals[1], vals[2]
-            else:
-                fx, fy, cx, cy = vals[:4]
-            ks.append(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]))
-    if not ks:
+            cams.append(_colmap_camera(path, num, line))
+    if not cams:
         raise BadInputError(path, "no camera found")
-    if len(ks) == 1:
-        ks = ks * n
-    if len(ks) != n:
-        raise BadInputError(path, f"{len(ks)} cameras for {n} images")
-    return ks
+    if len(cams) == 1:
+        cams = cams * n
+    if len(cams) != n:
+        raise BadInputError(path, f"{len(cams)} cameras for {n} images")
+    return cams
 
 
-def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[dict]) -> tuple[list[np.ndarray], list[str]]:
-    """Pixel K per view for the original images, and a note per view saying where it came from."""
+def _fit_to_image(path: Path, cam: FileCamera, w: int, h: int, notes: list[str]) -> np.ndarray:
+    """The camera's K for a ``w`` x ``h`` image: as is for its own size; scaled for the same aspect ratio at
+    another resolution (a resized photo); refused otherwise (a crop or another camera: no K would be right)."""
+    if cam.size is None or cam.size == (w, h):
+        return cam.K
+    cw, ch = cam.size
+    if abs((cw / ch) / (w / h) - 1.0) > ASPECT_TOLERANCE:
+        raise BadInputError(path, f"{cam.label or 'camera'} is for {cw}x{ch} images but the photo is {w}x{h} "
+                                  "(another aspect ratio: cropped, or another camera); give intrinsics for this size")
+    sx, sy = w / cw, h / ch
+    k = cam.K.copy()
+    k[0, :] *= sx
+    k[1, :] *= sy
+    notes.append(f"{path}: {cam.label or 'camera'} is for {cw}x{ch} images; scaled by {sx:.4g} to this {w}x{h} photo")
+    return k
+
+
+def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[dict],
+                       warnings: list[str] | None = None) -> tuple[list[np.ndarray], list[str]]:
+    """Pixel K per view for the original images, and a note per view saying where it came from. What the user
+    should know (a camera rescaled to the photo's size, lens distortion that is ignored) is appended to
+    ``warnings`` when given."""
     n = len(image_infos)
     sizes = [(int(i["width"]), int(i["height"])) for i in image_infos]
+    said: list[str] = []
     if spec.file is not None:
-        ks = _from_file(Path(spec.file), n)
+        cams = read_intrinsics_file(Path(spec.file), n)
+        ks = [_fit_to_image(Path(spec.file), c, w, h, said) for c, (w, h) in zip(cams, sizes)]
+        for cam in {id(c): c for c in cams}.values():  # a camera shared by every view: said once
+            said += cam.warnings
         notes = [f"intrinsics from {spec.file}"] * n
     else:
         fx, fy = _per_view(spec.fx, n, "fx"), _per_view(spec.fy, n, "fy")
@@ -134,25 +245,42 @@ def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[dict]) -> tup
             c_y = cy[v] if cy is not None else h / 2.0
             ks.append(np.array([[f_x, 0, c_x], [0, f_y, c_y], [0, 0, 1]], dtype=np.float64))
             notes.append(note)
-    check_intrinsics(ks, image_infos)
+    check_intrinsics(ks, image_infos, notes)
+    if warnings is not None:
+        warnings.extend(dict.fromkeys(said))
     return ks, notes
 
 
-def check_intrinsics(ks: Sequence[np.ndarray], image_infos: Sequence[dict]) -> None:
+def check_intrinsics(ks: Sequence[np.ndarray], image_infos: Sequence[dict],
+                     sources: Sequence[str] | None = None) -> None:
     """Refuse a K (pixel units of the image ``image_infos[v]`` describes: path, width, height) that no camera has:
-    non-positive or non-finite focal, an absurd field of view or aspect, a principal point far off the image."""
+    non-positive or non-finite focal, an absurd field of view or aspect, a principal point far off the image.
+    ``sources`` (one note per view, as ``resolve_intrinsics`` gives) say in the message where K came from."""
     sizes = [(int(i["width"]), int(i["height"])) for i in image_infos]
     for v, (k, (w, h)) in enumerate(zip(ks, sizes)):
         f_x, f_y, c_x, c_y = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+        src, params = "", ()
+        if sources:
+            src = f" ({sources[v]})"
+            if sources[v].startswith("intrinsics: default"):  # say so: the user gave nothing that could be wrong
+                src = (f" (from the default field of view, fx = {DEFAULT_NORMALIZED_FOCAL:.3g} x the shorter side, "
+                       "as no focal length was given: pass the real {fx} or {fov_deg})")
+                params = ("fx", "fov_deg")
+
+        path = image_infos[v]["path"]
         if not (np.isfinite(k).all() and f_x > 0 and f_y > 0):
-            raise BadInputError(image_infos[v]["path"], f"focal length must be positive and finite (fx={f_x}, fy={f_y})")
+            raise _refusal(path, f"focal length must be positive and finite (fx={f_x}, fy={f_y})", src, params)
         hfov = 2 * math.degrees(math.atan(w / (2 * f_x)))
         if not 5.0 <= hfov <= 170.0 or not 0.2 < f_x / f_y < 5.0:
-            raise BadInputError(image_infos[v]["path"], f"absurd intrinsics: fx={f_x:g}, fy={f_y:g} give a "
-                                                        f"{hfov:.1f} degree field of view for a {w}x{h} image")
+            raise _refusal(path, f"absurd intrinsics: fx={f_x:g}, fy={f_y:g} give a {hfov:.1f} degree field of view "
+                                 f"for a {w}x{h} image", src, params)
         if not (-0.5 * w <= c_x <= 1.5 * w and -0.5 * h <= c_y <= 1.5 * h):
-            raise BadInputError(image_infos[v]["path"], f"principal point ({c_x:g}, {c_y:g}) is far outside the "
-                                                        f"{w}x{h} image")
+            raise _refusal(path, f"principal point ({c_x:g}, {c_y:g}) is far outside the {w}x{h} image", src, params)
+
+
+def _refusal(path: str, reason: str, source: str, params: tuple[str, ...]) -> BadInputError:
+    """The error for a bad K: its reason plus where K came from (naming the parameters that would set it)."""
+    return ParameterError(params, reason + source, path) if params else BadInputError(path, reason + source)
 
 
 def as_intrinsics_list(K, n: int) -> list[np.ndarray]:

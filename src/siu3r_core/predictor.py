@@ -218,8 +218,11 @@ class Predictor:
             a, info = load_rgb(p)
             arrays.append(a)
             infos.append(info)
-        ks, notes = resolve_intrinsics(intrinsics or IntrinsicsSpec(), infos)
-        return self.frame_views(arrays, ks, infos, notes, [str(p) for p in images])
+        said: list[str] = []
+        ks, notes = resolve_intrinsics(intrinsics or IntrinsicsSpec(), infos, said)
+        prep = self.frame_views(arrays, ks, infos, notes, [str(p) for p in images])
+        prep.warnings[:0] = said
+        return prep
 
     def prepare_views(self, images, K) -> PreparedViews:
         """In-memory images and pixel intrinsics -> model inputs (see ``predict_views`` for the accepted forms)."""
@@ -240,6 +243,8 @@ class Predictor:
         h, w = self.cfg.image_size
         crops, kms, frames, photos, warnings = [], [], [], [], []
         for i, (a, k) in enumerate(zip(arrays, ks)):
+            if infos[i].get("warning"):  # e.g. an animated GIF: which frame is used
+                warnings.append(f"{labels[i]}: {infos[i]['warning']}")
             crop, frame = fit_image(a, k, (w, h), self.crop)
             crops.append(torch.from_numpy(crop).permute(2, 0, 1))
             kms.append(torch.from_numpy(frame.K_model).float())

@@ -122,8 +122,15 @@ class Scene:
 
     @property
     def num_gaussians(self) -> int:
-        """The one Gaussian count users see: those in scene.ply (after dropping NaN/Inf and invisible ones)."""
+        """The Gaussian count users see (``info``, scene.json, ``--json``'s "gaussians"): those kept in scene.ply,
+        after dropping NaN/Inf and invisible ones. ``len(scene.gaussians)`` may be larger: see ``num_predicted``."""
         return int(self.keep_mask.sum())
+
+    @property
+    def num_predicted(self) -> int:
+        """Every Gaussian in memory, ``len(self.gaussians)``: after ``infer`` one per pixel of every view, kept or
+        not (reported as "gaussians_predicted"); for a scene read from a bundle it equals ``num_gaussians``."""
+        return len(self.gaussians)
 
     @property
     def kept_gaussians(self) -> Gaussians:

@@ -120,9 +120,9 @@ def convert_checkpoint(src: str | Path, dst: str | Path, config=None, overwrite:
     """
     import platform
 
-    from ..io.atomic import check_output_free
+    from ..io.ownership import CHECKPOINT, check_output
 
-    check_output_free(dst, overwrite)
+    check_output(dst, overwrite, CHECKPOINT, inputs=[src])
     model, report = load_model(src, "cpu", config)
     inherited: dict = {}
     if report.format == "native":

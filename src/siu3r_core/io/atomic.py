@@ -11,9 +11,10 @@ import socket
 import tempfile
 import time
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 from ..errors import BadInputError, ParameterError
+from .ownership import OutputKind, backup_path, check_output, recover_interrupted_replace
 
 
 def _umask() -> int:
@@ -143,7 +144,32 @@ def check_output_writable(path: str | Path) -> None:
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
+        import errno
+
+        if exc.errno in (errno.ENOENT, errno.EACCES, errno.EPERM, errno.EROFS) and _virtual_fs(parent):
+            raise BadInputError(path, f"cannot write there: {parent} is a virtual file system of the kernel "
+                                      f"({_virtual_fs(parent)}), not storage; choose another output") from None
+        if exc.errno == errno.ENOENT:  # the directory exists but refuses new entries: say so, not "no such file"
+            raise BadInputError(path, f"cannot write there: {parent} does not accept new files") from None
         raise BadInputError(path, f"cannot write there ({parent}: {exc.strerror or exc})") from None
+
+
+def _virtual_fs(directory: Path) -> str | None:
+    """The type of a kernel file system (proc, sysfs, ...) that ``directory`` is on, if it is one."""
+    virtual = {"proc", "sysfs", "devtmpfs", "cgroup", "cgroup2", "debugfs", "securityfs", "devpts", "configfs"}
+    try:
+        d = os.path.realpath(directory)
+        best, fstype = "", None
+        with open("/proc/self/mounts", encoding="utf-8") as fh:
+            for line in fh:
+                parts = line.split()
+                if len(parts) >= 3:
+                    mnt = parts[1].replace("\\040", " ")
+                    if (d == mnt or d.startswith(mnt.rstrip("/") + "/")) and len(mnt) > len(best):
+                        best, fstype = mnt, parts[2]
+    except OSError:
+        return None
+    return fstype if fstype in virtual else None
 
 
 def clean_stale_temporaries(target: str | Path) -> list[Path]:
@@ -196,14 +222,17 @@ def _signals_deferred() -> Iterator[None]:
 def replace_directory(new: Path, target: Path) -> None:
     """Move the complete directory ``new`` to ``target``, replacing what is there. The old ``target`` waits under
     ``.NAME.replaced`` until the new one is in place and is put back if the second rename fails; a kill -9 between
-    the renames is repaired by the next write (:func:`_recover_replaced`)."""
+    the renames is repaired by the next write (:func:`~.ownership.recover_interrupted_replace`)."""
     new, target = Path(new), Path(target)
     if not target.exists():
         os.replace(new, target)
         return
-    backup = target.with_name(f".{target.name}.replaced")
-    if backup.exists():
-        shutil.rmtree(backup)
+    backup = backup_path(target)
+    if os.path.lexists(backup):  # our own stale copy (recover_interrupted_replace refused anything else)
+        if backup.is_dir() and not backup.is_symlink():
+            shutil.rmtree(backup)
+        else:
+            backup.unlink()
     with _signals_deferred():
         os.replace(target, backup)
         try:
@@ -211,30 +240,28 @@ def replace_directory(new: Path, target: Path) -> None:
         except BaseException:
             os.replace(backup, target)
             raise
-    shutil.rmtree(backup, ignore_errors=True)
-
-
-def _recover_replaced(target: Path) -> None:
-    """A run killed between moving the old ``target`` aside and renaming the new one into place left the old output
-    under ``.NAME.replaced`` and nothing at ``target``: put it back (never lose the user's data)."""
-    backup = target.with_name(f".{target.name}.replaced")
     if backup.is_dir() and not backup.is_symlink():
-        if not target.exists():
-            os.replace(backup, target)
-        else:  # the new output is complete: the old copy is what --overwrite asked to replace
-            shutil.rmtree(backup, ignore_errors=True)
+        shutil.rmtree(backup, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            backup.unlink()
 
 
 @contextlib.contextmanager
-def atomic_directory(target: str | Path, overwrite: bool = False) -> Iterator[Path]:
+def atomic_directory(target: str | Path, overwrite: bool = False, kind: OutputKind | None = None,
+                     inputs: Iterable[str | Path | None] = ()) -> Iterator[Path]:
     """Build a directory under a temporary name next to ``target`` and rename it into place at the end.
 
-    If ``target`` exists it is refused unless ``overwrite``; then it is replaced only after the new
-    directory is complete, so a crash never leaves a half-written bundle under the target name.
+    If ``target`` exists it is refused unless ``overwrite``, and (given ``kind``) unless it is a previous output of
+    that kind (:func:`~siu3r_core.io.ownership.check_output`); then it is replaced only after the new directory is
+    complete, so a crash never leaves a half-written bundle under the target name.
     """
     target = Path(target)
-    _recover_replaced(target)
-    check_output_free(target, overwrite)
+    if kind is not None:
+        check_output(target, overwrite, kind, inputs)
+    else:  # one of our own internal directories (a training step): no kind to test, the same leftovers rule
+        recover_interrupted_replace(target)
+        check_output_free(target, overwrite)
     target.parent.mkdir(parents=True, exist_ok=True)
     clean_stale_temporaries(target)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))

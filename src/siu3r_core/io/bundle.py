@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -40,6 +41,7 @@ from ..scene import (
 from ..types import Cameras
 from . import images as im
 from .atomic import atomic_directory, write_text_atomic
+from .ownership import BUNDLE
 from .ply import read_ply, write_ply
 
 FORMAT_NAME = "siu3r-scene"
@@ -183,10 +185,13 @@ def _cameras_json(scene: Scene, names: list[str]) -> dict:
 
 
 def write_bundle(scene: Scene, out_dir: str | Path, overwrite: bool = False,
-                 extra_files: dict[str, bytes] | None = None) -> Path:
-    """Write ``scene`` as a bundle at ``out_dir`` (atomically: temp dir + rename). Returns the path."""
+                 extra_files: dict[str, bytes] | None = None, inputs: Sequence[str | Path | None] = ()) -> Path:
+    """Write ``scene`` as a bundle at ``out_dir`` (atomically: temp dir + rename). Returns the path.
+
+    ``overwrite`` replaces only a previous bundle, never one of ``inputs`` (the files the scene was made from) nor
+    a path holding one (:func:`~siu3r_core.io.ownership.check_output`)."""
     out_dir = Path(out_dir)
-    with atomic_directory(out_dir, overwrite=overwrite) as tmp:
+    with atomic_directory(out_dir, overwrite=overwrite, kind=BUNDLE, inputs=inputs) as tmp:
         g = scene.gaussians
         info = write_ply(tmp / "scene.ply", scene.kept_gaussians, max_sh_degree=VIEWER_SH_DEGREE)
         if info.written != scene.num_gaussians:  # the writer dropped more: keep every count equal to the file's

@@ -72,11 +72,36 @@ def _suffix(context: str) -> str:
     return f" ({context})" if context else ""
 
 
+def not_a_file_reason(path: str | Path) -> str | None:
+    """Why ``path`` is not a regular file to read an image from (a directory, a device, a broken link or a link
+    loop, nothing at all), or None when it is one."""
+    import errno
+    import os
+    import stat
+
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "is a symbolic link loop, not an image file"
+        if os.path.islink(path):
+            return f"is a broken symbolic link (to {os.readlink(path)}), not an image file"
+        return "no such image file" if exc.errno == errno.ENOENT else f"cannot be read ({exc.strerror})"
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "is a directory, expected an image file"
+    kind = ("a character device" if stat.S_ISCHR(mode) else "a block device" if stat.S_ISBLK(mode) else
+            "a named pipe" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+    return f"is {kind}, not an image file"
+
+
 def _file_bytes(path: str | Path, context: str = "") -> np.ndarray:
     path = Path(path)
-    if not path.is_file():
-        raise BadInputError(path, ("is a directory, expected an image file" if path.is_dir() else "no such file")
-                            + _suffix(context))
+    reason = not_a_file_reason(path)
+    if reason is not None:
+        raise BadInputError(path, reason + _suffix(context))
     data = np.fromfile(str(path), dtype=np.uint8)
     if data.size == 0:  # cv2.imdecode asserts on an empty buffer
         raise BadInputError(path, "empty file (0 bytes), not an image" + _suffix(context))
@@ -191,9 +216,9 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
-    if not path.is_file():
-        raise BadInputError(path, "no such file" if not path.exists() else
-                            "is a directory, expected an image file" if path.is_dir() else "not a file")
+    reason = not_a_file_reason(path)
+    if reason is not None:
+        raise BadInputError(path, reason)
     info: dict = {"path": str(path)}
     orientation = 1  # EXIF is read with Pillow; pixels are decoded by OpenCV (16-bit and more formats)
     try:
@@ -201,6 +226,10 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
             exif = pil.getexif()
             orientation = int(exif.get(0x0112, 1)) if exif else 1
             info.update(_exif_focal(exif))
+            frames = int(getattr(pil, "n_frames", 1) or 1)
+            if frames > 1:  # OpenCV decodes the first frame / page only: say so
+                info["warning"] = (f"{pil.format or 'this'} file holds {frames} frames; only frame 0 (the first) "
+                                   "is used")
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
         pass
     img = read_image_raw(path)
@@ -210,7 +239,7 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
     elif img.dtype == np.uint8:
         arr = img.astype(np.float32) / 255.0
     elif img.dtype.kind == "f":
-        arr = np.clip(img.astype(np.float32), 0, 1)
+        arr = check_float_pixels(img.astype(np.float32), path)
     else:
         raise BadInputError(path, f"unsupported pixel type {img.dtype}")
     if arr.ndim == 2:
@@ -229,6 +258,40 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
     if min(arr.shape[:2]) < 16:
         raise BadInputError(path, f"image too small ({arr.shape[1]}x{arr.shape[0]})")
     return np.ascontiguousarray(arr), info
+
+
+def probe_image(path: str | Path) -> dict | None:
+    """The header facts ``load_rgb`` reports (path, width and height after the EXIF orientation, EXIF focal), read
+    without decoding the pixels; None when Pillow does not know the format (OpenCV may still decode it)."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as pil:
+            w, h = pil.size
+            exif = pil.getexif()
+            orientation = int(exif.get(0x0112, 1)) if exif else 1
+            info = {"path": str(path), **_exif_focal(exif)}
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
+        return None
+    if orientation in (5, 6, 7, 8):  # a quarter turn swaps the sides
+        w, h = h, w
+    info["width"], info["height"] = w, h
+    return info
+
+
+def check_float_pixels(arr: np.ndarray, where: str | Path | None) -> np.ndarray:
+    """A float image must be finite colours in [0, 1]: NaN/Inf pixels or values outside it (an HDR or linear
+    image) are refused with the reason, never clipped silently."""
+    finite = np.isfinite(arr)
+    if not finite.all():
+        bad = int((~finite).any(axis=-1).sum()) if arr.ndim == 3 else int((~finite).sum())
+        raise BadInputError(where, f"{bad} of {arr.shape[0] * arr.shape[1]} pixels are NaN or infinite; colours "
+                                   "must be finite")
+    lo, hi = float(arr.min()), float(arr.max())
+    if lo < 0.0 or hi > 1.0:
+        raise BadInputError(where, f"float pixels range {lo:g}..{hi:g}, outside 0..1 (an HDR or linear image?); "
+                                   "tone-map it to 0..1 or save it as 8/16-bit first")
+    return arr
 
 
 def as_image_list(images) -> list[np.ndarray]:

@@ -261,4 +261,5 @@ def write_point_cloud_ply(path: str | Path, points: np.ndarray, colors: np.ndarr
     for k, val in labels.items():
         arr[k] = val
     with atomic_path(path) as tmp:
-        PlyData([PlyElement.describe(arr, "vertex")], byte_order="<").write(str(tmp))
+        # the comment tells a later --overwrite this file is ours (io/ownership.py)
+        PlyData([PlyElement.describe(arr, "vertex")], byte_order="<", comments=["siu3r point cloud"]).write(str(tmp))

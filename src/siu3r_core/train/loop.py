@@ -31,6 +31,7 @@ from ..data.dataset import ProcessedScanNet, collate
 from ..data.pairs import PairRules
 from ..errors import BadInputError, CheckpointError, ParameterError
 from ..io.atomic import write_text_atomic
+from ..io.ownership import TRAIN_RUN, check_output
 from ..losses import (
     LossWeights,
     MaskLossConfig,
@@ -376,9 +377,12 @@ def prepare_run(cfg: TrainConfig, data_dir: Path, run_dir: Path, resume: bool, o
     if resume:
         if not cfg_path.is_file():
             raise BadInputError(run_dir, "nothing to resume: no config.json in this run directory")
-    elif run_dir.exists() and any(run_dir.iterdir()) and not overwrite:
+    elif run_dir.exists() and run_dir.is_dir() and any(run_dir.iterdir()) and not overwrite:
         raise ParameterError(["resume", "overwrite"], "already exists and is not empty (use {resume} to continue it, "
                              "or {overwrite})", run_dir)
+    # a new run may write into an empty directory; --overwrite reuses only a previous run's, never an input's
+    check_output(run_dir, overwrite or resume or (run_dir.is_dir() and not any(run_dir.iterdir())), TRAIN_RUN,
+                 inputs=[data_dir, *cfg.init])
     if not data_dir.is_dir():
         raise BadInputError(data_dir, "no such data directory")
     return cfg
