@@ -118,6 +118,9 @@ CASES = {
                                          "not a previous siu3r training run"),
     "train-out-is-the-data": (lambda ws: ["train", "--config", "tiny", "--data", str(ws / I / "data"), "--out",
                                           str(ws / I / "data"), "--overwrite", "--steps", "1"], "is the input"),
+    "prepare-scannet-out-inside-the-raw-data": (lambda ws: ["prepare", "scannet", str(ws / I / "img"), "--out",
+                                                            str(ws / I / "img/processed")],
+                                                "lies inside the input"),
 }
 
 
@@ -203,7 +206,7 @@ def test_a_stale_copy_of_our_own_bundle_is_cleaned_by_overwrite(ws):
 
 @pytest.mark.slow
 def test_overwrite_replaces_our_own_outputs(ws, tmp_path):
-    """What is ours is still replaced: a bundle, each export format, a converted checkpoint, a training run."""
+    """What is ours is still replaced: a bundle, each export format, an edited bundle, a converted checkpoint."""
     before = tree_hash(ws / I)
     b = str(ws / I / "bundle")
     outs = {"ply": "x.ply", "ply-dc": "x_dc.ply", "instances": "parts", "points": "p.glb", "colmap": "colmap",
@@ -222,10 +225,19 @@ def test_overwrite_replaces_our_own_outputs(ws, tmp_path):
         assert r.returncode == 0, r.stderr
         r = run_cli("infer", *imgs(ws), *ckpt(ws), "--out", str(tmp_path / "bundle"), "--overwrite", "--quiet")
         assert r.returncode == 0, r.stderr
-        r = run_cli("train", "--config", "tiny", "--data", str(ws / I / "data"), "--out", str(tmp_path / "run"),
-                    "--overwrite", "--steps", "1", "--quiet", timeout=600)
-        assert r.returncode == 0, r.stderr
     assert not [p for p in tmp_path.rglob("*") if p.name.endswith((".tmp", ".replaced"))]
+    assert tree_hash(ws / I) == before
+
+
+@pytest.mark.slow
+def test_overwrite_reuses_a_previous_training_run(ws, tmp_path):
+    before = tree_hash(ws / I)
+    for _ in range(2):
+        r = run_cli("train", "--config", "tiny", "--data", str(ws / I / "data"), "--out", str(tmp_path / "run"),
+                    "--overwrite", "--steps", "1", "--set", "image_size=64", "--set", "val_every=0", "--set",
+                    "mask_points=512", "--quiet", timeout=600)
+        assert r.returncode == 0, r.stderr
+    assert (tmp_path / "run" / "model.safetensors").is_file()
     assert tree_hash(ws / I) == before
 
 

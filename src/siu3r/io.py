@@ -8,6 +8,7 @@ _EXPORTS = {
     "check_output_free": ("siu3r_core.io.atomic", "check_output_free"),
     "check_output_writable": ("siu3r_core.io.atomic", "check_output_writable"),
     "check_output": ("siu3r_core.io.ownership", "check_output"),
+    "check_not_input": ("siu3r_core.io.ownership", "check_not_input"),
 }
 __all__ = list(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

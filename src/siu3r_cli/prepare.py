@@ -51,9 +51,10 @@ def scannet(
 ) -> None:
     """Convert raw ScanNet scenes (.sens or exported frames + 2-D label zips) into the processed layout."""
     from siu3r.data import discover_scenes, find_label_table, read_label_table, write_val_pairs
-    from siu3r.io import check_output_writable
+    from siu3r.io import check_not_input, check_output_writable
 
     rep = Reporter(json_out, quiet)
+    check_not_input(out, [raw_dir, labels], may_hold_inputs=True)  # scenes are added to OUT, never to the raw data
     check_output_writable(out)
     if split not in ("train", "val"):
         raise BadInputError(None, f"--split must be train or val, got {split!r}")

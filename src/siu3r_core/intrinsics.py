@@ -121,6 +121,8 @@ def _json_camera(path: Path, item: object, where: str) -> FileCamera:
     if not isinstance(item, dict):
         raise BadInputError(path, f"{where}: expected an object with fx, fy, cx, cy (or K_pixels), got "
                                   f"{type(item).__name__}")
+    if isinstance(item.get("original"), dict):  # a bundle's cameras.json: the camera of the photo, not the crop
+        item = item["original"]
     size = None
     if "width" in item and "height" in item:
         try:

@@ -288,10 +288,13 @@ def check_float_pixels(arr: np.ndarray, where: str | Path | None) -> np.ndarray:
         raise BadInputError(where, f"{bad} of {arr.shape[0] * arr.shape[1]} pixels are NaN or infinite; colours "
                                    "must be finite")
     lo, hi = float(arr.min()), float(arr.max())
-    if lo < 0.0 or hi > 1.0:
+    if lo < -FLOAT_TOLERANCE or hi > 1.0 + FLOAT_TOLERANCE:
         raise BadInputError(where, f"float pixels range {lo:g}..{hi:g}, outside 0..1 (an HDR or linear image?); "
                                    "tone-map it to 0..1 or save it as 8/16-bit first")
-    return arr
+    return np.clip(arr, 0.0, 1.0)  # only rounding noise is clipped
+
+
+FLOAT_TOLERANCE = 1e-3  # float pixels this far outside 0..1 are rounding noise, not an HDR image
 
 
 def as_image_list(images) -> list[np.ndarray]:

@@ -152,8 +152,11 @@ def _inside(a: Path, b: Path) -> bool:
     return a == b or b in a.parents
 
 
-def check_not_input(target: Path, inputs: Iterable[str | Path | None]) -> None:
-    """Refuse an output that is, holds or lies inside an input: writing it would change or delete the input."""
+def check_not_input(target: str | Path, inputs: Iterable[str | Path | None], may_hold_inputs: bool = False) -> None:
+    """Refuse an output that is, holds or lies inside an input: writing it would change or delete the input.
+    ``may_hold_inputs``: for a writer that adds files to an existing folder and never replaces it (``prepare``),
+    a folder holding an input is fine."""
+    target = Path(target)
     t = _resolve(target)
     if t is None:
         raise BadInputError(target, "is a symbolic link loop, not a place for an output")
@@ -163,7 +166,7 @@ def check_not_input(target: Path, inputs: Iterable[str | Path | None]) -> None:
             continue
         if t == i:
             why = f"is the input {item}"
-        elif _inside(i, t):
+        elif _inside(i, t) and not may_hold_inputs:
             why = f"contains the input {item}"
         elif _inside(t, i) and i.is_dir():
             why = f"lies inside the input {item}"
@@ -207,10 +210,11 @@ def check_output(target: str | Path, overwrite: bool, kind: OutputKind | str,
     - never ``/``, ``$HOME``, the current directory or one above them;
     - never an input, a path holding one, or a path inside an input directory (with or without ``overwrite``);
     - leftovers of an interrupted replace recovered (:func:`recover_interrupted_replace`);
-    - an existing ``target`` only with ``overwrite``, and only if it is a previous output of ``kind`` (an
-      :class:`OutputKind` or a name of ``KINDS``: bundle, colmap, nerfstudio, instances, ply, points, checkpoint,
-      train-run; an empty
-      directory too: replacing it loses nothing); never through a symbolic link.
+    - an existing ``target`` only with ``overwrite``, and only if it is a previous output of ``kind`` (or an empty
+      directory: replacing it loses nothing); never through a symbolic link.
+
+    ``kind`` is an :class:`OutputKind` or a name of ``KINDS`` (bundle, colmap, nerfstudio, instances, ply, ply-dc,
+    points, checkpoint, train-run); ``inputs`` every file or folder the output is made from.
 
     Raises:
         BadInputError / ParameterError (``overwrite``): naming ``target`` and why.
