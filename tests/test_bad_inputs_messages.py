@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -151,7 +152,9 @@ def test_colmap_camera_of_another_size_is_rescaled_with_a_notice(ws):
                      "is for 512x512 images; scaled by 0.5 to this 256x256 photo")
     cams = json.loads((ws / O / "cameras.json").read_text())["views"]
     ref = ws / "ref"
-    r = run_cli(*infer(ws, "--intrinsics", str(ws / I / "img/intrinsics.json"))[:-1], str(ref), "--quiet")
+    r = run_cli("infer", str(ws / I / "img/view1.jpg"), str(ws / I / "img/view2.jpg"), "-c",
+                str(ws / I / "tiny.safetensors"), "--intrinsics", str(ws / I / "img/intrinsics.json"), "--out",
+                str(ref), "--quiet")
     assert r.returncode == 0, r.stderr
     want = json.loads((ref / "cameras.json").read_text())["views"]
     np.testing.assert_allclose([c["K_pixels"] for c in cams], [c["K_pixels"] for c in want], rtol=1e-3)
@@ -207,14 +210,15 @@ def test_one_gaussian_count_everywhere(ws):
 def test_info_table_goes_to_stdout(demo_bundle):
     r = run_cli("info", str(demo_bundle))
     assert r.returncode == 0, r.stderr
-    assert "id\tclass\ttype\tscore\tgaussians\tcentroid" in r.stdout
-    assert "id\tclass" not in r.stderr
+    header = re.compile(r"^id\s+class\s+type\s+score\s+gaussians\s+centroid", re.M)
+    assert header.search(r.stdout) and not header.search(r.stderr), (r.stdout, r.stderr)
 
 
 def test_models_list_goes_to_stdout():
     r = run_cli("models")
     assert r.returncode == 0, r.stderr
-    assert "name\tkind\tsize" in r.stdout and "name\tkind" not in r.stderr
+    header = re.compile(r"^name\s+kind\s+size\s+present", re.M)
+    assert header.search(r.stdout) and not header.search(r.stderr), (r.stdout, r.stderr)
 
 
 @pytest.mark.parametrize("args", [["info", "/nonexistent/bundle"], ["export", "/nonexistent/b", "--format", "ply",
