@@ -143,3 +143,9 @@ def test_decompression_bomb_through_the_cli_is_exit_2_with_one_line(tmp_path):
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error")]
     assert len(errors) == 1 and str(bomb) in errors[0] and "10,000,000,000 pixels" in errors[0]
     assert "Traceback" not in r.stderr and not (tmp_path / "o").exists() and bomb.read_bytes() == before
+
+
+def test_decompression_bomb_is_refused_by_the_header_probe_too(tmp_path):
+    bomb = _png_claiming(tmp_path / "bomb.png", 100000, 100000)
+    with pytest.raises(BadInputError, match="10,000,000,000 pixels"):
+        im.probe_image(bomb)

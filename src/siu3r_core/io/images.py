@@ -282,6 +282,8 @@ def probe_image(path: str | Path) -> dict | None:
             exif = pil.getexif()
             orientation = int(exif.get(0x0112, 1)) if exif else 1
             info = {"path": str(path), **_exif_focal(exif)}
+    except Image.DecompressionBombError as exc:
+        raise BadInputError(path, _bomb_message(str(exc), Image.MAX_IMAGE_PIXELS)) from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
         return None
     if orientation in (5, 6, 7, 8):  # a quarter turn swaps the sides
