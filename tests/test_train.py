@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from siu3r_core.data.dataset import ProcessedScanNet, collate
+from siu3r_core.distributed import DistInfo
 from siu3r_core.errors import BadInputError
 from siu3r_core.train.checkpointing import latest_checkpoint, list_checkpoints, load_state
 from siu3r_core.train.config import TrainConfig, load_train_config
-from siu3r_core.train.distributed import DistInfo
 from siu3r_core.train.loop import build_model, compute_losses, param_groups, train
 from siu3r_core.train.schedule import lr_factor
 

@@ -48,7 +48,8 @@ _SHARED_FLAGS = {
 }
 PARAM_FLAGS: dict[str, dict[str, str]] = {
     "infer": {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "fov_deg": "--fov", "file": "--intrinsics",
-              "crop": "--crop", "output_size": "--output-size"},
+              "crop": "--crop", "output_size": "--output-size", "n_frames": "--frames", "frames_at": "--frames-at",
+              "resume": "--resume"},
     "edit": {"ids": "--id", "class_name": "--class", "text": "--text", "color": "--color", "hue_shift": "--hue-shift",
              "around": "--around", "snap_to_floor": "--snap-to-floor", "refill": "--refill"},
     "export": {"color_by": "--color-by"},

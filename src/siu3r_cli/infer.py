@@ -1,7 +1,9 @@
 """Photos -> an understood 3D Gaussian scene bundle (labelled PLY, masks, depth, cameras, instances).
 
-Needs at least 2 images of the same scene. Intrinsics are in original-image pixels (--fx/--fy/--cx/--cy, one value
-for all images or one per image), or --fov, or a file; else EXIF focal length; else a default field of view.
+Needs at least 2 images of the same scene, or one video (its keyframes are chosen for sharpness, overlap and
+parallax; --frames-at picks them by time). Under torchrun, a --batch list is shared among the ranks. Intrinsics
+are in original-image pixels (--fx/--fy/--cx/--cy, one value for all images or one per image), or --fov, or a
+file; else EXIF focal length; else a default field of view.
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from typing import List, Optional
 
 import typer
 
-from .batch import SceneJob, parse_batch_file
+from .batch import SceneJob, parse_batch_file, parse_times
 from .common import (
     DeviceOption,
     JsonOption,
@@ -33,7 +35,8 @@ def _default_out(first_image: Path) -> Path:
 
 @handle_errors
 def infer(
-    images: Optional[List[Path]] = typer.Argument(None, help="Two or more images of one scene."),
+    images: Optional[List[Path]] = typer.Argument(None, help="Two or more images of one scene, or one video "
+                                                  "(mp4, mov, avi, mkv, webm)."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output bundle directory "
                                        "(default: a new siu3r_out/<image>-<time> directory)."),
     text: Optional[List[str]] = typer.Option(None, "--text", "-t", help="Referring sentence (repeatable)."),
@@ -60,6 +63,10 @@ def infer(
                              "(center; warns when it drops over 10%) or by letterboxing the whole photo (pad)."),
     batch: Optional[Path] = typer.Option(None, "--batch", help="File with one scene per line: images, optional "
                                          "--text and --out. One model load; failures do not stop the rest."),
+    frames: Optional[int] = typer.Option(None, "--frames", help="Video: how many keyframes to choose (default 2)."),
+    frames_at: Optional[str] = typer.Option(None, "--frames-at", help="Video: take the frames at these times "
+                                            "instead, in seconds (e.g. 1.5,4.0)."),
+    resume: bool = typer.Option(False, "--resume", help="--batch: skip scenes whose bundle is already complete."),
     view: bool = typer.Option(False, "--view", help="When done, serve the result in the browser viewer "
                               "(siu3r view; needs the [viewer] extra) until Ctrl-C."),
     device: str = DeviceOption,
@@ -70,15 +77,31 @@ def infer(
     # imported here, not at the top: `siu3r --help` must not pay for torch
     from siu3r import IntrinsicsSpec, LiftingConfig, Predictor, Siu3rError
     from siu3r.download import resolve_checkpoint
-    from siu3r.infer import check_image_path, run_scene
+    from siu3r.infer import (
+        all_gather_objects,
+        check_scene_inputs,
+        completed_bundle,
+        env_info,
+        init_distributed,
+        rank_device,
+        run_scene,
+        shard,
+        shutdown,
+    )
     from siu3r.io import check_output_free, check_output_writable
 
-    rep = Reporter(json_out, quiet)
+    dinfo = env_info()  # under torchrun: only rank 0 reports
+    rep = Reporter(json_out, quiet or not dinfo.is_main)
     texts = list(text or [])
+    times = parse_times(frames_at, "--frames-at") if frames_at is not None else None
     if batch is None and not images:
-        fail("give two or more images (or --batch FILE); see 'siu3r infer --help'")
+        fail("give two or more images, or one video (or --batch FILE); see 'siu3r infer --help'")
+    if dinfo.enabled and batch is None:
+        fail("under torchrun, give a --batch list of scenes to share among the ranks")
     if batch is not None and images:
         fail("give either images or --batch, not both")
+    if resume and batch is None:
+        fail("--resume applies to a --batch list")
     if not 0.0 < class_threshold < 1.0 or not 0.0 < pixel_threshold < 1.0:
         fail("--class-threshold and --pixel-threshold must be between 0 and 1")
     if render_orbit < 0 or render_orbit > 360:
@@ -93,18 +116,18 @@ def infer(
         fail(f"--crop must be center or pad (got {crop!r})")
     spec = IntrinsicsSpec(fx, fy, cx, cy, fov, intrinsics_file)
     if batch is not None:
-        jobs = parse_batch_file(batch, texts, out or Path("siu3r_out") / batch.stem)
+        jobs = parse_batch_file(batch, texts, out or Path("siu3r_out") / batch.stem, frames, times)
     else:
-        if len(images) < 2:
-            fail(f"{images[0]}: SIU3R needs at least 2 images of the scene (got 1)")
-        for p in images:
-            check_image_path(p)
-        jobs = [SceneJob(list(images), out or _default_out(images[0]), texts)]
+        check_scene_inputs(images, frames, times)
+        jobs = [SceneJob(list(images), out or _default_out(images[0]), texts, frames, times)]
     for job in jobs:
         if batch is None:
             check_output_free(job.out, overwrite)
             check_output_writable(job.out)  # before the model runs, not after
-    dev = resolve_device(device)
+    dinfo = init_distributed(resolve_device(device))
+    dev = rank_device(resolve_device(device), dinfo)
+    order = {id(job): i for i, job in enumerate(jobs)}
+    jobs = [jobs[i] for i in shard(jobs, dinfo)]
     lifting = LiftingConfig(class_threshold=class_threshold, pixel_threshold=pixel_threshold,
                             aggregation=not no_aggregation)
     with rep.stage("loading model"):
@@ -120,12 +143,15 @@ def infer(
         t0 = time.perf_counter()
         try:
             if batch is not None:
+                if resume and completed_bundle(job.out, job.images):
+                    statuses.append({"out": str(job.out), "status": "skipped (complete)", "_i": order[id(job)]})
+                    continue
                 check_output_free(job.out, overwrite)
-                for p in job.images:
-                    check_image_path(p)
+                check_scene_inputs(job.images, job.frames, job.frames_at)
                 check_output_writable(job.out)
             with rep.stage(f"inferring {job.out}"):
-                pred, write_s = run_scene(predictor, job.images, job.out, job.texts, spec, render_orbit, overwrite)
+                pred, write_s = run_scene(predictor, job.images, job.out, job.texts, spec, render_orbit, overwrite,
+                                          job.frames, job.frames_at)
         except (KeyboardInterrupt, MemoryError):
             raise
         except Exception as exc:  # noqa: BLE001 - batch: one scene's failure (even internal) never stops the rest
@@ -135,11 +161,11 @@ def infer(
             msg = error_message(exc, "infer") if isinstance(exc, Siu3rError) else \
                 f"internal error: {type(exc).__name__}: {exc}"
             failures.append({"out": str(job.out), "images": [str(p) for p in job.images], "error": msg,
-                             "bad_input": bad_input})
-            statuses.append({"out": str(job.out), "status": "failed", "error": msg})
+                             "bad_input": bad_input, "_i": order[id(job)]})
+            statuses.append({"out": str(job.out), "status": "failed", "error": msg, "_i": order[id(job)]})
             rep.warn(f"scene {job.out} failed: {msg}")
             continue
-        statuses.append({"out": str(job.out), "status": "ok"})
+        statuses.append({"out": str(job.out), "status": "ok", "_i": order[id(job)]})
         timings = {"model_load": round(predictor.load_seconds, 3),
                    **{k: round(v, 3) for k, v in pred.timings.items()}, "write": round(write_s, 3),
                    "total": round(time.perf_counter() - t0, 3)}
@@ -151,7 +177,8 @@ def infer(
             "segmentation": s.provenance["segmentation"], "pose_estimation": s.provenance["pose_estimation"],
             "intrinsics_source": s.provenance["intrinsics_source"], "notes": s.notes,
             "warnings": s.provenance.get("warnings", []), "timings_s": timings,
-            "output_frame": s.output_frame, "crop": s.provenance["crop"],
+            "output_frame": s.output_frame, "crop": s.provenance["crop"], "_i": order[id(job)],
+            **({"video": s.provenance["video"]} if "video" in s.provenance else {}),
         })
         for w in s.provenance.get("warnings", []):
             rep.warn(f"{job.out}: {w}" if batch is not None else w)
@@ -167,14 +194,26 @@ def infer(
             if len(set(s.provenance["intrinsics_source"])) == 1:
                 rep.info(s.provenance["intrinsics_source"][0])
             rep.info("timing: " + ", ".join(f"{k} {v:.2f}s" for k, v in timings.items()))
+    # every rank's share, back in the list's order (one process: its own)
+    results, failures, statuses = (_merged(part) for part in
+                                   zip(*all_gather_objects((results, failures, statuses), dinfo)))
+    skipped = sum(st["status"].startswith("skipped") for st in statuses)
+    shutdown(dinfo)
     summary = {"scenes": results, "failed": failures, "ok": len(results), "errors": len(failures),
-               "status": statuses}
+               "skipped": skipped, "status": statuses, "processes": dinfo.world_size}
     if batch is not None and not json_out:
         rep.table("batch summary", ["out", "status"],
-                  [[r["out"], "ok"] for r in results] + [[f["out"], f"failed: {f['error']}"] for f in failures])
+                  [[st["out"], st["status"] + (f": {st['error']}" if "error" in st else "")] for st in statuses])
     human = "\n".join(f"wrote {r['out']}" for r in results)
-    rep.result(summary, human)
-    if failures:  # 2 only when every scene failed on bad input; any other failure is 1
+    if dinfo.is_main:
+        rep.result(summary, human)
+    if failures:  # 2 only when every scene failed on bad input; any other failure is 1 (every rank agrees)
         raise typer.Exit(2 if not results and all(f["bad_input"] for f in failures) else 1)
     if view and results:
         serve(Path(results[0]["out"]), "127.0.0.1", 8080, True, rep, json_ready=False)
+
+
+def _merged(parts) -> list[dict]:
+    """The ranks' lists of one kind as one, in the batch file's order (the rank bookkeeping key dropped)."""
+    rows = sorted((row for part in parts for row in part), key=lambda row: row["_i"])
+    return [{k: v for k, v in row.items() if k != "_i"} for row in rows]

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from .data import layout
+from .distributed import env_info
 from .errors import BadInputError, ParameterError
 from .intrinsics import IntrinsicsSpec
 from .io.atomic import write_text_atomic
@@ -271,4 +271,5 @@ def _qualitative(path: Path, pred: Sample, gt: Sample, predictor: Predictor) -> 
 
 def shard_info() -> tuple[int, int]:
     """(rank, world size) when launched by torchrun, else (0, 1)."""
-    return int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
+    info = env_info()
+    return info.rank, info.world_size

@@ -1,30 +1,61 @@
 """Run ``Predictor`` on one scene and write its bundle (shared by ``siu3r infer`` and batch runs)."""
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from .errors import BadInputError
+from .errors import BadInputError, ParameterError
 from .intrinsics import IntrinsicsSpec
-from .io.bundle import write_bundle
+from .io.bundle import FORMAT_NAME, write_bundle
 from .io.images import float_to_uint8
 from .io.video import encode_animation
+from .io.video_frames import is_video_path
 from .predictor import Prediction, Predictor
 from .scene import overlay, semantic_colors
 
 
-def check_image_path(path: Path) -> None:
-    """Cheap checks on an input image before the model is loaded (decoding errors come later, also exit 2)."""
+def check_image_path(path: Path, kind: str = "image") -> None:
+    """Cheap checks on an input file before the model is loaded (decoding errors come later, also exit 2)."""
     path = Path(path)
     if path.is_dir():
-        raise BadInputError(path, "is a directory, expected an image file")
+        raise BadInputError(path, f"is a directory, expected an {kind} file" if kind == "image" else
+                            f"is a directory, expected a {kind} file")
     if not path.is_file():
-        raise BadInputError(path, "no such image file")
+        raise BadInputError(path, f"no such {kind} file")
     if path.stat().st_size == 0:
-        raise BadInputError(path, "empty file (0 bytes), not an image")
+        raise BadInputError(path, f"empty file (0 bytes), not an {kind}" if kind == "image" else
+                            f"empty file (0 bytes), not a {kind}")
+
+
+def check_scene_inputs(paths: Sequence[str | Path], n_frames: int | None = None,
+                       frames_at: Sequence[float] | None = None) -> str:
+    """Cheap checks on one scene's inputs before the model is loaded; returns "video" (one video file) or
+    "images" (two or more images). Several videos, or videos mixed with photos, are refused: which frames of
+    which file make the scene would be a guess."""
+    paths = [Path(p) for p in paths]
+    videos = [p for p in paths if is_video_path(p)]
+    if not paths:
+        raise BadInputError(None, "no input: give two or more images or one video")
+    if videos and len(paths) > 1:
+        what = "several videos" if len(videos) == len(paths) else "a mix of videos and images"
+        raise BadInputError(videos[0], f"{what} given: one scene is either one video or two or more images "
+                                       "(run one scene per video, e.g. one --batch line each)")
+    if videos:
+        check_image_path(paths[0], "video")
+        return "video"
+    if n_frames is not None or frames_at is not None:
+        raise ParameterError("frames_at" if frames_at is not None else "n_frames",
+                             f"{{{'frames_at' if frames_at is not None else 'n_frames'}}} applies to a video input, "
+                             "not to images", paths[0])
+    if len(paths) < 2:
+        raise BadInputError(paths[0], "SIU3R needs at least 2 images of the scene (got 1), or one video")
+    for p in paths:
+        check_image_path(p)
+    return "images"
 
 
 def orbit_animation(pred: Prediction, class_table) -> dict[str, bytes]:
@@ -39,12 +70,46 @@ def orbit_animation(pred: Prediction, class_table) -> dict[str, bytes]:
 
 
 def run_scene(predictor: Predictor, images: Sequence[str | Path], out: str | Path, texts: Sequence[str] = (),
-              intrinsics: IntrinsicsSpec | None = None, orbit: int = 0, overwrite: bool = False
-              ) -> tuple[Prediction, float]:
-    """Predict one scene and write its bundle to ``out`` atomically. Returns the prediction and the write time."""
-    pred = predictor.predict(list(images), list(texts), intrinsics, orbit_views=orbit)
+              intrinsics: IntrinsicsSpec | None = None, orbit: int = 0, overwrite: bool = False,
+              n_frames: int | None = None, frames_at: Sequence[float] | None = None) -> tuple[Prediction, float]:
+    """Predict one scene (two or more images, or one video: ``n_frames`` keyframes, default 2, or the frames at
+    ``frames_at`` seconds) and write its bundle to ``out`` atomically. Returns the prediction and the write time."""
+    if check_scene_inputs(images, n_frames, frames_at) == "video":
+        pred = predictor.predict_video(images[0], list(texts), n_frames or 2, frames_at, intrinsics,
+                                       orbit_views=orbit)
+    else:
+        pred = predictor.predict(list(images), list(texts), intrinsics, orbit_views=orbit)
     t = time.perf_counter()
     extra = orbit_animation(pred, predictor.classes) if orbit else {}
     pred.scene.views.extend(pred.orbit)
     write_bundle(pred.scene, Path(out), overwrite=overwrite, extra_files=extra)
     return pred, time.perf_counter() - t
+
+
+def completed_bundle(out: str | Path, inputs: Sequence[str | Path]) -> bool:
+    """True when ``out`` already holds a complete bundle made from ``inputs`` (what ``--resume`` skips).
+
+    A bundle is complete once its directory exists under its name (``write_bundle`` renames it into place only
+    when every file is written). One made from other inputs is an error, not a skip; anything that is not a
+    bundle is left to the usual output checks (never replaced).
+    """
+    meta = Path(out) / "scene.json"
+    if not meta.is_file():
+        return False
+    try:
+        doc = json.loads(meta.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
+        return False
+    prov = doc.get("provenance") or {}
+    video = prov.get("video")
+    recorded = [video.get("path")] if isinstance(video, dict) else list(prov.get("inputs") or [])
+    if [_same_path(p) for p in recorded] != [_same_path(p) for p in inputs]:
+        raise ParameterError("resume", f"holds a bundle of other inputs ({', '.join(map(str, recorded))}); {{resume}} "
+                                       "skips only a scene already made from the same inputs", out)
+    return True
+
+
+def _same_path(p) -> str:
+    return str(Path(str(p)).resolve())

@@ -22,6 +22,7 @@ from .errors import BadInputError, CheckpointError, ParameterError
 from .framing import CROP_MODES, ImageFrame, fit_image
 from .intrinsics import IntrinsicsSpec, as_intrinsics_list, check_intrinsics, resolve_intrinsics
 from .io.images import as_image_list, float_to_uint8, load_rgb
+from .keyframes import Keyframes, frames_at_times, select_keyframes
 from .lifting import (
     LiftingConfig,
     LiftResult,
@@ -234,7 +235,7 @@ class Predictor:
         return self.frame_views(arrays, ks, infos, ["intrinsics given (K)"] * len(arrays), labels)
 
     def frame_views(self, arrays: list[np.ndarray], ks: list[np.ndarray], infos: list[dict], notes: list[str],
-                    labels: list[str]) -> PreparedViews:
+                    labels: list[str], names: list[str] | None = None) -> PreparedViews:
         """Resize + centre-crop or letterbox (``self.crop``) each [H, W, 3] float image in [0, 1] to the model
         resolution (its [3, 3] pixel K carried through exactly; each view's ``ImageFrame`` records how)."""
         h, w = self.cfg.image_size
@@ -251,7 +252,7 @@ class Predictor:
                                 f"this {a.shape[1]}x{a.shape[0]} image (those pixels are 0 = unknown in the maps); "
                                 f"--crop pad keeps all of it")
             arrays[i] = None  # the float copy is no longer needed (photos keep uint8)
-        names = [f"view{i}" for i in range(len(arrays))]
+        names = list(names) if names is not None else [f"view{i}" for i in range(len(arrays))]
         return PreparedViews(torch.stack(crops), torch.stack(kms), list(ks), infos, notes, names, frames, photos,
                              warnings, list(labels))
 
@@ -266,6 +267,35 @@ class Predictor:
         t = time.perf_counter()
         prep = self.prepare(images, intrinsics)
         return self._predict_prepared(prep, texts, orbit_views, known_poses, time.perf_counter() - t)
+
+    def prepare_video(self, path: str | Path, n_frames: int = 2, frames_at: Sequence[float] | None = None,
+                      intrinsics: IntrinsicsSpec | None = None) -> tuple[PreparedViews, Keyframes]:
+        """Choose a video's keyframes (``keyframes.select_keyframes``, or the frames nearest ``frames_at``
+        seconds), resolve their intrinsics (videos carry no EXIF: flags, file or the default), then
+        ``frame_views``; the view names carry each frame's index and timestamp."""
+        kf = frames_at_times(path, frames_at) if frames_at is not None else select_keyframes(path, n_frames)
+        labels = [f"{path}@frame{f.index}" for f in kf.frames]
+        infos = [{"path": lab, "width": f.pixels.shape[1], "height": f.pixels.shape[0], "dtype": "uint8"}
+                 for lab, f in zip(labels, kf.frames)]
+        ks, notes = resolve_intrinsics(intrinsics or IntrinsicsSpec(), infos)
+        notes = [n.replace("no --fx/--fov/EXIF given", "no --fx/--fov given; videos carry no EXIF") for n in notes]
+        arrays = [f.pixels.astype(np.float32) / 255.0 for f in kf.frames]
+        return self.frame_views(arrays, ks, infos, notes, labels, kf.names), kf
+
+    @torch.no_grad()
+    def predict_video(self, path: str | Path, texts: Sequence[str] = (), n_frames: int = 2,
+                      frames_at: Sequence[float] | None = None, intrinsics: IntrinsicsSpec | None = None,
+                      orbit_views: int = 0) -> Prediction:
+        """One scene from a video file: ``n_frames`` keyframes chosen for sharpness, overlap and parallax (or the
+        frames nearest the ``frames_at`` times, in seconds), then the same path as ``predict``. The chosen frame
+        indices and timestamps are in ``scene.provenance["video"]`` and in the view names (``view0_f12_t0.40s``)."""
+        t = time.perf_counter()
+        prep, kf = self.prepare_video(path, n_frames, frames_at, intrinsics)
+        select_s = time.perf_counter() - t
+        pred = self._predict_prepared(prep, texts, orbit_views, None, select_s)
+        pred.timings["keyframes"] = pred.timings.pop("preprocess")
+        pred.scene.provenance["video"] = kf.provenance()
+        return pred
 
     @torch.no_grad()
     def predict_views(self, images, K, poses=None, texts: Sequence[str] = (), orbit_views: int = 0,

@@ -15,8 +15,8 @@ from typing import Iterable
 
 import torch
 
+from ..distributed import DistInfo, all_reduce_any
 from ..errors import Siu3rError
-from .distributed import DistInfo, all_reduce_any
 
 
 class TrainingStoppedError(Siu3rError):

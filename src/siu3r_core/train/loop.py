@@ -29,6 +29,7 @@ from ..checkpoints.native import read_native
 from ..classes import PANOPTIC_ID_DIVISOR, SCANNET20
 from ..data.dataset import ProcessedScanNet, collate
 from ..data.pairs import PairRules
+from ..distributed import DistInfo, all_reduce_mean, barrier, init_distributed, shutdown
 from ..errors import BadInputError, CheckpointError, ParameterError
 from ..io.atomic import write_text_atomic
 from ..losses import (
@@ -47,7 +48,6 @@ from ..render import render
 from ..types import Cameras
 from .checkpointing import latest_checkpoint, load_state, save_checkpoint
 from .config import TrainConfig
-from .distributed import DistInfo, all_reduce_mean, barrier, init_distributed, shutdown
 from .guards import BatchNormSnapshot, StepGuard, TrainingStoppedError, check_model_finite, nonfinite_tensors
 from .schedule import make_scheduler
 

@@ -1,0 +1,301 @@
+"""Video keyframes: how good is the automatic pair, how long does choosing it take, and how fast is a batch.
+
+``--quality`` (default): N synthetic walk-throughs (``siu3r prepare synthetic`` rooms, their camera paths rendered
+and written as MP4 with OpenCV). For each video: the pair ``select_keyframes`` chooses, R random pairs, and every
+pair of a pool of frames (every ``--pool-step``-th, the "best pair in hindsight" is the best of those); each pair
+is inferred by the bundled model from the decoded video frames with the true intrinsics. Reported per pair kind:
+the ground-truth overlap (the paper's IoU, ``data.pairs.pairwise_iou``) and baseline (metres), depth AbsRel of the
+two views against the rendered depth (after one median scale per scene: the tiny model's scale is not the
+point), and semantic mIoU of the two views' labels against the rendered labels.
+
+``--decode``: decode + selection time and peak memory of ``select_keyframes`` on a 60 s 1080p 30 fps video (and a
+15 s one, to show memory does not grow with length), each in its own process on ``--threads`` cores.
+
+``--batch``: ``siu3r infer --batch`` throughput (scenes per minute, model load included) with 1 process and with
+``torchrun --nproc-per-node 2`` (1 thread each), on the same scene list, alternating, in the same run.
+
+Usage: OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_keyframes.py [--quality --videos 20] [--decode]
+       [--batch --scenes 8] [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _util import peak_rss_mb, setup_threads  # noqa: E402
+
+SIZE = 256  # the bundled model's resolution: the video frames go in without resizing
+
+
+def _write_video(path: Path, frames, fps: float) -> Path:
+    import cv2
+    import numpy as np
+
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    for f in frames:
+        vw.write(np.ascontiguousarray(f[:, :, ::-1]))
+    vw.release()
+    return path
+
+
+def _pair_quality(predictor, frames, depths, sems, k, i: int, j: int) -> tuple[float, float]:
+    """(depth AbsRel after a median scale, semantic mIoU) of the scene inferred from frames i and j."""
+    import numpy as np
+
+    pred = predictor.predict_views(np.stack([frames[i], frames[j]]), k)
+    pd = np.stack([v.depth for v in pred.scene.views[:2]])
+    gd = np.stack([depths[i], depths[j]])
+    ok = (gd > 0) & (pd > 0)
+    scale = np.median(gd[ok]) / max(np.median(pd[ok]), 1e-9)
+    absrel = float(np.mean(np.abs(pd[ok] * scale - gd[ok]) / gd[ok]))
+    ious = []
+    ps = np.stack([np.asarray(v.semantic) for v in pred.scene.views[:2]])
+    gs = np.stack([sems[i], sems[j]])
+    for c in np.union1d(np.unique(ps), np.unique(gs)):
+        if c == 0:
+            continue
+        inter = np.sum((ps == c) & (gs == c))
+        union = np.sum((ps == c) | (gs == c))
+        if np.any(gs == c):
+            ious.append(inter / union)
+    return absrel, float(np.mean(ious)) if ious else 0.0
+
+
+def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: int, fps: float) -> dict:
+    import numpy as np
+
+    from siu3r_core.data.pairs import pairwise_iou
+    from siu3r_core.data.synthetic.generate import render_scene
+    from siu3r_core.data.synthetic.room import generate_room
+    from siu3r_core.keyframes import select_keyframes
+    from siu3r_core.predictor import Predictor
+
+    predictor = Predictor()
+    rng = np.random.default_rng(0)
+    rows = {"chosen": [], "random": [], "best_depth": [], "best_labels": []}
+    per_video = []
+    select_s = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for v in range(n_videos):
+            scene = generate_room(1000 + v, f"walk{v}", frames_per_video)
+            rendered = render_scene(scene, SIZE)
+            path = _write_video(Path(tmp) / f"walk{v}.mp4", [r.rgb for r in rendered], fps)
+            k = scene.intrinsics.copy()
+            k[:2] *= SIZE
+            depths = np.stack([r.depth for r in rendered])
+            iou = pairwise_iou(depths, k, scene.extrinsics)
+            t = time.perf_counter()
+            try:
+                kf = select_keyframes(path, 2)
+            except Exception as exc:  # noqa: BLE001 - a refused video is a result too
+                per_video.append({"video": v, "refused": str(exc)})
+                continue
+            select_s.append(time.perf_counter() - t)
+            # what the model sees: the decoded (lossy) video frames
+            import cv2
+
+            cap = cv2.VideoCapture(str(path))
+            frames = []
+            while True:
+                ok, bgr = cap.read()
+                if not ok:
+                    break
+                frames.append(bgr[:, :, ::-1].copy())
+            cap.release()
+            sems = [r.semantic for r in rendered]
+
+            def stats(i, j):
+                a, s = _pair_quality(predictor, frames, depths, sems, k, i, j)
+                base = float(np.linalg.norm(scene.extrinsics[i][:3, 3] - scene.extrinsics[j][:3, 3]))
+                return {"pair": [i, j], "iou": float(iou[i, j]), "baseline_m": base, "absrel": a, "miou": s}
+
+            a, b = (f.index for f in kf.frames)
+            chosen = stats(a, b)
+            rows["chosen"].append(chosen)
+            n = len(frames)
+            for _ in range(random_pairs):
+                i, j = sorted(rng.choice(n, 2, replace=False).tolist())
+                rows["random"].append(stats(i, j))
+            pool = list(range(0, n, pool_step))
+            every = [stats(i, j) for ii, i in enumerate(pool) for j in pool[ii + 1:]]
+            rows["best_depth"].append(min(every, key=lambda r: r["absrel"]))
+            rows["best_labels"].append(max(every, key=lambda r: r["miou"]))
+            per_video.append({"video": v, "chosen": chosen, "pool_pairs": len(every),
+                              "chosen_rank_depth": 1 + sum(r["absrel"] < chosen["absrel"] for r in every),
+                              "chosen_rank_labels": 1 + sum(r["miou"] > chosen["miou"] for r in every)})
+            print(f"video {v}: chosen {chosen['pair']} iou {chosen['iou']:.2f} absrel {chosen['absrel']:.3f} "
+                  f"miou {chosen['miou']:.3f} | best absrel {rows['best_depth'][-1]['absrel']:.3f} "
+                  f"best miou {rows['best_labels'][-1]['miou']:.3f}", file=sys.stderr, flush=True)
+
+    def summary(rs):
+        return {key: {"median": statistics.median(r[key] for r in rs), "mean": statistics.fmean(r[key] for r in rs)}
+                for key in ("iou", "baseline_m", "absrel", "miou")} if rs else {}
+
+    return {"videos": n_videos, "frames_per_video": frames_per_video, "fps": fps, "pool_step": pool_step,
+            "refused": sum("refused" in p for p in per_video),
+            "select_s_median": statistics.median(select_s) if select_s else None,
+            **{kind: summary(rs) for kind, rs in rows.items()}, "per_video": per_video}
+
+
+def _make_long_video(path: Path, seconds: float, fps: float = 30.0, size=(1920, 1080)) -> Path:
+    """A 1080p walk-through: synthetic-room renders at a quarter of the pixels, upscaled, cross-faded between
+    key poses (one every 1/2 s), so every frame differs as in real footage."""
+    import cv2
+    import numpy as np
+
+    from siu3r_core.data.synthetic.generate import render_scene_with
+    from siu3r_core.data.synthetic.room import generate_room
+
+    keys = int(seconds * 2) + 1
+    scene = generate_room(7, "long", keys)
+    w, h = size[0] // 2, size[1] // 2
+    k = scene.intrinsics.copy()
+    k[0] *= w
+    k[1] *= w  # square pixels: focal from the width
+    k[1, 2] = h / 2
+    rendered = [r.rgb for r in render_scene_with(scene, k, w, h)]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    per_key = int(fps / 2)
+    for t in range(int(seconds * fps)):
+        a = min(t // per_key, keys - 2)
+        f = (t % per_key) / per_key
+        img = (rendered[a].astype(np.float32) * (1 - f) + rendered[a + 1].astype(np.float32) * f).astype(np.uint8)
+        vw.write(cv2.resize(img, size, interpolation=cv2.INTER_LINEAR)[:, :, ::-1])
+    vw.release()
+    return path
+
+
+def _decode_worker(path: str, threads: int) -> None:
+    setup_threads(threads)
+    import cv2
+
+    cv2.setNumThreads(threads)
+    from siu3r_core.keyframes import select_keyframes
+
+    base = peak_rss_mb()
+    t = time.perf_counter()
+    kf = select_keyframes(path, 2)
+    dt = time.perf_counter() - t
+    print(json.dumps({"seconds": dt, "peak_rss_mb": peak_rss_mb(), "rss_after_import_mb": base,
+                      "decoded_frames": kf.decoded_frames, "chosen": [f.index for f in kf.frames],
+                      "candidates": kf.candidates}))
+
+
+def decode(threads: int, runs: int) -> dict:
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for secs in (60, 15):
+            t = time.perf_counter()
+            path = _make_long_video(Path(tmp) / f"v{secs}.mp4", secs)
+            made = time.perf_counter() - t
+            res = []
+            for _ in range(runs):
+                env = {**os.environ, "OMP_NUM_THREADS": str(threads), "OMP_WAIT_POLICY": "PASSIVE"}
+                p = subprocess.run(["taskset", "-c", ",".join(str(c) for c in range(threads)), sys.executable,
+                                    __file__, "--_decode-worker", str(path), "--threads", str(threads)],
+                                   capture_output=True, text=True, env=env, check=True)
+                res.append(json.loads(p.stdout.strip().splitlines()[-1]))
+            secs_ = [r["seconds"] for r in res]
+            out[f"{secs}s_1080p"] = {"file_mb": path.stat().st_size / 1e6, "make_s": made,
+                                     "select_s_min": min(secs_), "select_s_median": statistics.median(secs_),
+                                     "fps_decoded": res[0]["decoded_frames"] / statistics.median(secs_),
+                                     "peak_rss_mb": max(r["peak_rss_mb"] for r in res),
+                                     "rss_after_import_mb": res[0]["rss_after_import_mb"], "runs": res}
+    return out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def batch(scenes: int, rounds: int) -> dict:
+    import numpy as np
+
+    from siu3r_core.data.synthetic.generate import render_scene
+    from siu3r_core.data.synthetic.room import generate_room
+    from siu3r_core.io.images import encode_png
+
+    bindir = Path(sys.executable).parent
+    res = {"one_process_2_threads": [], "torchrun_2x1_thread": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        lines = []
+        for s in range(scenes):
+            scene = generate_room(2000 + s, f"b{s}", 8)
+            r = render_scene(scene, SIZE)
+            for f in (0, 3):
+                (tmp / f"s{s}_{f}.png").write_bytes(encode_png(np.asarray(r[f].rgb)))
+            lines.append(f"s{s}_0.png s{s}_3.png --out out/s{s}")
+        (tmp / "list.txt").write_text("\n".join(lines) + "\n")
+        env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE", "GLOO_SOCKET_IFNAME": "lo"}
+        for _ in range(rounds):
+            for kind in res:
+                out = tmp / "out"
+                if out.exists():
+                    import shutil
+
+                    shutil.rmtree(out)
+                if kind.startswith("one"):
+                    cmd = [str(bindir / "siu3r"), "infer", "--batch", str(tmp / "list.txt"), "--json"]
+                    e = {**env, "OMP_NUM_THREADS": "2"}
+                else:
+                    cmd = [str(bindir / "torchrun"), "--nnodes", "1", "--nproc-per-node", "2", "--master-addr",
+                           "127.0.0.1", "--master-port", str(_free_port()), "-m", "siu3r_cli", "infer", "--batch",
+                           str(tmp / "list.txt"), "--json"]
+                    e = {**env, "OMP_NUM_THREADS": "1", "SIU3R_THREADS": "1"}
+                t = time.perf_counter()
+                p = subprocess.run(cmd, capture_output=True, text=True, env=e)
+                dt = time.perf_counter() - t
+                if p.returncode != 0:
+                    raise SystemExit(f"{kind} failed:\n{p.stderr[-3000:]}")
+                assert json.loads(p.stdout)["ok"] == scenes
+                res[kind].append(dt)
+    one, two = (statistics.median(res[k]) for k in res)
+    return {"scenes": scenes, "rounds": rounds, "wall_s": res,
+            "scenes_per_min": {k: 60 * scenes / statistics.median(v) for k, v in res.items()},
+            "ratio_two_over_one_throughput": one / two}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quality", action="store_true")
+    ap.add_argument("--decode", action="store_true")
+    ap.add_argument("--batch", action="store_true")
+    ap.add_argument("--videos", type=int, default=20)
+    ap.add_argument("--frames", type=int, default=24, help="frames per synthetic walk-through")
+    ap.add_argument("--random-pairs", type=int, default=3)
+    ap.add_argument("--pool-step", type=int, default=3)
+    ap.add_argument("--fps", type=float, default=6.0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--scenes", type=int, default=8)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--_decode-worker", dest="decode_worker")
+    a = ap.parse_args()
+    if a.decode_worker:
+        return _decode_worker(a.decode_worker, a.threads)
+    setup_threads(a.threads)
+    out = {}
+    if a.quality or not (a.decode or a.batch):
+        out["quality"] = quality(a.videos, a.frames, a.random_pairs, a.pool_step, a.fps)
+    if a.decode:
+        out["decode"] = decode(a.threads, a.runs)
+    if a.batch:
+        out["batch"] = batch(a.scenes, a.runs)
+    print(json.dumps(out, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
