@@ -15,7 +15,7 @@ point), and semantic mIoU of the two views' labels against the rendered labels.
 ``torchrun --nproc-per-node 2`` (1 thread each), on the same scene list, alternating, in the same run.
 
 Usage: OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_keyframes.py [--quality --videos 20] [--decode]
-       [--batch --scenes 8] [--json]
+       [--batch --scenes 8] [--first K] | --summarize LOG...
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _util import peak_rss_mb, setup_threads  # noqa: E402
 
-SIZE = 256  # the bundled model's resolution: the video frames go in without resizing
+SIZE = 128  # the bundled model's resolution: the video frames go in without resizing
 
 
 def _write_video(path: Path, frames, fps: float) -> Path:
@@ -71,7 +71,8 @@ def _pair_quality(predictor, frames, depths, sems, k, i: int, j: int) -> tuple[f
     return absrel, float(np.mean(ious)) if ious else 0.0
 
 
-def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: int, fps: float) -> dict:
+def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: int, fps: float,
+            first: int = 0) -> dict:
     import numpy as np
 
     from siu3r_core.data.pairs import pairwise_iou
@@ -81,12 +82,12 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
     from siu3r_core.predictor import Predictor
 
     predictor = Predictor()
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(first)
     rows = {"chosen": [], "random": [], "best_depth": [], "best_labels": []}
     per_video = []
     select_s = []
     with tempfile.TemporaryDirectory() as tmp:
-        for v in range(n_videos):
+        for v in range(first, first + n_videos):
             scene = generate_room(1000 + v, f"walk{v}", frames_per_video)
             rendered = render_scene(scene, SIZE)
             path = _write_video(Path(tmp) / f"walk{v}.mp4", [r.rgb for r in rendered], fps)
@@ -99,6 +100,7 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
                 kf = select_keyframes(path, 2)
             except Exception as exc:  # noqa: BLE001 - a refused video is a result too
                 per_video.append({"video": v, "refused": str(exc)})
+                print("VIDEO " + json.dumps(per_video[-1]), file=sys.stderr, flush=True)
                 continue
             select_s.append(time.perf_counter() - t)
             # what the model sees: the decoded (lossy) video frames
@@ -132,45 +134,63 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
             rows["best_labels"].append(max(every, key=lambda r: r["miou"]))
             per_video.append({"video": v, "chosen": chosen, "pool_pairs": len(every),
                               "chosen_rank_depth": 1 + sum(r["absrel"] < chosen["absrel"] for r in every),
-                              "chosen_rank_labels": 1 + sum(r["miou"] > chosen["miou"] for r in every)})
+                              "chosen_rank_labels": 1 + sum(r["miou"] > chosen["miou"] for r in every),
+                              "random": rows["random"][-random_pairs:], "best_depth": rows["best_depth"][-1],
+                              "best_labels": rows["best_labels"][-1], "select_s": select_s[-1]})
+            print("VIDEO " + json.dumps(per_video[-1], default=float), file=sys.stderr, flush=True)
             print(f"video {v}: chosen {chosen['pair']} iou {chosen['iou']:.2f} absrel {chosen['absrel']:.3f} "
                   f"miou {chosen['miou']:.3f} | best absrel {rows['best_depth'][-1]['absrel']:.3f} "
                   f"best miou {rows['best_labels'][-1]['miou']:.3f}", file=sys.stderr, flush=True)
 
-    def summary(rs):
+    return {"frames_per_video": frames_per_video, "fps": fps, "pool_step": pool_step, **summarize(per_video)}
+
+
+def summarize(per_video: list[dict]) -> dict:
+    """Median / mean of each pair kind's overlap, baseline, AbsRel and mIoU over the videos (from their rows)."""
+    done = [p for p in per_video if "chosen" in p]
+    rows = {"chosen": [p["chosen"] for p in done], "random": [r for p in done for r in p["random"]],
+            "best_depth": [p["best_depth"] for p in done], "best_labels": [p["best_labels"] for p in done]}
+
+    def stats(rs):
         return {key: {"median": statistics.median(r[key] for r in rs), "mean": statistics.fmean(r[key] for r in rs)}
                 for key in ("iou", "baseline_m", "absrel", "miou")} if rs else {}
 
-    return {"videos": n_videos, "frames_per_video": frames_per_video, "fps": fps, "pool_step": pool_step,
-            "refused": sum("refused" in p for p in per_video),
-            "select_s_median": statistics.median(select_s) if select_s else None,
-            **{kind: summary(rs) for kind, rs in rows.items()}, "per_video": per_video}
+    return {"videos": len(per_video), "refused": len(per_video) - len(done),
+            "refusals": [p["refused"] for p in per_video if "refused" in p],
+            "select_s_median": statistics.median(p["select_s"] for p in done) if done else None,
+            "chosen_rank_depth_median": statistics.median(p["chosen_rank_depth"] for p in done) if done else None,
+            "chosen_rank_labels_median": statistics.median(p["chosen_rank_labels"] for p in done) if done else None,
+            "pool_pairs": done[0]["pool_pairs"] if done else None,
+            **{kind: stats(rs) for kind, rs in rows.items()}}
 
 
 def _make_long_video(path: Path, seconds: float, fps: float = 30.0, size=(1920, 1080)) -> Path:
-    """A 1080p walk-through: synthetic-room renders at a quarter of the pixels, upscaled, cross-faded between
-    key poses (one every 1/2 s), so every frame differs as in real footage."""
+    """A 1080p walk-through: synthetic-room renders (320x180, one key pose every 2 s) upscaled and cross-faded, with
+    sensor noise, so every frame differs and decodes like real footage."""
     import cv2
     import numpy as np
 
     from siu3r_core.data.synthetic.generate import render_scene_with
     from siu3r_core.data.synthetic.room import generate_room
 
-    keys = int(seconds * 2) + 1
+    keys = int(seconds / 2) + 1
     scene = generate_room(7, "long", keys)
-    w, h = size[0] // 2, size[1] // 2
+    w, h = 320, 180
     k = scene.intrinsics.copy()
     k[0] *= w
     k[1] *= w  # square pixels: focal from the width
     k[1, 2] = h / 2
     rendered = [r.rgb for r in render_scene_with(scene, k, w, h)]
+    rng = np.random.default_rng(0)
+    noise = [rng.integers(-3, 4, (size[1], size[0], 3)).astype(np.int16) for _ in range(4)]
     vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
-    per_key = int(fps / 2)
+    per_key = int(fps * 2)
     for t in range(int(seconds * fps)):
         a = min(t // per_key, keys - 2)
         f = (t % per_key) / per_key
         img = (rendered[a].astype(np.float32) * (1 - f) + rendered[a + 1].astype(np.float32) * f).astype(np.uint8)
-        vw.write(cv2.resize(img, size, interpolation=cv2.INTER_LINEAR)[:, :, ::-1])
+        big = cv2.resize(img, size, interpolation=cv2.INTER_CUBIC).astype(np.int16) + noise[t % 4]
+        vw.write(np.clip(big, 0, 255).astype(np.uint8)[:, :, ::-1])
     vw.release()
     return path
 
@@ -281,15 +301,21 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--scenes", type=int, default=8)
-    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--first", type=int, default=0, help="first video's index (to split the videos over processes)")
+    ap.add_argument("--summarize", nargs="+", help="merge the VIDEO lines of these --quality logs and stop")
     ap.add_argument("--_decode-worker", dest="decode_worker")
     a = ap.parse_args()
     if a.decode_worker:
         return _decode_worker(a.decode_worker, a.threads)
+    if a.summarize:
+        rows = [json.loads(ln[6:]) for f in a.summarize for ln in Path(f).read_text().splitlines()
+                if ln.startswith("VIDEO ")]
+        print(json.dumps(summarize(sorted(rows, key=lambda r: r["video"])), indent=1))
+        return
     setup_threads(a.threads)
     out = {}
     if a.quality or not (a.decode or a.batch):
-        out["quality"] = quality(a.videos, a.frames, a.random_pairs, a.pool_step, a.fps)
+        out["quality"] = quality(a.videos, a.frames, a.random_pairs, a.pool_step, a.fps, a.first)
     if a.decode:
         out["decode"] = decode(a.threads, a.runs)
     if a.batch:

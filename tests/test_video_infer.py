@@ -16,10 +16,9 @@ from video_factory import static_frames, walkthrough, write_video
 def videos(tmp_path_factory):
     root = tmp_path_factory.mktemp("videos")
     out = {}
-    for seed in (3, 5, 8):
-        frames, _ = walkthrough(seed=seed, frames=16, size=96)
+    for seed, size in ((3, 128), (5, 96)):
+        frames, _ = walkthrough(seed=seed, frames=16, size=size)
         out[seed] = write_video(root / f"walk{seed}.mp4", frames, fps=8)
-    frames, _ = walkthrough(seed=3, frames=16, size=96)
     out["static"] = write_video(root / "static.mp4", static_frames(frames[5]))
     out["photo"] = root / "photo.png"
     import cv2
@@ -36,8 +35,8 @@ def test_infer_video_records_keyframes(cli, videos, tiny_checkpoint, tmp_path):
     s = json.loads(r.stdout)["scenes"][0]
     kfs = s["video"]["keyframes"]
     assert len(kfs) == 2 and kfs[0]["frame"] < kfs[1]["frame"]
-    assert s["intrinsics_source"] == ["intrinsics: default field of view (no --fx/--fov given; videos carry no "
-                                      "EXIF)"] * 2
+    assert s["intrinsics_source"] == ["intrinsics: default field of view (no --fx/--fov/EXIF given); videos "
+                                      "carry no EXIF"] * 2
     meta = json.loads((out / "scene.json").read_text())
     video = meta["provenance"]["video"]
     assert video["path"] == str(videos[3]) and video["selection"] == "auto" and video["fps"] == 8
@@ -62,7 +61,7 @@ def test_infer_video_frames_at_and_fov(cli, videos, tiny_checkpoint, tmp_path):
     assert [k["frame"] for k in video["keyframes"]] == [2, 12] and video["selection"] == "frames_at"
     prov = json.loads((out / "scene.json").read_text())["provenance"]
     assert prov["intrinsics_source"] == ["intrinsics from --fov 60"] * 2
-    r = cli("infer", str(videos[5]), "-c", str(tiny_checkpoint), "--frames", "3", "--out", str(tmp_path / "three"),
+    r = cli("infer", str(videos[3]), "-c", str(tiny_checkpoint), "--frames", "3", "--out", str(tmp_path / "three"),
             "--json")
     assert r.returncode == 0, r.stderr
     assert len(json.loads(r.stdout)["scenes"][0]["video"]["keyframes"]) == 3
@@ -87,8 +86,10 @@ def test_bad_video_inputs_exit_2(cli, videos, tiny_checkpoint, tmp_path, case):
     out = tmp_path / "never"
     r = cli("infer", *args, "-c", str(tiny_checkpoint), "--out", str(out))
     assert r.returncode == 2, (r.stdout, r.stderr)
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and why in lines[0], r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and why in errors[0], r.stderr
+    if case not in ("static", "past_end"):  # refused before the model loads (the others need the frames)
+        assert "loading model" not in r.stderr, r.stderr
     assert "Traceback" not in r.stderr and not out.exists()
 
 
@@ -116,7 +117,7 @@ def test_batch_two_ranks_equal_one_process_and_resume(cli, videos, tiny_checkpoi
     batch = tmp_path / "scenes.txt"
     lines = [f"{videos[3]} --out s0", f"{imgs[0]} {imgs[4]} --out s1 --text 'the bed'",
              f"{videos[5]} --frames-at 0.25,1.5 --out s2", f"{videos['static']} --out s3",
-             f"{videos[8]} --frames 3 --out s4"]
+             f"{videos[3]} --frames 3 --out s4"]
     batch.write_text("\n".join(lines) + "\n")
     common = ["--batch", str(batch), "-c", str(tiny_checkpoint), "--json"]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "SIU3R_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo"}

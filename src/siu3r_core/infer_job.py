@@ -13,7 +13,7 @@ from .intrinsics import IntrinsicsSpec
 from .io.bundle import FORMAT_NAME, write_bundle
 from .io.images import float_to_uint8
 from .io.video import encode_animation
-from .io.video_frames import is_video_path
+from .io.video_frames import is_video_path, open_video
 from .predictor import Prediction, Predictor
 from .scene import overlay, semantic_colors
 
@@ -43,9 +43,15 @@ def check_scene_inputs(paths: Sequence[str | Path], n_frames: int | None = None,
     if videos and len(paths) > 1:
         what = "several videos" if len(videos) == len(paths) else "a mix of videos and images"
         raise BadInputError(videos[0], f"{what} given: one scene is either one video or two or more images "
-                                       "(run one scene per video, e.g. one --batch line each)")
+                                       "(make one scene per video)")
     if videos:
         check_image_path(paths[0], "video")
+        if frames_at is None and n_frames is not None and n_frames < 2:
+            raise ParameterError("n_frames", f"{{n_frames}} must be at least 2 (got {n_frames}): SIU3R needs two "
+                                             "views")
+        if frames_at is not None and len(frames_at) < 2:
+            raise ParameterError("frames_at", f"{{frames_at}} needs at least 2 times (got {len(frames_at)})")
+        open_video(paths[0])[0].release()  # an unreadable file fails here, before the model loads
         return "video"
     if n_frames is not None or frames_at is not None:
         raise ParameterError("frames_at" if frames_at is not None else "n_frames",

@@ -11,7 +11,9 @@ Two streaming passes over the file (``io.video_frames``), so memory does not gro
    distance between where the homography sends a point and where it really went, as a share of the image diagonal
    (a camera that only turns, or does not move, is explained by a homography: no parallax, no depth; a room's
    walls and floor are planes that fit one, so the percentile looks past the dominant plane).
-   The best pair maximises ``overlap * min(1, parallax / TARGET_PARALLAX)``; more views are added greedily.
+   Among the pairs with both above their minimum, the best maximises ``overlap * min(1, flow / TARGET_FLOW)``
+   (flow: the matches' median motion): enough of a viewpoint change, then as much overlap as possible (the
+   model is trained on pairs of IoU 0.3-0.8, not on near-duplicates); more views are added greedily.
 3. the chosen frames alone are decoded at full size.
 
 Hand-picked times (``frames_at``) skip the analysis. Every failure is a ``BadInputError`` that says why: a single
@@ -45,8 +47,8 @@ MIN_OVERLAP = 0.12
 MIN_MATCHES = 20
 MIN_PARALLAX = 0.006
 """90th-percentile homography transfer error (share of the image diagonal) below which a pair has no usable parallax."""
-TARGET_PARALLAX = 0.02
-"""Parallax beyond which more baseline is not preferred over more overlap."""
+TARGET_FLOW = 0.15
+"""Median feature motion (share of the image diagonal) beyond which more motion is not preferred over overlap."""
 ORB_FEATURES = 1000
 
 
@@ -104,7 +106,7 @@ class PairStats:
         return self.overlap >= MIN_OVERLAP and self.parallax >= MIN_PARALLAX
 
     def score(self) -> float:
-        return self.overlap * min(1.0, self.parallax / TARGET_PARALLAX) if self.valid else 0.0
+        return self.overlap * min(1.0, self.flow / TARGET_FLOW) if self.valid else 0.0
 
     def to_json(self) -> dict:
         return {"overlap": round(self.overlap, 4), "parallax": round(self.parallax, 5), "flow": round(self.flow, 5),
@@ -296,5 +298,14 @@ def frames_at_times(path: str | Path, times: Sequence[float]) -> Keyframes:
         raise ParameterError("frames_at", f"{{frames_at}} {missing[0]:g} s is past the end of the video "
                                           f"({n} frames decoded, {n / info.fps:.2f} s)", path)
     frames = [got[i] for i in idx]
-    grey = [cv2.cvtColor(f.pixels, cv2.COLOR_RGB2GRAY) for f in frames]
-    return Keyframes(info, frames, [sharpness(g) for g in grey], "frames_at", 0)
+    return Keyframes(info, frames, [sharpness(_analysis_grey(f.pixels)) for f in frames], "frames_at", 0)
+
+
+def _analysis_grey(rgb: np.ndarray) -> np.ndarray:
+    """A full-size RGB frame as the analysis pass sees it (grey, longer side at most ANALYSIS_SIDE)."""
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    scale = ANALYSIS_SIDE / max(grey.shape)
+    if scale < 1.0:
+        grey = cv2.resize(grey, (max(1, round(grey.shape[1] * scale)), max(1, round(grey.shape[0] * scale))),
+                          interpolation=cv2.INTER_AREA)
+    return grey

@@ -278,7 +278,7 @@ class Predictor:
         infos = [{"path": lab, "width": f.pixels.shape[1], "height": f.pixels.shape[0], "dtype": "uint8"}
                  for lab, f in zip(labels, kf.frames)]
         ks, notes = resolve_intrinsics(intrinsics or IntrinsicsSpec(), infos)
-        notes = [n.replace("no --fx/--fov/EXIF given", "no --fx/--fov given; videos carry no EXIF") for n in notes]
+        notes = [n + "; videos carry no EXIF" if n.startswith("intrinsics: default") else n for n in notes]
         arrays = [f.pixels.astype(np.float32) / 255.0 for f in kf.frames]
         return self.frame_views(arrays, ks, infos, notes, labels, kf.names), kf
 
