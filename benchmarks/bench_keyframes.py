@@ -165,7 +165,7 @@ def summarize(per_video: list[dict]) -> dict:
 
 
 def _make_long_video(path: Path, seconds: float, fps: float = 30.0, size=(1920, 1080)) -> Path:
-    """A 1080p walk-through: synthetic-room renders (320x180, one key pose every 2 s) upscaled and cross-faded, with
+    """A 1080p walk-through: synthetic-room renders (320x180, one key pose every 4 s) upscaled and cross-faded, with
     sensor noise, so every frame differs and decodes like real footage."""
     import cv2
     import numpy as np
@@ -173,7 +173,7 @@ def _make_long_video(path: Path, seconds: float, fps: float = 30.0, size=(1920, 
     from siu3r_core.data.synthetic.generate import render_scene_with
     from siu3r_core.data.synthetic.room import generate_room
 
-    keys = int(seconds / 2) + 1
+    keys = int(seconds / 4) + 1
     scene = generate_room(7, "long", keys)
     w, h = 320, 180
     k = scene.intrinsics.copy()
@@ -184,7 +184,7 @@ def _make_long_video(path: Path, seconds: float, fps: float = 30.0, size=(1920, 
     rng = np.random.default_rng(0)
     noise = [rng.integers(-3, 4, (size[1], size[0], 3)).astype(np.int16) for _ in range(4)]
     vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
-    per_key = int(fps * 2)
+    per_key = int(fps * 4)
     for t in range(int(seconds * fps)):
         a = min(t // per_key, keys - 2)
         f = (t % per_key) / per_key

@@ -67,6 +67,17 @@ def test_infer_video_frames_at_and_fov(cli, videos, tiny_checkpoint, tmp_path):
     assert len(json.loads(r.stdout)["scenes"][0]["video"]["keyframes"]) == 3
 
 
+def test_predict_video_from_python(videos, tiny_checkpoint):
+    import siu3r
+
+    pred = siu3r.Predictor(tiny_checkpoint).predict_video(videos[5], frames_at=[0.5, 1.25])
+    video = pred.scene.provenance["video"]
+    assert [k["frame"] for k in video["keyframes"]] == [4, 10]
+    assert pred.scene.view_names == ["view0_f4_t0.50s", "view1_f10_t1.25s"]
+    assert pred.scene.provenance["inputs"] == [f"{videos[5]}@frame4", f"{videos[5]}@frame10"]
+    assert pred.labels(0)[0].shape == (96, 96)  # labels in the video frame's own size
+
+
 @pytest.mark.parametrize("case", ["static", "garbage", "two_videos", "mix", "frames_on_images", "past_end",
                                   "bad_times", "frames_1"])
 def test_bad_video_inputs_exit_2(cli, videos, tiny_checkpoint, tmp_path, case):
