@@ -57,7 +57,8 @@ _SHARED_FLAGS = {
 }
 PARAM_FLAGS: dict[str, dict[str, str]] = {
     "infer": {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "fov_deg": "--fov", "file": "--intrinsics",
-              "crop": "--crop", "output_size": "--output-size", "precision": "--precision"},
+              "crop": "--crop", "output_size": "--output-size", "precision": "--precision",
+              "n_frames": "--frames", "frames_at": "--frames-at", "resume": "--resume"},
     "edit": {"ids": "--id", "class_name": "--class", "text": "--text", "color": "--color", "hue_shift": "--hue-shift",
              "around": "--around", "snap_to_floor": "--snap-to-floor", "refill": "--refill",
              "translate": "--translate", "rotate_deg": "--rotate-deg"},
