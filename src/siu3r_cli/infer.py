@@ -87,7 +87,6 @@ def infer(
     from siu3r import IntrinsicsSpec, LiftingConfig, Predictor, Siu3rError
     from siu3r.download import resolve_checkpoint
     from siu3r.infer import (
-        all_gather_objects,
         check_scene_inputs,
         completed_bundle,
         env_info,
@@ -95,7 +94,6 @@ def infer(
         rank_device,
         run_scene,
         shard,
-        shutdown,
     )
     from siu3r.io import check_output, check_output_writable
 
@@ -237,6 +235,8 @@ def infer(
 
 def _finish(rep: Reporter, results: list, failures: list, statuses: list, dinfo, batch: Optional[Path],
             json_out: bool, view: bool) -> None:
+    from siu3r.infer import all_gather_objects, shutdown
+
     # every rank's share, back in the list's order (one process: its own)
     results, failures, statuses = (_merged(part) for part in
                                    zip(*all_gather_objects((results, failures, statuses), dinfo)))
