@@ -37,6 +37,8 @@ def eval_cmd(
     no_aggregation: bool = typer.Option(False, "--no-aggregation", help="2D-only decoding (the paper's "
                                         "w/o R->U ablation)."),
     no_text: bool = typer.Option(False, "--no-text", help="Skip the text-referral pairs."),
+    no_relations: bool = typer.Option(False, "--no-relations", help="Text queries by class name / text module "
+                                      "only: relational sentences are not resolved in 3D."),
     limit: Optional[int] = typer.Option(None, "--limit", help="Evaluate only the first N pairs."),
     predictions: Optional[Path] = typer.Option(None, "--predictions", help="Score an existing prediction "
                                                "directory in the authors' layout instead of running a model."),
@@ -90,7 +92,7 @@ def eval_cmd(
     dev = resolve_device(device)
     with rep.stage("loading model"):
         predictor = Predictor(resolve_checkpoint(checkpoint), dev, config,
-                              LiftingConfig(aggregation=not no_aggregation))
+                              LiftingConfig(aggregation=not no_aggregation), relations=not no_relations)
     opts = EvalOptions(protocols=protocols, limit=limit, text=not no_text, allow_missing=allow_missing)
     seen = {"n": 0}
 

@@ -73,7 +73,7 @@ def select(scene: Scene, bundle: Path, ids: Sequence[int] = (), class_name: str 
 def _select_text(scene: Scene, bundle: Path, text: str, encoder) -> tuple[list[int], str]:
     for q in scene.text_queries:  # the bundle already answered this sentence at inference time
         if q.text.strip().lower() == text.strip().lower() and q.instance_id > 0:
-            return [q.instance_id], f"matched by the stored text query ({q.method})"
+            return q.ids, f"matched by the stored text query ({q.method}{', ' + q.relation if q.relation else ''})"
     if not scene.instances:
         raise BadInputError(bundle, f"text {text!r} matches nothing: the scene has no instances")
     if encoder is None:
@@ -81,7 +81,13 @@ def _select_text(scene: Scene, bundle: Path, text: str, encoder) -> tuple[list[i
 
         encoder = get_text_encoder("minilm")
     from .lifting import match_class
+    from .text.referral import resolve_in_scene
 
+    ref = resolve_in_scene(scene, text, encoder)  # a relational sentence ("the chair on the right"), in 3D
+    if ref is not None:
+        if not ref.matched:
+            raise BadInputError(bundle, f"text {text!r}: no match: {ref.reason}")
+        return ref.instance_ids, ref.note
     cid, _, note = match_class(text, encoder, scene.class_table, {i.class_id for i in scene.instances})
     if cid is None:
         raise BadInputError(bundle, f"text {text!r}: {note}")

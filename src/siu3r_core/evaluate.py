@@ -216,6 +216,7 @@ def cache_fingerprint(predictor: Predictor, data: Path, split: str, pairs_path: 
         "lifting": dataclasses.asdict(predictor.lifting),
         "text_method": "text_module" if predictor.text_module_trained else "class_name_fallback",
         "text_encoder": predictor.text_encoder_name,
+        "text_relations": bool(predictor.relations),  # relational sentences resolved in 3D (text.referral)
         "protocols": sorted(options.protocols),
         "text": options.text,
         "data": str(data.resolve()),

@@ -36,6 +36,7 @@ from .lifting import (
 from .pose import estimate_pose, near_duplicate_views
 from .render.labelled import LabelledViews, render_labelled
 from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
+from .text.relations import parse_referral
 from .types import Cameras, Gaussians
 
 ASSETS = Path(__file__).resolve().parent / "assets"
@@ -144,11 +145,13 @@ class Predictor:
             "pad" (fit + letterbox: nothing of the photo is dropped).
         output_size: "original" writes the per-view maps at each photo's own size and framing, "model" at the
             model's resolution (``Scene.output_frame``; the in-memory maps are always at model resolution).
+        relations: resolve relational sentences ("the chair next to the cabinet") in 3D over the scene's
+            instances (``text.referral``); False: class name / text module only.
     """
 
     def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu", config=None,
                  lifting: LiftingConfig | None = None, text_encoder: str = "minilm", crop: str = "center",
-                 output_size: str = "original"):
+                 output_size: str = "original", relations: bool = True):
         from .checkpoints import load_model, read_metadata
         from .model.configs import get_config
 
@@ -159,6 +162,7 @@ class Predictor:
             raise ParameterError("output_size", f"{{output_size}} must be one of {', '.join(OUTPUT_SIZES)} "
                                                  f"(got {output_size!r})")
         self.crop = crop
+        self.relations = relations
         self.output_size = output_size
         self.checkpoint = Path(checkpoint) if checkpoint is not None else default_checkpoint()
         if not self.checkpoint.exists():
@@ -349,6 +353,7 @@ class Predictor:
         gaussians.semantic_label = res.gaussian_semantic.to(torch.int32)
         gaussians.instance_label = res.gaussian_instance.to(torch.int32)
         selections = []
+        geometry = None  # the instances in 3D, built once for the relational sentences (text.referral)
         for ti, text in enumerate(texts):
             if use_module:
                 lifted = None if text_masks is None else res.context_render.extra[..., ti]
@@ -356,6 +361,12 @@ class Predictor:
                                             self.lifting, lifted=lifted)
             else:
                 sel = select_by_class_name(text, self.text_encoder, res, self.classes)
+            if self.relations and not parse_referral(text).plain:
+                from .text.referral import pixel_scene_geometry, relational_selection
+
+                geometry = geometry or pixel_scene_geometry(gaussians, cams, self.classes, res)
+                sel = relational_selection(text, sel, res, gaussians, cams, self.text_encoder, self.classes,
+                                           out.text_logits[0, ti] if use_module else None, geometry)
             selections.append(sel)
         timings["lifting"] = time.perf_counter() - t
 
@@ -407,7 +418,8 @@ class Predictor:
         queries = []
         for k, s in enumerate(selections):
             files = [f"views/{name}_text{k}.png" for name in prep.names]
-            queries.append(TextQuery(s.text, s.instance_id, s.score, s.method, files))
+            queries.append(TextQuery(s.text, s.instance_id, s.score, s.method, files,
+                                     list(getattr(s, "instance_ids", [])), getattr(s, "relation", "")))
         notes = list(res.notes) + [s.note for s in selections if s.note]
         scale = float(np.median(np.linalg.norm(cams.extrinsics[1:, :3, 3].numpy(), axis=1))) if v > 1 else 0.0
         provenance = {

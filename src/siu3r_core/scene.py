@@ -55,17 +55,30 @@ class TextQuery:
     text: str
     instance_id: int  # 0 = nothing selected
     score: float
-    method: str  # "text_module" | "class_name_fallback"
+    method: str  # "text_module" | "class_name_fallback" | "relations" | "text_module+relations"
     mask_files: list[str] = field(default_factory=list)
+    instance_ids: list[int] = field(default_factory=list)  # a relational answer's every instance ("both chairs")
+    relation: str = ""  # the 3D relation that decided ("next to cabinet #6 (0.28 m)")
+
+    @property
+    def ids(self) -> list[int]:
+        """Every instance the sentence selected (empty = no match)."""
+        return list(self.instance_ids) or ([self.instance_id] if self.instance_id > 0 else [])
 
     def to_json(self) -> dict:
-        return {"text": self.text, "instance_id": self.instance_id, "score": round(float(self.score), 6),
-                "method": self.method, "mask_files": self.mask_files}
+        d = {"text": self.text, "instance_id": self.instance_id, "score": round(float(self.score), 6),
+             "method": self.method, "mask_files": self.mask_files}
+        if self.instance_ids:  # written only for relational answers: older bundles and readers stay as they were
+            d["instance_ids"] = [int(i) for i in self.instance_ids]
+        if self.relation:
+            d["relation"] = self.relation
+        return d
 
     @classmethod
     def from_json(cls, d: dict) -> "TextQuery":
         return cls(str(d["text"]), int(d["instance_id"]), float(d.get("score", 0.0)), str(d.get("method", "")),
-                   list(d.get("mask_files", [])))
+                   list(d.get("mask_files", [])), [int(i) for i in d.get("instance_ids", [])],
+                   str(d.get("relation", "")))
 
 
 @dataclass
