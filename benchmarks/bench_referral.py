@@ -15,8 +15,9 @@ geometry decides (world frame, z up, independent of the resolver's estimate of u
 
 Each sentence is answered four ways by one ``Predictor`` on the same images and ground-truth poses: (a) class
 name only (today without a text module), (b) 3D resolver, (c) the trained text module alone, (d) module +
-resolver. Scores: Acc@0.5 (IoU of the selected mask with the target's ground-truth mask on the two context views
->= 0.5) and the text mIoU (mean of those IoUs, the quantity ``siu3r eval`` reports as context_text_miou). An
+resolver. Scores: "picked" (the selection singles out the target among its class: ``picked_target``), Acc@0.5
+(IoU of the selected mask with the target's ground-truth mask on the two context views >= 0.5) and the text mIoU
+(mean of those IoUs, the quantity ``siu3r eval`` reports as context_text_miou). An
 "oracle" row resolves the same sentences on the ground-truth instances (depth unprojected, true labels): the
 resolver's own accuracy, free of segmentation errors, against picking the first instance of the class.
 
@@ -107,6 +108,24 @@ def room_sentences(scene, views, c2w0, size):
     return out
 
 
+def picked_target(mask, inst, ids, cls_of) -> bool:
+    """The selection singles out the target(s) among the same-class instances: every target covers a larger share
+    of its pixels with the mask than any same-class distractor does (and at least 5%). Segmentation quality aside,
+    this is what the sentence asked (Acc@0.5 also needs a good mask)."""
+
+    cls = cls_of[ids[0]]
+    share = {}
+    for i, c in cls_of.items():
+        if c != cls:
+            continue
+        g = inst == i
+        if g.any():
+            share[i] = float((mask & g).sum()) / float(g.sum())
+    worst = min(share.get(i, 0.0) for i in ids)
+    others = [v for i, v in share.items() if i not in ids]
+    return bool(worst > max(others + [0.05]))
+
+
 def oracle_geometry(views, k_px, poses, classes):
     """SceneGeometry of the ground truth: every pixel unprojected with its true depth and labels (view-0 frame)."""
     import numpy as np
@@ -170,26 +189,31 @@ def main() -> None:
         poses = np.stack([ref_inv @ p for p in poses_w]).astype(np.float32)
         images = np.stack([v.rgb for v in views])
         gt_masks = [np.stack([np.isin(v.instance, ids) for v in views]) for _, _, ids in sents]
+        inst = np.stack([v.instance for v in views])
+        cls_of = {o.instance: o.cls for o in scene.objects}
         oracle = oracle_geometry(views, k, poses, pred.classes)
         for (text, kind, ids) in sents:
             ref = resolve_referral(text, oracle, pred.text_encoder, pred.classes)
             first = min(o.id for o in oracle.objects if o.class_id == (ref.class_id if ref else -1)) \
                 if ref is not None and ref.class_id is not None else -1
+            ok = bool(ref is not None and ref.instance_ids == ids)
             records.append({"room": r, "text": text, "kind": kind, "method": "oracle_resolver",
-                            "correct": bool(ref is not None and ref.instance_ids == ids), "iou": None})
+                            "correct": ok, "picked": ok, "iou": None,
+                            "note": ref.note if ref is not None else "plain"})
             records.append({"room": r, "text": text, "kind": kind, "method": "oracle_first_of_class",
-                            "correct": ids == [first], "iou": None})
+                            "correct": ids == [first], "picked": ids == [first], "iou": None})
         for name, (module, relations) in methods.items():
             if module and not has_module:
                 continue
             pred.text_module_trained, pred.relations = module, relations
             out = pred.predict_views(images, k, poses=poses, texts=texts)
-            for (text, kind, _ids), gt, sel in zip(sents, gt_masks, out.texts):
+            for (text, kind, ids), gt, sel in zip(sents, gt_masks, out.texts):
                 m = sel.masks.numpy().astype(bool)
                 inter, union = int((m & gt).sum()), int((m | gt).sum())
                 iou = inter / union if union else 0.0
                 records.append({"room": r, "text": text, "kind": kind, "method": name, "iou": iou,
-                                "correct": iou >= 0.5, "selected": int(sel.instance_id), "note": sel.note})
+                                "correct": iou >= 0.5, "picked": picked_target(m, inst, ids, cls_of),
+                                "selected": int(sel.instance_id), "note": sel.note})
         pred.text_module_trained = has_module
         print(f"room {r}: {len(sents)} sentences ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     rows = defaultdict(list)
@@ -201,7 +225,8 @@ def main() -> None:
     n = len({(rec["room"], rec["text"]) for rec in records})
     print(f"{n} sentences in {len({rec['room'] for rec in records})} rooms; checkpoint {pred.checkpoint.name}; "
           f"{time.perf_counter() - t0:.0f} s")
-    print("| method | " + " | ".join(f"{k} Acc@0.5 (mIoU)" for k in kinds) + " |")
+    print("cells: picked the target among its class % / Acc@0.5 % / text mIoU (oracle rows: exact instance)")
+    print("| method | " + " | ".join(kinds) + " |")
     print("|---|" + "---|" * len(kinds))
     for m in names:
         cells = []
@@ -211,8 +236,9 @@ def main() -> None:
                 cells.append("-")
                 continue
             acc = 100 * sum(x["correct"] for x in rs) / len(rs)
+            pick = 100 * sum(x["picked"] for x in rs) / len(rs)
             ious = [x["iou"] for x in rs if x["iou"] is not None]
-            cells.append(f"{acc:.1f}% ({100 * float(np.mean(ious)):.1f})" if ious else f"{acc:.1f}%")
+            cells.append(f"{pick:.0f} / {acc:.0f} / {100 * float(np.mean(ious)):.1f}" if ious else f"{pick:.0f}")
             if kd == "all":
                 cells[-1] += f" n={len(rs)}"
         print(f"| {m} | " + " | ".join(cells) + " |")

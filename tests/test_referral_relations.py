@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from siu3r_core.classes import SCANNET20
 from siu3r_core.text import get_text_encoder
@@ -68,10 +69,10 @@ def test_binary_relations_parse(text, head, kinds, anchors):
     ("the chair farthest from the camera", "chair", [("camera_farthest", 1)], None),
     ("the biggest cabinet", "cabinet", [("biggest", 1)], None),
     ("the tallest chair", "chair", [("tallest", 1)], None),
-    ("the left one of the two chairs", "chairs", [("leftmost", 1)], None),
-    ("the two chairs", "chairs", [], 2),
-    ("both chairs", "chairs", [], 2),
-    ("all the chairs", "chairs", [], -1),
+    ("the left one of the two chairs", "chair", [("leftmost", 1)], None),
+    ("the two chairs", "chair", [], 2),
+    ("both chairs", "chair", [], 2),
+    ("all the chairs", "chair", [], -1),
     ("the chair in the middle", "chair", [("middle", 1)], None),
     ("the nearest chair", "chair", [("camera_nearest", 1)], None),
 ])
@@ -299,3 +300,52 @@ def test_text_query_records_relations_and_old_records_read():
     d = new.to_json()
     assert d["instance_ids"] == [4, 5] and d["relation"] == "2 of 2 chairs"
     assert TextQuery.from_json(json.loads(json.dumps(d))).ids == [4, 5]
+
+
+# ------------------------------------------------------------------------------------ Predictor and infer --text
+def _views(synthetic_data):
+    from siu3r_core.io.images import load_rgb
+
+    scene = sorted((synthetic_data / "val").iterdir())[0]
+    imgs = sorted((scene / "color").iterdir())
+    return [imgs[0], imgs[3]], np.stack([load_rgb(p)[0] for p in (imgs[0], imgs[3])])
+
+
+@pytest.mark.slow
+def test_predictor_plain_sentences_unchanged_and_relations_recorded(synthetic_data):
+    from siu3r_core.predictor import Predictor
+
+    _, images = _views(synthetic_data)
+    k = np.array([[60.0, 0, 32], [0, 60.0, 32], [0, 0, 1]])
+    on, off = Predictor(), Predictor(relations=False)  # the bundled model: it has segments to relate
+    plain = ["the chair", "the red table"]
+    a, b = on.predict_views(images, k, texts=plain), off.predict_views(images, k, texts=plain)
+    assert [q.to_json() for q in a.scene.text_queries] == [q.to_json() for q in b.scene.text_queries]
+    assert all(torch.equal(x.masks, y.masks) for x, y in zip(a.texts, b.texts))
+    assert a.scene.notes == b.scene.notes and a.scene.provenance == b.scene.provenance
+    # a relational sentence: every instance of the class a segment of this scene has ("all the <class>s")
+    first = a.scene.instances[0]
+    name = first.class_name
+    want = sorted(i.id for i in a.scene.instances if i.class_id == first.class_id)
+    text = f"all the {name}s"
+    p = on.predict_views(images, k, texts=[text])
+    q, sel = p.scene.text_queries[0], p.texts[0]
+    assert q.method == "text_module+relations" and q.ids == want and q.relation.startswith("all ")
+    assert torch.equal(sel.masks, torch.isin(p.lift.context.instance, torch.tensor(want, dtype=torch.int32)))
+    assert any(n.startswith(f'text "{text}" -> instance') for n in p.scene.notes)
+    assert off.predict_views(images, k, texts=[text]).scene.text_queries[0].method == "text_module"
+
+
+def test_infer_cli_records_the_relation_and_no_match(cli, synthetic_data, tiny_checkpoint, tmp_path):
+    (a, b), _ = _views(synthetic_data)
+    out = tmp_path / "scene"
+    r = cli("infer", str(a), str(b), "-c", str(tiny_checkpoint), "--text", "the chair next to the bathtub",
+            "--text", "the wall", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((out / "scene.json").read_text())
+    q0, q1 = meta["text_queries"]
+    assert SCANNET20.by_name("bathtub").id not in {i["class_id"] for i in meta["instances"]}
+    assert q0["instance_id"] == 0 and q0["method"] == "relations" and "instance_ids" not in q0
+    assert any(n.startswith('text "the chair next to the bathtub": no match: ') for n in meta["notes"])
+    assert "relation" not in q1 and q1["method"] == "class_name_fallback"  # plain: today's record
+    assert 'text "the chair next to the bathtub" -> no match (relations)' in r.stdout + r.stderr

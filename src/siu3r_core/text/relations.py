@@ -163,6 +163,8 @@ def _count_of(words: list[str]) -> tuple[int | None, list[str]]:
         # a plural head noun: "the chairs" (a singular noun ending in s, "glass", "bus", stays singular)
         if len(last) > 3 and last.endswith("s") and not last.endswith(("ss", "us", "is")):
             count = -1
+    if count is not None and out and out[-1].endswith("s") and not out[-1].endswith(("ss", "us", "is")):
+        out[-1] = out[-1][:-1]  # the class name is singular ("walls" must name the stuff class "wall")
     return count, out
 
 
