@@ -198,6 +198,19 @@ def test_text_module_chooses_among_the_relation_satisfying_instances(encoder):
     assert ref.instance_ids == [4]
 
 
+def test_text_module_names_a_class_the_encoder_cannot(encoder):
+    """ "ottoman" is no class name: alone it is a no match; with a module, the module's best instance names the
+    class and the relation still decides among that class's instances."""
+    geo = _room()
+    ref = resolve_referral("the ottoman on the right", geo, encoder, SCANNET20)
+    assert not ref.matched and "no instance of this scene is a class the sentence names" in ref.reason
+    ref = resolve_referral("the ottoman on the right", geo, encoder, SCANNET20, module_scores={2: 0.6, 5: 0.1})
+    assert ref.instance_ids == [4] and "class chair from the text module" in ref.relation
+    # the encoder's best class has no instance: never the next class down ("the curtains" are no window)
+    ref = resolve_referral("the two beds", geo, encoder, SCANNET20)
+    assert not ref.matched
+
+
 def test_up_direction_from_a_tilted_floor():
     """The floor's plane normal, not the camera's axis, is up when the camera is tilted down 20 degrees."""
     rng = np.random.default_rng(0)

@@ -370,8 +370,16 @@ def resolve_referral(text: str, geo: SceneGeometry, encoder, class_table: ClassT
                                              f"0-{len(geo.cameras) - 1}")
     view = _View(geo, parsed.view or 0)
     # the target: the class the head phrase names; "the one next to the bed" is any thing
+    by_module = False
     if parsed.head:
         cid, _, cnote = match_class(parsed.head, encoder, class_table, present)
+        top = rank_classes_by_text(parsed.head, encoder, class_table)[0][0] + 1
+        if cid is not None and cid != top:  # never a silent second class ("the curtains" are not the window)
+            cid, cnote = None, f"no {class_table.by_id(top).name} in this scene"
+        if cid is None and module_scores:  # a trained module knows nouns the encoder's class names miss
+            best = max((o for o in objs if o.id in module_scores), key=lambda o: module_scores[o.id], default=None)
+            cid = best.class_id if best is not None else None
+            by_module = cid is not None
         if cid is None:
             return _no_match(text, parsed, None, cnote.removeprefix("no match: "))
         cands = [o for o in objs if o.class_id == cid]
@@ -434,7 +442,7 @@ def resolve_referral(text: str, geo: SceneGeometry, encoder, class_table: ClassT
                                               -values.get(o.id, 0.0), -o.score, o.id))
         used_module = bool(module_scores) and len(cands) > n
         chosen = sorted(o.id for o in ranked[:n])
-    parts = []
+    parts = [f"class {noun} from the text module ({cnote.removeprefix('no match: ')})"] if by_module else []
     for iid in chosen[:1]:
         parts += decided.get(iid, [])
     parts += sel_notes
