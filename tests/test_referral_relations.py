@@ -362,3 +362,13 @@ def test_infer_cli_records_the_relation_and_no_match(cli, synthetic_data, tiny_c
     assert any(n.startswith('text "the chair next to the bathtub": no match: ') for n in meta["notes"])
     assert "relation" not in q1 and q1["method"] == "class_name_fallback"  # plain: today's record
     assert 'text "the chair next to the bathtub" -> no match (relations)' in r.stdout + r.stderr
+
+
+def test_viewer_text_query_resolves_relations():
+    from siu3r_core.viewer import load_viewer_data, run_text_query
+
+    data = load_viewer_data(DEMO)
+    res = run_text_query(data, "the chair on the right")
+    assert res.instance_ids == [5] and "right-most in view 0 of 2 chairs" in res.note
+    res = run_text_query(data, "the chair next to the bed")
+    assert res.instance_ids == [] and "no bed in this scene" in res.note
