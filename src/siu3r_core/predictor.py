@@ -39,6 +39,7 @@ from .pose import estimate_pose, near_duplicate_views
 from .precision import PrecisionChoice, check_precision, resolve_precision, warn_once
 from .render.labelled import LabelledViews, render_labelled
 from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
+from .text.relations import parse_referral
 from .types import Cameras, Gaussians
 
 OUTPUT_SIZES = ("original", "model")
@@ -138,14 +139,17 @@ class Predictor:
             model's resolution (``Scene.output_frame``; the in-memory maps are always at model resolution).
         precision: "auto" (default): the network's fast mode (decoder + DPT heads in bf16; the network's labels
             equal exact mode's on the golden inputs) only for the ``large`` model where bf16 is native (CPU with
-            AVX512-BF16 / AMX, CUDA from sm_80), else float32 (so the bundled tiny model is float32 everywhere); "exact": float32 throughout; "fast": bf16 stages everywhere (warns once where bf16 is
-            emulated: 3.9x slower than exact on an AVX2-only CPU). ``self.precision`` says what was chosen and
+            AVX512-BF16 / AMX, CUDA from sm_80), else float32 (so the bundled tiny model is float32 everywhere);
+            "exact": float32 throughout; "fast": bf16 stages everywhere (warns once where bf16 is emulated: 3.9x
+            slower than exact on an AVX2-only CPU). ``self.precision`` says what was chosen and
             why (also in the bundle's provenance).
+        relations: resolve relational sentences ("the chair next to the cabinet") in 3D over the scene's
+            instances (``text.referral``); False: class name / text module only.
     """
 
     def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu", config=None,
                  lifting: LiftingConfig | None = None, text_encoder: str = "minilm", crop: str = "center",
-                 output_size: str = "original", precision: str = "auto"):
+                 output_size: str = "original", precision: str = "auto", relations: bool = True):
         from .checkpoints import load_model, read_metadata
         from .model.configs import get_config
 
@@ -156,6 +160,7 @@ class Predictor:
             raise ParameterError("output_size", f"{{output_size}} must be one of {', '.join(OUTPUT_SIZES)} "
                                                  f"(got {output_size!r})")
         self.crop = crop
+        self.relations = relations
         self.output_size = output_size
         if checkpoint is not None and not Path(checkpoint).exists():  # a name: "siu3r-large", as the CLI takes
             from .download.resolve import resolve_checkpoint
@@ -389,6 +394,7 @@ class Predictor:
         gaussians.semantic_label = res.gaussian_semantic.to(torch.int32)
         gaussians.instance_label = res.gaussian_instance.to(torch.int32)
         selections = []
+        geometry = None  # the instances in 3D, built once for the relational sentences (text.referral)
         for ti, text in enumerate(texts):
             if use_module:
                 lifted = None if text_masks is None else res.context_render.extra[..., ti]
@@ -396,6 +402,12 @@ class Predictor:
                                             self.lifting, lifted=lifted)
             else:
                 sel = select_by_class_name(text, self.text_encoder, res, self.classes)
+            if self.relations and not parse_referral(text).plain:
+                from .text.referral import pixel_scene_geometry, relational_selection
+
+                geometry = geometry or pixel_scene_geometry(gaussians, cams, self.classes, res)
+                sel = relational_selection(text, sel, res, gaussians, cams, self.text_encoder, self.classes,
+                                           out.text_logits[0, ti] if use_module else None, geometry)
             selections.append(sel)
         timings["lifting"] = time.perf_counter() - t
 
@@ -447,7 +459,8 @@ class Predictor:
         queries = []
         for k, s in enumerate(selections):
             files = [f"views/{name}_text{k}.png" for name in prep.names]
-            queries.append(TextQuery(s.text, s.instance_id, s.score, s.method, files))
+            queries.append(TextQuery(s.text, s.instance_id, s.score, s.method, files,
+                                     list(getattr(s, "instance_ids", [])), getattr(s, "relation", "")))
         notes = list(res.notes) + [s.note for s in selections if s.note]
         scale = float(np.median(np.linalg.norm(cams.extrinsics[1:, :3, 3].numpy(), axis=1))) if v > 1 else 0.0
         provenance = {
