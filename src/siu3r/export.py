@@ -1,9 +1,12 @@
-"""Exporters (``siu3r export``): a bundle to viewer PLYs, per-instance PLYs, point clouds, COLMAP, nerfstudio."""
+"""Exporters (``siu3r export``): a bundle to viewer PLYs, per-instance PLYs, point clouds, COLMAP, nerfstudio,
+labelled meshes (``mesh``, ``instance_meshes``: trimesh objects)."""
 from ._lazy import lazy_exports
 
 _EXPORTS = {
     "export_scene": ("siu3r_core.export", "export_scene"),
     "EXPORTERS": ("siu3r_core.export", "EXPORTERS"),
+    "mesh": ("siu3r_core.export", "mesh"),
+    "instance_meshes": ("siu3r_core.export", "instance_meshes"),
 }
 __all__ = list(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

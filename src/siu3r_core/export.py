@@ -187,6 +187,122 @@ def _export_nerfstudio(scene: Scene, bundle: Path, out: Path, **_) -> ExportResu
                         {"cameras": len(scene.cameras), "points3D": int(len(pts))})
 
 
+def _mesh_options(views: int | None = None, voxel_size: float | None = None, trunc: float | None = None,
+                  min_component: float | None = None, max_memory_bytes: int | None = None):
+    from .meshing import MeshOptions
+
+    o = MeshOptions()
+    return MeshOptions(o.views if views is None else int(views), voxel_size, trunc,
+                       o.min_component if min_component is None else float(min_component), max_memory_bytes)
+
+
+def mesh(scene: Scene, *, views: int | None = None, voxel_size: float | None = None, trunc: float | None = None,
+         min_component: float | None = None, max_memory_bytes: int | None = None):
+    """The scene's labelled triangle mesh as a ``trimesh.Trimesh`` (bundle frame, OpenCV axes): vertex colours,
+    ``vertex_attributes["semantic_label"]`` / ``["instance_label"]`` (int32) and ``metadata["siu3r"]`` (voxel
+    size, truncation, views fused). Options: see ``siu3r_core.meshing.MeshOptions`` (None = the default)."""
+    from .meshing import scene_mesh
+
+    fused = scene_mesh(scene, _mesh_options(views, voxel_size, trunc, min_component, max_memory_bytes))
+    out = fused.to_trimesh()
+    out.metadata["siu3r"] = _fused_summary(fused)
+    return out
+
+
+def instance_meshes(scene: Scene, *, views: int | None = None, voxel_size: float | None = None,
+                    trunc: float | None = None, min_component: float | None = None,
+                    max_memory_bytes: int | None = None) -> tuple[list[tuple[dict, object]], list[dict]]:
+    """One ``trimesh.Trimesh`` per thing instance and per stuff class, each fused from its own Gaussians only.
+
+    Returns ``(parts, skipped)``: parts are (entry, mesh) with entry as in ``index.json`` (docs/FORMAT.md) less
+    the file name; skipped are {"key", "instance_ids", "reason"} of segments that gave no mesh (too few Gaussians,
+    no surface). Raises ``BadInputError`` when the scene has no instance labels or no segment gives a mesh."""
+    from .meshing import scene_segments, segment_mesh
+
+    if scene.gaussians.instance_label is None:
+        raise BadInputError(None, "the scene has no instance labels; there is no segment to mesh")
+    segments = scene_segments(scene)
+    if not segments:
+        raise BadInputError(None, "no Gaussian carries an instance label; there is no segment to mesh")
+    options = _mesh_options(views, voxel_size, trunc, min_component, max_memory_bytes)
+    parts, skipped = [], []
+    for seg in segments:
+        try:
+            fused = segment_mesh(scene, seg, options)
+        except ParameterError:
+            raise  # an option is wrong for every segment
+        except BadInputError as exc:
+            skipped.append({"key": seg.key, "instance_ids": seg.instance_ids, "reason": exc.reason})
+            continue
+        m = fused.to_trimesh()
+        watertight = bool(m.is_watertight)
+        entry = {"id": seg.instance_ids[0], "instance_ids": seg.instance_ids, "class_id": seg.class_id,
+                 "class_name": seg.class_name, "type": "thing" if seg.is_thing else "stuff",
+                 "vertices": int(len(m.vertices)), "faces": int(len(m.faces)),
+                 "bbox_min": _rounded(m.bounds[0]), "bbox_max": _rounded(m.bounds[1]),
+                 "centroid": _rounded(m.centroid), "surface_area": round(float(m.area), 6),
+                 "watertight": watertight, "volume": round(float(abs(m.volume)), 6) if watertight else None,
+                 **_fused_summary(fused)}
+        m.metadata["siu3r"] = entry
+        parts.append((entry, m))
+    if not parts:
+        reasons = "; ".join(f"{s['key']}: {s['reason']}" for s in skipped[:3])
+        raise BadInputError(None, f"no segment gives a mesh ({reasons})")
+    return parts, skipped
+
+
+def _rounded(v) -> list[float]:
+    return [round(float(x), 6) for x in v]
+
+
+def _fused_summary(fused) -> dict:
+    return {"voxel_size": round(fused.voxel_size, 6), "trunc": round(fused.trunc, 6), "views_fused": fused.views,
+            "removed_components": fused.removed_components}
+
+
+def _export_mesh(scene: Scene, bundle: Path, out: Path, views: int | None = None, voxel_size: float | None = None,
+                 trunc: float | None = None, **_) -> ExportResult:
+    from .io.mesh_files import MESH_SUFFIXES, write_mesh
+    from .meshing import scene_mesh
+
+    if out.suffix.lower() not in MESH_SUFFIXES:
+        raise BadInputError(out, f"a mesh is written as {', '.join(MESH_SUFFIXES)}; choose one of those extensions")
+    fused = scene_mesh(scene, _mesh_options(views, voxel_size, trunc))
+    write_mesh(out, fused.vertices, fused.faces, fused.colors, fused.semantic, fused.instance, scene.class_table)
+    return ExportResult("mesh", out, [out], {"vertices": int(len(fused.vertices)), "faces": int(len(fused.faces)),
+                                             **_fused_summary(fused), "notes": fused.notes})
+
+
+def _export_instance_meshes(scene: Scene, bundle: Path, out: Path, views: int | None = None,
+                            voxel_size: float | None = None, trunc: float | None = None, **_) -> ExportResult:
+    from .io.mesh_files import write_mesh_ply
+
+    if out.suffix.lower() in (".ply", ".glb", ".obj"):
+        raise BadInputError(out, "instance-meshes writes a directory (one PLY per segment and index.json), "
+                                 "not a mesh file")
+    parts, skipped = instance_meshes(scene, views=views, voxel_size=voxel_size, trunc=trunc)
+    files: list[Path] = []
+    index = []
+    with atomic_directory(out, overwrite=True) as tmp:
+        for entry, m in parts:
+            fname = f"{entry_key(entry)}.ply"
+            rgb = np.asarray(m.visual.vertex_colors)[:, :3]
+            write_mesh_ply(tmp / fname, m.vertices, m.faces, rgb, m.vertex_attributes["semantic_label"],
+                           m.vertex_attributes["instance_label"])
+            index.append({"file": fname, **entry})
+            files.append(out / fname)
+        write_text_atomic(tmp / "index.json", json.dumps({"frame": "bundle (OpenCV axes, view 0)", "parts": index,
+                                                          "skipped": skipped}, indent=1))
+    files.append(out / "index.json")
+    return ExportResult("instance-meshes", out, files, {"parts": len(index), "skipped": len(skipped)})
+
+
+def entry_key(entry: dict) -> str:
+    """The file stem of an ``instance_meshes`` entry: instance_003_chair, stuff_wall."""
+    slug = _slug(entry["class_name"])
+    return f"instance_{entry['id']:03d}_{slug}" if entry["type"] == "thing" else f"stuff_{slug}"
+
+
 EXPORTERS: dict[str, Callable[..., ExportResult]] = {
     "ply": _export_ply,
     "ply-dc": _export_ply_dc,
@@ -194,6 +310,8 @@ EXPORTERS: dict[str, Callable[..., ExportResult]] = {
     "points": _export_points,
     "colmap": _export_colmap,
     "nerfstudio": _export_nerfstudio,
+    "mesh": _export_mesh,
+    "instance-meshes": _export_instance_meshes,
 }
 
 
