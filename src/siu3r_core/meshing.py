@@ -27,6 +27,7 @@ SCENE_CAP_DEG = 25.0  # virtual cameras of the whole scene turn at most this far
 SEGMENT_CAP_DEG = 60.0  # ... of one segment: wider, it is rendered alone, nothing occludes it
 MIN_SEGMENT_GAUSSIANS = 50  # a segment with fewer Gaussians has no surface to fuse
 MIN_COMPONENT_FRACTION = 0.01  # connected components with fewer faces than this fraction of all are floaters
+OFF_SURFACE_VOXELS = 1.5  # a vertex this many voxels from every rendered surface point is no seen surface
 MIN_ALPHA = 0.5  # rendered pixels below this opacity see no surface
 MAX_RENDER_SIDE = 512  # virtual views are rendered at most this many pixels wide / high
 BYTES_PER_VOXEL = 24  # dense grid arrays (tsdf, weight, masks) plus marching cubes' working copies
@@ -224,21 +225,24 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
                   r.rgb.numpy().astype(np.float32), depth, valid, r.semantic.numpy(), r.instance.numpy())
 
 
-def _project(views: _Views, c: int, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Camera depth z [M], flat pixel index [M] and in-image mask [M] of world points [M, 3] in view ``c``."""
+def _columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """[M, 3] points as three contiguous float32 columns (column-wise products are ~5x faster than an [M, 3]
+    matrix product with an inner dimension of 3)."""
+    return tuple(np.ascontiguousarray(points[:, i], dtype=np.float32) for i in range(3))  # type: ignore[return-value]
+
+
+def _project(views: _Views, c: int, cols: tuple[np.ndarray, np.ndarray, np.ndarray]):
+    """Camera depth z [M], flat pixel index [M] int64 and in-image mask [M] of world points (``_columns``) in view
+    ``c``."""
     w2c = np.linalg.inv(views.c2w[c])
-    k = views.K[c]
     h, w = views.depth.shape[1:]
-    # one float32 product: rows are (fx x + cx z, fy y + cy z, z) in camera coordinates
-    proj = (k @ w2c[:3]).astype(np.float32)
-    uvz = points @ proj[:, :3].T
-    uvz += proj[:, 3]
-    z = uvz[:, 2]
-    inside = z > 1e-6
+    proj = (views.K[c] @ w2c[:3]).astype(np.float32)  # rows: fx x + cx z, fy y + cy z, z (camera coordinates)
+    x, y, zc = cols
+    uz, vz, z = (proj[j, 0] * x + proj[j, 1] * y + proj[j, 2] * zc + proj[j, 3] for j in range(3))
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.floor(uvz[:, 0] / z)
-        v = np.floor(uvz[:, 1] / z)
-    inside &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        u = np.floor(uz / z)
+        v = np.floor(vz / z)
+    inside = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     pix = np.where(inside, v * w + u, 0).astype(np.int64)
     return z, pix, inside
 
@@ -266,19 +270,29 @@ def _fuse(views_list: list[_Views], voxel: float, trunc: float, max_memory_bytes
     pts = np.concatenate([_surface_points(v) for v in views_list])
     if len(pts) == 0:
         return None
+    surface = pts
     lo = pts.min(0) - trunc - voxel
     hi = pts.max(0) + trunc + voxel
     shape = grid_shape(lo, hi, voxel)
     check_grid_memory(shape, voxel, max_memory_bytes)
-    ijk = np.floor((pts - lo) / voxel + 0.5).astype(np.int64)
-    band = np.zeros(shape, dtype=bool)
-    band[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-    del ijk, pts
-    band = binary_dilation(band, structure=np.ones((3, 3, 3), bool), iterations=max(1, int(math.ceil(trunc / voxel))))
-    idx = np.flatnonzero(band)
-    del band
-    centres = (np.stack(np.unravel_index(idx, shape), 1) * voxel + lo).astype(np.float32)
-    tsdf = np.zeros(len(idx), np.float32)
+    # the band, block-wise (as voxel hashing does): blocks of b^3 voxels (b voxels >= trunc) that hold a surface
+    # point, grown by one block, so every voxel within trunc of a surface is in it
+    b = max(1, int(math.ceil(trunc / voxel)))
+    bshape = tuple(-(-s // b) for s in shape)
+    bijk = np.floor((pts - lo) / (voxel * b)).astype(np.int64)
+    blocks = np.zeros(bshape, dtype=bool)
+    blocks[bijk[:, 0], bijk[:, 1], bijk[:, 2]] = True
+    del bijk
+    blocks = binary_dilation(blocks, structure=np.ones((3, 3, 3), bool))
+    bidx = np.stack(np.nonzero(blocks), 1)
+    del blocks
+    offs = np.stack(np.meshgrid(*[np.arange(b)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    vijk = (bidx[:, None, :] * b + offs[None]).reshape(-1, 3)
+    vijk = vijk[(vijk < np.asarray(shape)).all(1)]
+    idx = np.ravel_multi_index(vijk.T, shape)
+    centres = _columns(vijk * voxel + lo)
+    del vijk, bidx
+    tsdf = np.zeros(len(idx), np.float32)  # one per band voxel
     weight = np.zeros(len(idx), np.float32)
     for views in views_list:
         flat_depth = views.depth.reshape(len(views.depth), -1)
@@ -304,7 +318,21 @@ def _fuse(views_list: list[_Views], voxel: float, trunc: float, max_memory_bytes
         cube &= seen[dx:shape[0] - 1 + dx, dy:shape[1] - 1 + dy, dz:shape[2] - 1 + dz]
     mask = np.zeros(shape, bool)
     mask[:-1, :-1, :-1] = cube
-    return vol, mask, lo
+    return vol, mask, lo, surface
+
+
+def _off_surface_faces(verts: np.ndarray, faces: np.ndarray, surface: np.ndarray, voxel: float) -> np.ndarray:
+    """[F] bool: faces with a vertex farther than ``OFF_SURFACE_VOXELS`` voxels from every rendered surface point.
+    Behind a silhouette, the truncated band of one view meets another view's free space: their zero crossing is
+    no surface any view saw (a "tail" behind edges); this drops it."""
+    from scipy.spatial import cKDTree
+
+    if len(faces) == 0:
+        return np.zeros(0, bool)
+    step = max(1, len(surface) // 2_000_000)  # a dense enough subset bounds the tree's cost
+    d, _ = cKDTree(surface[::step].astype(np.float32)).query(verts.astype(np.float32), workers=-1)
+    far = d > OFF_SURFACE_VOXELS * voxel * math.sqrt(step)
+    return far[faces].any(1)
 
 
 def _extract(vol: np.ndarray, mask: np.ndarray, lo: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
@@ -347,12 +375,13 @@ def _vertex_attributes(verts: np.ndarray, views_list: list[_Views], trunc: float
     col_sum = np.zeros((nv, 3))
     col_n = np.zeros(nv)
     sem_votes, ins_votes = [], []
+    vcols = _columns(verts)
     for views in views_list:
         c_count = len(views.depth)
         flat_depth = views.depth.reshape(c_count, -1)
         flat_valid = views.valid.reshape(c_count, -1)
         for c in range(c_count):
-            z, pix, inside = _project(views, c, verts.astype(np.float32))
+            z, pix, inside = _project(views, c, vcols)
             ok = inside & flat_valid[c][pix]
             ok &= np.abs(flat_depth[c][pix] - z) < trunc  # the pixel shows this vertex, not an occluder
             vi = np.flatnonzero(ok)
@@ -443,8 +472,14 @@ def fuse_mesh(gaussians: Gaussians, cameras: Cameras, options: MeshOptions | Non
     notes: list[str] = []
     if fused is None:
         raise BadInputError(None, f"{what}: no rendered view shows a surface (all pixels transparent)")
-    verts, faces = _extract(*fused, voxel)
-    del fused
+    vol, mask, lo, surface = fused
+    verts, faces = _extract(vol, mask, lo, voxel)
+    del fused, vol, mask
+    off = _off_surface_faces(verts, faces, surface, voxel)
+    if off.any():
+        notes.append(f"dropped {int(off.sum())} face(s) no rendered view saw (behind silhouettes)")
+        faces = faces[~off]
+    del surface
     verts, faces, removed = _drop_small_components(verts, faces, options.min_component)
     if removed:
         notes.append(f"removed {removed} floating component(s) under {options.min_component:.1%} of the faces")
