@@ -54,11 +54,10 @@ def _disc_frames(normals: np.ndarray) -> np.ndarray:
     return np.stack([a, b, n], axis=2)
 
 
-def primitive_scene(seed: int = 0, density: float = 300.0) -> Scene:
-    """Build the demo scene (about 15-20k Gaussians) with two cameras."""
-    rng = np.random.default_rng(seed)
+def demo_boxes() -> list[_Box]:
+    """The demo scene's primitives (view-0 frame, metres): its ground-truth geometry."""
     floor_y, wall_z = 1.2, 4.5
-    boxes = [
+    return [
         _Box((0.0, floor_y + 0.01, 2.9), (4.0, 0.02, 3.4), (0.55, 0.45, 0.35), "floor", 1),
         _Box((0.0, -0.3, wall_z), (4.0, 3.0, 0.02), (0.85, 0.85, 0.8), "wall", 2),
         _Box((0.0, floor_y - 0.75, 3.0), (1.2, 0.05, 0.8), (0.6, 0.35, 0.15), "table", 3),
@@ -72,6 +71,25 @@ def primitive_scene(seed: int = 0, density: float = 300.0) -> Scene:
         _Box((0.9, floor_y - 0.22, 3.5), (0.3, 0.45, 0.3), (0.7, 0.15, 0.15), "chair", 5),
         _Box((1.6, floor_y - 0.6, 4.2), (0.6, 1.2, 0.5), (0.9, 0.9, 0.95), "cabinet", 6),
     ]
+
+
+def box_surface_distance(points: np.ndarray, boxes: list[_Box] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Distance [M] of points [M, 3] to the nearest box surface of the demo scene, and that box's instance [M]."""
+    boxes = demo_boxes() if boxes is None else boxes
+    best = np.full(len(points), np.inf)
+    inst = np.zeros(len(points), np.int32)
+    for box in boxes:
+        q = np.abs(points - np.array(box.center)) - 0.5 * np.array(box.size)
+        d = np.abs(np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0))
+        closer = d < best
+        best[closer], inst[closer] = d[closer], box.instance
+    return best, inst
+
+
+def primitive_scene(seed: int = 0, density: float = 300.0) -> Scene:
+    """Build the demo scene (about 15-20k Gaussians) with two cameras."""
+    rng = np.random.default_rng(seed)
+    boxes = demo_boxes()
     means, normals, colors, sem, ins = [], [], [], [], []
     for box in boxes:
         p, n = _box_surface(box, density, rng)

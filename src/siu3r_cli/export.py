@@ -28,6 +28,8 @@ def export(
                                      "units (default: the scene's longest side / 256)."),
     trunc: float = typer.Option(None, "--trunc", help="mesh, instance-meshes: TSDF truncation distance "
                                 "(default: 4 voxels)."),
+    min_component: float = typer.Option(None, "--min-component", help="mesh, instance-meshes: drop connected "
+                                        "components with fewer than this fraction of the faces (default 0.01)."),
     overwrite: bool = OverwriteOption,
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
@@ -44,5 +46,6 @@ def export(
         scene = read_bundle(scene_dir)
     with rep.stage(f"exporting {fmt}"):
         res = export_scene(scene, scene_dir, fmt, out, overwrite=overwrite, sh_degree=sh_degree, color_by=color_by,
-                           labels=not no_labels, views=views, voxel_size=voxel_size, trunc=trunc)
+                           labels=not no_labels, views=views, voxel_size=voxel_size, trunc=trunc,
+                           min_component=min_component)
     rep.result(res.to_json(), f"wrote {fmt} to {res.out}")

@@ -261,26 +261,28 @@ def _fused_summary(fused) -> dict:
 
 
 def _export_mesh(scene: Scene, bundle: Path, out: Path, views: int | None = None, voxel_size: float | None = None,
-                 trunc: float | None = None, **_) -> ExportResult:
+                 trunc: float | None = None, min_component: float | None = None, **_) -> ExportResult:
     from .io.mesh_files import MESH_SUFFIXES, write_mesh
     from .meshing import scene_mesh
 
     if out.suffix.lower() not in MESH_SUFFIXES:
         raise BadInputError(out, f"a mesh is written as {', '.join(MESH_SUFFIXES)}; choose one of those extensions")
-    fused = scene_mesh(scene, _mesh_options(views, voxel_size, trunc))
+    fused = scene_mesh(scene, _mesh_options(views, voxel_size, trunc, min_component))
     write_mesh(out, fused.vertices, fused.faces, fused.colors, fused.semantic, fused.instance, scene.class_table)
     return ExportResult("mesh", out, [out], {"vertices": int(len(fused.vertices)), "faces": int(len(fused.faces)),
                                              **_fused_summary(fused), "notes": fused.notes})
 
 
 def _export_instance_meshes(scene: Scene, bundle: Path, out: Path, views: int | None = None,
-                            voxel_size: float | None = None, trunc: float | None = None, **_) -> ExportResult:
+                            voxel_size: float | None = None, trunc: float | None = None,
+                            min_component: float | None = None, **_) -> ExportResult:
     from .io.mesh_files import write_mesh_ply
 
     if out.suffix.lower() in (".ply", ".glb", ".obj"):
         raise BadInputError(out, "instance-meshes writes a directory (one PLY per segment and index.json), "
                                  "not a mesh file")
-    parts, skipped = instance_meshes(scene, views=views, voxel_size=voxel_size, trunc=trunc)
+    parts, skipped = instance_meshes(scene, views=views, voxel_size=voxel_size, trunc=trunc,
+                                     min_component=min_component)
     files: list[Path] = []
     index = []
     with atomic_directory(out, overwrite=True) as tmp:
