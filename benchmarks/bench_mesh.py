@@ -132,7 +132,9 @@ def _normals_from_depth(points: np.ndarray) -> np.ndarray:
     dx[:, 1:-1] = points[:, 2:] - points[:, :-2]
     dy[1:-1] = points[2:] - points[:-2]
     n = np.cross(dx, dy)
-    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    facing = -points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-12)
+    n = np.where(norm > 1e-12, n / np.maximum(norm, 1e-12), facing)  # image border: face the camera
     flip = (n * points).sum(-1) > 0
     n[flip] *= -1
     return n

@@ -1,5 +1,5 @@
 """The fusion library, chosen by measurement: our TSDF (numpy band + skimage marching cubes) against Open3D's
-ScalableTSDFVolume, on the same rendered views of the same oracle room, against the same ground truth.
+UniformTSDFVolume, on the same rendered views of the same oracle room, against the same ground truth.
 
     OMP_NUM_THREADS=2 python benchmarks/bench_mesh_fusion_libs.py --open3d-python "python3" \
         --open3d-path /tmp/o3d_site:/tmp/o3d_deps [--ld-path /tmp/libusb/usr/lib/x86_64-linux-gnu]
@@ -35,8 +35,12 @@ voxel, trunc = float(d["voxel"]), float(d["trunc"])
 ts = []
 for _ in range(repeats):
     t = time.perf_counter()
-    vol = o3d.pipelines.integration.ScalableTSDFVolume(voxel_length=voxel, sdf_trunc=trunc,
-        color_type=o3d.pipelines.integration.TSDFVolumeColorType.RGB8)
+    # ScalableTSDFVolume (0.20) extracted no triangle even from one fronto-parallel plane here; the uniform volume
+    # over the surface's bounding cube works
+    lo, hi = d["lo"] - trunc, d["hi"] + trunc
+    res = int(np.ceil((hi - lo).max() / voxel))
+    vol = o3d.pipelines.integration.UniformTSDFVolume(length=res * voxel, resolution=res, sdf_trunc=trunc,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.RGB8, origin=lo.astype(np.float64))
     for c in range(len(d["depth"])):
         h, w = d["depth"][c].shape
         K = d["K"][c]
@@ -131,13 +135,17 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             npz = os.path.join(tmp, "views.npz")
             cat = {k: np.concatenate([getattr(v, k) for v in views]) for k in ("c2w", "K", "rgb", "depth", "valid")}
-            np.savez(npz, **cat, sem=np.concatenate([v.semantic for v in views]),
+            from siu3r_core.meshing import _surface_points
+
+            surf = np.concatenate([_surface_points(v) for v in views])
+            np.savez(npz, **cat, lo=surf.min(0), hi=surf.max(0), sem=np.concatenate([v.semantic for v in views]),
                      ins=np.concatenate([v.instance for v in views]), voxel=voxel, trunc=trunc)
             row = {"room": i, "voxel_size": round(voxel, 5), "views": int(len(cat["depth"]))}
             r = subprocess.run([sys.executable, __file__, "--ours-only", npz, "--repeats", str(args.repeats),
                                 "--threads", str(args.threads)], capture_output=True, text=True, check=True)
             t = json.loads(r.stdout.strip().splitlines()[-1])
             o = np.load(npz + ".out.npz")
+            row["open3d_note"] = "UniformTSDFVolume over the surface's bounding cube; marching cubes inside Open3D"
             m = trimesh.Trimesh(o["vertices"], o["faces"], process=False)
             row["ours"] = {**{k: round(v, 3) for k, v in t.items()}, "faces": len(m.faces),
                            **chamfer_f(np.asarray(trimesh.sample.sample_surface(m, 200_000, seed=0)[0]), gt)}

@@ -24,10 +24,11 @@ VOXELS_PER_EXTENT = 256  # default voxel size: the scene's longest side (2nd-98t
 TRUNC_VOXELS = 4.0  # default truncation distance in voxels
 VIRTUAL_VIEWS = 12  # virtual cameras beyond the input ones
 SCENE_CAP_DEG = 25.0  # virtual cameras of the whole scene turn at most this far from the mean input direction
-SEGMENT_CAP_DEG = 60.0  # ... of one segment: wider, it is rendered alone, nothing occludes it
+SEGMENT_CAP_DEG = 60.0  # ... of one thing: wider, it is rendered alone, nothing occludes it
 MIN_SEGMENT_GAUSSIANS = 50  # a segment with fewer Gaussians has no surface to fuse
 MIN_COMPONENT_FRACTION = 0.01  # connected components with fewer faces than this fraction of all are floaters
 OFF_SURFACE_VOXELS = 1.5  # a vertex this many voxels from every rendered surface point is no seen surface
+EDGE_DEPTH_FRACTION = 0.03
 MIN_ALPHA = 0.5  # rendered pixels below this opacity see no surface
 MAX_RENDER_SIDE = 512  # virtual views are rendered at most this many pixels wide / high
 BYTES_PER_VOXEL = 24  # dense grid arrays (tsdf, weight, masks) plus marching cubes' working copies
@@ -205,7 +206,7 @@ class _Views:
 
 def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> _Views:
     """Colour, depth and labels of ``gaussians`` in ``cameras`` (one size). Pixels blended across a depth jump
-    (their expected depth lies between two surfaces) and faint pixels are marked invalid."""
+    larger than ``depth_edge`` (their expected depth lies between two surfaces) and faint pixels are invalid."""
     from scipy.ndimage import maximum_filter, minimum_filter
 
     from .lifting import id_channels
@@ -220,7 +221,9 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
     big = np.where(valid, depth, np.float32(np.inf))
     small = np.where(valid, depth, np.float32(0))
     spread = maximum_filter(small, size=(1, 3, 3)) - minimum_filter(big, size=(1, 3, 3))
-    valid &= spread <= depth_edge + 0.05 * depth  # a jump bigger than the band, or 5% of the depth: an edge
+    # a pixel whose 3x3 neighbourhood spans more than depth_edge (or 3 % of the depth, for surfaces seen at a
+    # grazing angle) straddles a depth jump: its expected depth lies between two surfaces, on neither
+    valid &= spread <= np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth)
     return _Views(cameras.extrinsics.double().cpu().numpy(), cameras.pixel_intrinsics().double().cpu().numpy(),
                   r.rgb.numpy().astype(np.float32), depth, valid, r.semantic.numpy(), r.instance.numpy())
 
@@ -464,10 +467,10 @@ def fuse_mesh(gaussians: Gaussians, cameras: Cameras, options: MeshOptions | Non
     target = np.median(means, axis=0) if target is None else np.asarray(target, np.float64)
     w, h = int(cameras.widths[0]), int(cameras.heights[0])
     inputs = _resized_to(cameras, w, h)  # one image size per render call
-    views_list = [_render_views(g, inputs, 2 * trunc)]
+    views_list = [_render_views(g, inputs, trunc)]
     if options.views:
         virtual = covering_cameras(cameras, target, options.views, cap_deg, distance)
-        views_list.append(_render_views(g, virtual, 2 * trunc))
+        views_list.append(_render_views(g, virtual, trunc))
     fused = _fuse(views_list, voxel, trunc, options.max_memory_bytes)
     notes: list[str] = []
     if fused is None:
@@ -564,5 +567,7 @@ def segment_mesh(scene, segment: Segment, options: MeshOptions | None = None,
         whole = scene.kept_gaussians.means.detach().cpu().numpy().astype(np.float64)
         options = MeshOptions(options.views, default_voxel_size(whole), options.trunc, options.min_component,
                               options.max_memory_bytes)
-    return fuse_mesh(g, scene.cameras, options, cap_deg=SEGMENT_CAP_DEG, target=(lo + hi) / 2, distance=distance,
+    # stuff (walls, floors) is a sheet seen from one side: virtual views stay on the inputs' side of it
+    cap = SEGMENT_CAP_DEG if segment.is_thing else SCENE_CAP_DEG
+    return fuse_mesh(g, scene.cameras, options, cap_deg=cap, target=(lo + hi) / 2, distance=distance,
                      what=f"segment {segment.key}")
