@@ -298,9 +298,14 @@ def quality(rooms: int, seed: int, with_model: bool) -> list[dict]:
         row["oracle"] = evaluate_scene(scene, gt_pts, gt_sem, gt_ins, 1.0, False, names)
         if predictor is not None:
             pred = predicted_scene(predictor, rendered, K, rel)
+            print(json.dumps({"room": room.name, "oracle": row["oracle"]}), flush=True)
             d_pred = pred.views[0].depth
-            ok = (d_pred > 0) & (rendered[0].depth > 0)
-            scale = float(np.median(rendered[0].depth[ok] / d_pred[ok])) if ok.any() else 1.0
+            gt_d = rendered[0].depth  # at the prediction's size (the model may run at a lower resolution)
+            gy = (np.arange(d_pred.shape[0]) * gt_d.shape[0] // d_pred.shape[0])
+            gx = (np.arange(d_pred.shape[1]) * gt_d.shape[1] // d_pred.shape[1])
+            gt_d = gt_d[gy][:, gx]
+            ok = (d_pred > 0) & (gt_d > 0)
+            scale = float(np.median(gt_d[ok] / d_pred[ok])) if ok.any() else 1.0
             row["predicted"] = evaluate_scene(pred, gt_pts, gt_sem, gt_ins, scale, True, names)
             row["predicted"]["depth_scale"] = round(scale, 4)
         out.append(row)
