@@ -111,8 +111,9 @@ def test_instance_meshes(cli, demo_bundle, tmp_path):
         verts, sem, ins = _ply_labels(out / fname)
         assert len(verts) == entry["vertices"] and set(np.unique(ins)) == set(entry["instance_ids"])
         d, inst_true = box_surface_distance(verts)
-        # its own Gaussians only; the floor and wall are 2 cm slabs sampled on both faces, thinner than a voxel
-        assert np.median(d) < (0.01 if entry["type"] == "thing" else 0.02), fname
+        # its own Gaussians only; at 3 cm voxels the 2-5 cm slabs (floor, wall, table top, seats), sampled on both
+        # faces and seen from both sides, merge into one sheet between their faces: within 2 cm, not better
+        assert np.median(d) < 0.02, fname
         assert (inst_true == entry["id"]).mean() > 0.9, fname
         lo, hi = np.array(entry["bbox_min"]), np.array(entry["bbox_max"])
         assert np.all(verts.min(0) >= lo - 1e-4) and np.all(verts.max(0) <= hi + 1e-4)
