@@ -199,3 +199,24 @@ def test_default_options_on_demo_scene(cli, demo_bundle, tmp_path):
     means, _, g_ins = _gaussians(demo_bundle)
     d, inst_true = box_surface_distance(verts)
     assert info["voxel_size"] < 0.02 and np.median(d) < 0.006 and (ins == inst_true).mean() > 0.97
+
+
+@pytest.mark.parametrize("fmt, name", [("mesh", "m.ply"), ("mesh", "m.glb"), ("mesh", "m.obj"),
+                                       ("instance-meshes", "parts")])
+def test_overwrite_replaces_our_mesh_export_only(cli, demo_bundle, tmp_path, fmt, name):
+    out = tmp_path / name
+    coarse = ("--views", "2", "--voxel-size", "0.06")
+    assert cli("export", str(demo_bundle), "--format", fmt, "--out", str(out), *coarse).returncode == 0
+    again = cli("export", str(demo_bundle), "--format", fmt, "--out", str(out), *coarse, "--overwrite")
+    assert again.returncode == 0, again.stderr  # our own export: replaced
+    foreign = tmp_path / ("mine" + out.suffix if out.suffix else "mine")
+    if out.suffix:
+        foreign.write_bytes(b"ply\nformat ascii 1.0\nend_header\n" if out.suffix == ".ply" else b"not ours")
+    else:
+        foreign.mkdir()
+        (foreign / "notes.txt").write_text("mine")
+    before = sorted((p.name, p.read_bytes()) for p in ([foreign] if foreign.is_file() else foreign.iterdir()))
+    r = cli("export", str(demo_bundle), "--format", fmt, "--out", str(foreign), *coarse, "--overwrite")
+    assert r.returncode == 2 and str(foreign) in r.stderr and "Traceback" not in r.stderr
+    after = sorted((p.name, p.read_bytes()) for p in ([foreign] if foreign.is_file() else foreign.iterdir()))
+    assert after == before

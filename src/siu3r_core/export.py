@@ -18,7 +18,7 @@ from .errors import BadInputError, ParameterError
 from .io.atomic import atomic_directory, atomic_path, write_text_atomic
 from .io.colmap import point_observations, write_colmap_text
 from .io.nerfstudio import write_transforms_json
-from .io.ownership import COLMAP_EXPORT, INSTANCES_EXPORT, KINDS, NERFSTUDIO_EXPORT, check_output
+from .io.ownership import COLMAP_EXPORT, INSTANCES_EXPORT, KINDS, NERFSTUDIO_EXPORT, check_output, mark_glb
 from .io.ply import write_ply, write_point_cloud_ply
 from .scene import Scene, instance_colors, semantic_colors
 
@@ -106,13 +106,6 @@ def _point_colors(scene: Scene, color_by: str) -> np.ndarray:
     raise ParameterError("color_by", f"{{color_by}} must be rgb, semantic or instance, not {color_by!r}")
 
 
-GLB_GENERATOR = "siu3r export (trimesh)"  # how a later --overwrite knows the file is ours (io/ownership.py)
-
-
-def _mark_glb(tree: dict) -> None:
-    tree.setdefault("asset", {})["generator"] = GLB_GENERATOR
-
-
 def _export_points(scene: Scene, bundle: Path, out: Path, color_by: str = "rgb",
                    min_opacity: float = POINTS_MIN_OPACITY, labels: bool = True, **_) -> ExportResult:
     g = scene.gaussians
@@ -131,7 +124,7 @@ def _export_points(scene: Scene, bundle: Path, out: Path, color_by: str = "rgb",
         pc = trimesh.PointCloud(opencv_to_gltf(pts),
                                 colors=np.concatenate([np.round(cols * 255), np.full((len(cols), 1), 255)], 1)
                                 .astype(np.uint8))
-        data = export_glb(trimesh.Scene(pc), tree_postprocessor=_mark_glb)
+        data = export_glb(trimesh.Scene(pc), tree_postprocessor=mark_glb)
         with atomic_path(out) as tmp:
             tmp.write_bytes(data)
     elif suffix == ".ply":

@@ -18,6 +18,10 @@ from plyfile import PlyData, PlyElement
 from ..classes import ClassTable
 from ..errors import BadInputError
 from .atomic import atomic_path
+from .ownership import mark_glb
+
+MESH_PLY_COMMENT = "siu3r labelled mesh"  # "comment siu3r ...": how a later --overwrite knows the file is ours
+OBJ_HEADER = "# siu3r labelled mesh"
 
 MESH_SUFFIXES = (".ply", ".glb", ".obj")
 OPENCV_TO_GLTF = np.array([1.0, -1.0, -1.0])  # 180 degrees about x: (x, y, z) -> (x, -y, -z), +Y up
@@ -34,7 +38,8 @@ def write_mesh_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray, co
     f = np.empty(len(faces), dtype=[("vertex_indices", "i4", (3,))])
     f["vertex_indices"] = np.asarray(faces, np.int32)
     with atomic_path(path) as tmp:
-        PlyData([PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")], byte_order="<").write(str(tmp))
+        PlyData([PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")], byte_order="<",
+                comments=[MESH_PLY_COMMENT]).write(str(tmp))
 
 
 def gltf_mesh_bytes(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, semantic: np.ndarray,
@@ -48,7 +53,7 @@ def gltf_mesh_bytes(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
     # trimesh writes vertex_attributes as glTF attributes under these names; float32 is what every reader takes
     mesh.vertex_attributes["_SEMANTIC"] = np.asarray(semantic, np.float32)
     mesh.vertex_attributes["_INSTANCE"] = np.asarray(instance, np.float32)
-    return trimesh.Scene(mesh).export(file_type="glb", include_normals=False)
+    return trimesh.Scene(mesh).export(file_type="glb", include_normals=False, tree_postprocessor=mark_glb)
 
 
 def write_mesh_glb(path: str | Path, vertices, faces, colors, semantic, instance) -> None:
@@ -73,7 +78,7 @@ def _group_name(iid: int, sid: int, class_table: ClassTable | None) -> str:
 def write_mesh_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
                    semantic: np.ndarray, instance: np.ndarray, class_table: ClassTable | None = None) -> None:
     buf = io.StringIO()
-    buf.write("# siu3r labelled mesh: v x y z r g b (OpenCV axes of the bundle), one group per instance\n")
+    buf.write(f"{OBJ_HEADER}: v x y z r g b (OpenCV axes of the bundle), one group per instance\n")
     vals = np.concatenate([np.asarray(vertices, np.float64), np.asarray(colors, np.float64) / 255.0], 1)
     np.savetxt(buf, vals, fmt="v %.6f %.6f %.6f %.4f %.4f %.4f")
     f_ins = face_labels(faces, np.asarray(instance))

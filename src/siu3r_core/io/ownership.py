@@ -82,6 +82,14 @@ def _is_our_ply(path: Path) -> bool:
     return head.startswith(b"ply") and any(line.startswith(_PLY_COMMENT_PREFIX) for line in header.splitlines())
 
 
+GLB_GENERATOR = "siu3r export (trimesh)"  # the asset generator of every .glb we write
+
+
+def mark_glb(tree: dict) -> None:
+    """trimesh's glTF tree post-processor that names siu3r as the generator (how --overwrite knows it is ours)."""
+    tree.setdefault("asset", {})["generator"] = GLB_GENERATOR
+
+
 def _is_our_glb(path: Path) -> bool:
     """A binary glTF whose asset names siu3r as its generator (set by the points exporter)."""
     try:
@@ -97,6 +105,19 @@ def _is_our_glb(path: Path) -> bool:
 
 def _is_point_export(path: Path) -> bool:
     return _is_our_glb(path) if path.suffix.lower() == ".glb" else _is_our_ply(path)
+
+
+def _is_our_obj(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(64).startswith(b"# siu3r")
+    except OSError:
+        return False
+
+
+def _is_mesh_export(path: Path) -> bool:
+    suffix = path.suffix.lower()
+    return _is_our_glb(path) if suffix == ".glb" else _is_our_obj(path) if suffix == ".obj" else _is_our_ply(path)
 
 
 def _is_native_checkpoint(path: Path) -> bool:
@@ -122,13 +143,17 @@ NERFSTUDIO_EXPORT = OutputKind("nerfstudio export (transforms.json, points3D.ply
 INSTANCES_EXPORT = OutputKind("instances export (index.json and the PLY files it lists only)", _is_instances_export)
 PLY_EXPORT = OutputKind("PLY file (ours say 'comment siu3r' in the header)", _is_our_ply, is_dir=False)
 POINTS_EXPORT = OutputKind("point cloud (.ply or .glb written by siu3r export)", _is_point_export, is_dir=False)
+MESH_EXPORT = OutputKind("mesh (.ply, .glb or .obj written by siu3r export)", _is_mesh_export, is_dir=False)
+INSTANCE_MESHES_EXPORT = OutputKind("instance-meshes export (index.json and the PLY files it lists only)",
+                                    _is_instances_export)
 CHECKPOINT = OutputKind("native checkpoint (.safetensors with siu3r metadata)", _is_native_checkpoint,
                         is_dir=False)
 TRAIN_RUN = OutputKind("training run (config.json, checkpoints/, model.safetensors)", _is_train_run)
 
 KINDS: dict[str, OutputKind] = {"bundle": BUNDLE, "colmap": COLMAP_EXPORT, "nerfstudio": NERFSTUDIO_EXPORT,
                                 "instances": INSTANCES_EXPORT, "ply": PLY_EXPORT, "ply-dc": PLY_EXPORT,
-                                "points": POINTS_EXPORT, "checkpoint": CHECKPOINT, "train-run": TRAIN_RUN}
+                                "points": POINTS_EXPORT, "mesh": MESH_EXPORT, "instance-meshes": INSTANCE_MESHES_EXPORT,
+                                "checkpoint": CHECKPOINT, "train-run": TRAIN_RUN}
 
 
 def _protected() -> list[Path]:
