@@ -260,3 +260,26 @@ def test_viewer_sigterm_does_not_claim_it_removed_outputs(demo_bundle):
             proc.kill()
     assert proc.returncode == 143, err
     assert "terminated (SIGTERM)" in err and "partial outputs removed" not in err
+
+
+def test_sigterm_once_outputs_are_written_claims_no_removal(capsys):
+    """infer --view: a SIGTERM while it serves the finished bundle removed nothing, and says so."""
+    import typer
+
+    from siu3r_cli.common import Terminated, handle_errors, outputs_complete
+
+    @handle_errors
+    def writing():
+        raise Terminated()
+
+    @handle_errors
+    def serving():
+        outputs_complete()
+        raise Terminated()
+
+    for command, removed in ((writing, True), (serving, False), (writing, True)):
+        with pytest.raises(typer.Exit) as exit_info:
+            command()
+        err = capsys.readouterr().err
+        assert exit_info.value.exit_code == 143 and "terminated (SIGTERM)" in err
+        assert ("partial outputs removed" in err) == removed

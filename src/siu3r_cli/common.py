@@ -116,6 +116,13 @@ def _exit_cleanly_on_sigterm() -> None:
 
 
 _READ_ONLY_COMMANDS = ("view", "info", "models")  # they write nothing, so an interruption removes nothing
+_outputs_pending = [True]  # False once the running command has written all it writes (infer --view serving)
+
+
+def outputs_complete() -> None:
+    """Say that the running command's outputs are all in place: a later SIGTERM (say while ``infer --view``
+    serves the result) removes nothing, and the message must not claim it did."""
+    _outputs_pending[0] = False
 
 
 def handle_errors(fn: Callable) -> Callable:
@@ -127,6 +134,7 @@ def handle_errors(fn: Callable) -> Callable:
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         _json_failures[0] = bool(kwargs.get("json_out"))
+        _outputs_pending[0] = True
         _exit_cleanly_on_sigterm()
         try:
             check_finite_options(kwargs)
@@ -138,7 +146,8 @@ def handle_errors(fn: Callable) -> Callable:
         except KeyboardInterrupt:
             fail("interrupted", 130)
         except Terminated:
-            fail("terminated (SIGTERM); partial outputs removed" if writes else "terminated (SIGTERM)", 143)
+            fail("terminated (SIGTERM); partial outputs removed" if writes and _outputs_pending[0]
+                 else "terminated (SIGTERM)", 143)
         except MemoryError:
             fail("out of memory", EXIT_INTERNAL)
         except Exception as exc:  # noqa: BLE001 - the CLI promises one line, never a traceback

@@ -24,6 +24,7 @@ from .common import (
     error_message,
     fail,
     handle_errors,
+    outputs_complete,
     quiet_precision_warning,
     report_precision,
     resolve_device,
@@ -253,6 +254,7 @@ def _finish(rep: Reporter, results: list, failures: list, statuses: list, dinfo,
     if failures:  # 2 only when every scene failed on bad input; any other failure is 1 (every rank agrees)
         raise typer.Exit(2 if not results and all(f["bad_input"] for f in failures) else 1)
     if view and results:
+        outputs_complete()  # the bundle is written: a SIGTERM while serving removes nothing
         serve(Path(results[0]["out"]), "127.0.0.1", 8080, True, rep, json_ready=False)
 
 
