@@ -1002,3 +1002,28 @@ def test_retry_after_parsing_and_backoff_bounds():
     pol = RetryPolicy(attempts=5, base_s=1.0, max_s=8.0)
     assert all(0.5 <= pol.delay(0, None) <= 1.0 for _ in range(20))
     assert all(pol.delay(10, None) <= 8.0 for _ in range(20)) and pol.delay(0, 30.0) == 30.0
+
+
+def test_a_verified_converted_file_is_hashed_again_only_when_it_changed(tmp_path, monkeypatch):
+    import hashlib
+
+    from siu3r_core.download import resolve
+    from siu3r_core.download.cache import Cache
+    from siu3r_core.errors import BadInputError
+
+    monkeypatch.setenv("SIU3R_HOME", str(tmp_path / "home"))
+    model = tmp_path / "m.safetensors"
+    model.write_bytes(b"x" * 1000)
+    cache = Cache()
+    cache.put("siu3r-large", {"path": str(model), "converted_size": 1000,
+                              "converted_sha256": hashlib.sha256(b"x" * 1000).hexdigest()})
+    hashed = []
+    real = resolve.sha256_file
+    monkeypatch.setattr(resolve, "sha256_file", lambda p: hashed.append(p) or real(p))
+    assert resolve.resolve_checkpoint("siu3r-large") == model and len(hashed) == 1
+    assert resolve.resolve_checkpoint("siu3r-large") == model and len(hashed) == 1  # unchanged: no second hash
+    model.write_bytes(b"y" * 1000)  # same size, new content (and mtime): hashed again, refused
+    os.utime(model, ns=(1, 1))
+    with pytest.raises(BadInputError, match="changed since it was downloaded"):
+        resolve.resolve_checkpoint("siu3r-large")
+    assert len(hashed) == 2

@@ -50,17 +50,27 @@ def resolve_checkpoint(value: str | Path | None, *, use_env: bool = True) -> Pat
 
 
 def _checked(name: str, rec: dict) -> Path:
-    """The recorded converted file, once its size and SHA-256 match the manifest (a changed file is refused)."""
+    """The recorded converted file, once its size and SHA-256 match the manifest (a changed file is refused).
+
+    Hashing siu3r-large takes seconds, so a file is hashed again only when its (size, mtime, inode) differ from
+    those of its last successful check (kept in the record as ``verified_stat``, the way rsync and make decide
+    that a file changed)."""
     path = Path(rec["path"])
     want_size, want_sha = rec.get("converted_size"), rec.get("converted_sha256")
-    size = path.stat().st_size
+    st = path.stat()
+    stat_key = [st.st_size, st.st_mtime_ns, st.st_ino]
     problem = None
-    if want_size is not None and size != want_size:
-        problem = f"{size} bytes, the manifest records {want_size}"
-    elif want_sha:
+    if want_size is not None and st.st_size != want_size:
+        problem = f"{st.st_size} bytes, the manifest records {want_size}"
+    elif want_sha and rec.get("verified_stat") != stat_key:
         got = sha256_file(path)
         if got != want_sha:
             problem = f"SHA-256 {got}, the manifest records {want_sha}"
+        else:
+            try:
+                Cache().put(name, {**rec, "verified_stat": stat_key})
+            except OSError:  # a read-only SIU3R_HOME: check again next time
+                pass
     if problem:
         raise BadInputError(path, f"{name}: the converted file changed since it was downloaded ({problem}); run "
                                   f"`siu3r download {name} --force`")
