@@ -119,7 +119,8 @@ def test_export_refuses_unknown_and_existing(demo_bundle, tmp_path):
     with pytest.raises(BadInputError, match="overwrite"):
         export_scene(scene, demo_bundle, "ply", tmp_path / "s.ply")
     assert (tmp_path / "s.ply").read_text() == "keep me"
-    assert set(EXPORTERS) == {"ply", "ply-dc", "instances", "points", "colmap", "nerfstudio"}
+    assert set(EXPORTERS) == {"ply", "ply-dc", "instances", "points", "colmap", "nerfstudio", "mesh",
+                              "instance-meshes"}
 
 
 def test_outputs_get_normal_permissions(demo_bundle, tmp_path):

@@ -33,8 +33,15 @@ def test_export_never_overwrites_without_flag(cli, demo_bundle, tmp_path):
     target.write_text("precious")
     r = cli("export", str(demo_bundle), "-f", "ply", "-o", str(target))
     assert r.returncode == 2 and "overwrite" in r.stderr and target.read_text() == "precious"
+    # --overwrite never replaces what is not ours (issue #25) ...
     r = cli("export", str(demo_bundle), "-f", "ply", "-o", str(target), "--overwrite")
-    assert r.returncode == 0 and PlyData.read(str(target))["vertex"].count > 0
+    assert r.returncode == 2 and "--overwrite replaces only" in r.stderr
+    assert target.read_text() == "precious"
+    # ... and replaces a previous export of ours
+    ours = tmp_path / "ours.ply"
+    assert cli("export", str(demo_bundle), "-f", "ply", "-o", str(ours)).returncode == 0
+    r = cli("export", str(demo_bundle), "-f", "ply", "-o", str(ours), "--overwrite")
+    assert r.returncode == 0 and PlyData.read(str(ours))["vertex"].count > 0
 
 
 def test_info(cli, demo_bundle):
