@@ -74,8 +74,10 @@ def test_bad_input_gives_one_line_and_exit_code_2(tmp_path):
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "missing" in lines[0] and "Traceback" not in r.stderr
-    (tmp_path / "scans" / "scene0000_00").mkdir(parents=True)
-    r = run("scannet", str(tmp_path), "--out", str(tmp_path / "o"))
+    (tmp_path / "raw" / "scans" / "scene0000_00").mkdir(parents=True)
+    r = run("scannet", str(tmp_path / "raw"), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "scannetv2-labels.combined.tsv" in r.stderr
+    r = run("scannet", str(tmp_path / "raw"), "--out", str(tmp_path / "raw" / "o"))  # never inside the input
+    assert r.returncode == 2 and "inside the input" in r.stderr and not (tmp_path / "raw" / "o").exists()
     r = run("scanrefer", str(tmp_path / "nope.json"), "--data", str(tmp_path))
     assert r.returncode == 2 and "nope.json" in r.stderr
