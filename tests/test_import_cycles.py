@@ -96,3 +96,13 @@ def test_detector_sees_a_lazy_circle(tmp_path):
                                  ["pkg.text.minilm", "pkg.text.base", "pkg.text.minilm"])
     (pkg / "text" / "base.py").write_text("def get():\n    return None\n")
     assert find_cycle(module_graph(pkg)) is None
+
+
+def test_ownership_knows_the_format_names_it_cannot_import():
+    """io.ownership spells the bundle and native-checkpoint format names itself (importing them made circles)."""
+    from siu3r_core.checkpoints.native import FORMAT_NAME as CHECKPOINT_FORMAT
+    from siu3r_core.io.bundle import FORMAT_NAME as BUNDLE_FORMAT
+    from siu3r_core.io.ownership import BUNDLE_FORMAT as OWNERSHIP_BUNDLE
+    from siu3r_core.io.ownership import NATIVE_CHECKPOINT_FORMAT
+
+    assert NATIVE_CHECKPOINT_FORMAT == CHECKPOINT_FORMAT and OWNERSHIP_BUNDLE == BUNDLE_FORMAT

@@ -41,11 +41,12 @@ def _entries(path: Path) -> set[str] | None:
         return None
 
 
-def _is_bundle(path: Path) -> bool:
-    from .bundle import FORMAT_NAME
+BUNDLE_FORMAT = "siu3r-scene"  # io.bundle.FORMAT_NAME (bundle writes through atomic, which uses this module)
 
+
+def _is_bundle(path: Path) -> bool:
     data = _read_json(path / "scene.json")
-    return path.is_dir() and isinstance(data, dict) and data.get("format") == FORMAT_NAME
+    return path.is_dir() and isinstance(data, dict) and data.get("format") == BUNDLE_FORMAT
 
 
 def _only(path: Path, allowed: set[str], required: str) -> bool:
@@ -120,12 +121,16 @@ def _is_mesh_export(path: Path) -> bool:
     return _is_our_glb(path) if suffix == ".glb" else _is_our_obj(path) if suffix == ".obj" else _is_our_ply(path)
 
 
+NATIVE_CHECKPOINT_FORMAT = "siu3r-native"  # checkpoints.native.FORMAT_NAME (io sits below checkpoints: no import)
+
+
 def _is_native_checkpoint(path: Path) -> bool:
-    from ..checkpoints.native import FORMAT_NAME, read_metadata
+    from safetensors import safe_open
 
     try:
-        return read_metadata(path).get("format") == FORMAT_NAME
-    except BadInputError:
+        with safe_open(str(path), "np") as fh:
+            return (fh.metadata() or {}).get("format") == NATIVE_CHECKPOINT_FORMAT
+    except Exception:  # noqa: BLE001 - safetensors raises its own types for anything that is not one of its files
         return False
 
 
