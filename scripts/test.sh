@@ -14,8 +14,13 @@ export OMP_WAIT_POLICY=PASSIVE
 latest_tier() {
     echo "== latest-versions tier: the fast tests with the newest releases that pyproject.toml allows"
     bash scripts/setup.sh --latest .venv-latest
-    # what differs from the lock (information, not a failure): the releases this tier is trying out
-    .venv-latest/bin/python scripts/check_lock.py requirements/test.lock 2>&1 | sed 's/^error: this environment/newer than the lock: this environment/' || true
+    # what differs from the lock: the releases this tier is trying out. The same versions as the lock have just
+    # passed the whole suite, so then there is nothing new to run.
+    if .venv-latest/bin/python scripts/check_lock.py requirements/test.lock >/dev/null 2>&1; then
+        echo "latest-versions tier: the newest allowed releases are exactly requirements/test.lock; nothing newer to test"
+        return 0
+    fi
+    .venv-latest/bin/python scripts/check_lock.py requirements/test.lock 2>&1 | sed 's/^error: this environment differs from/newer than/' || true
     .venv-latest/bin/python -m pytest -q -m "not slow" -p no:cacheprovider "$@"
 }
 
