@@ -71,7 +71,11 @@ def blocks(lock_text: str) -> dict[str, str]:
     return out
 
 
-def compile_(uv: str, inputs: list[str], out: Path, *extra: str, python: str = PYTHON) -> str:
+def compile_(uv: str, inputs: list[str], out: Path, *extra: str, python: str = PYTHON, prefer: Path | None = None) -> str:
+    # uv keeps the pins already in the output file where the inputs still allow them: seeding it with the
+    # committed lock makes adding one dependency move nothing else (--upgrade starts from an empty file)
+    if prefer is not None and prefer.is_file():
+        out.write_text(prefer.read_text())
     cmd = [uv, "pip", "compile", *inputs, "--generate-hashes", "--python-version", python,
            "--python-platform", PLATFORM, "--no-header", "--quiet", "-o", str(out), *extra]
     subprocess.run(cmd, cwd=ROOT, check=True)
@@ -92,7 +96,10 @@ def main() -> int:
                     help="a folder holding the torch CPU wheel (default /opt/wheels)")
     ap.add_argument("--torch-index", default=os.environ.get("SIU3R_TORCH_INDEX"),
                     help="or an index that serves it (PyTorch's CPU wheel index)")
+    ap.add_argument("--upgrade", action="store_true",
+                    help="resolve the newest versions the ranges allow (default: keep every pin still allowed)")
     args = ap.parse_args()
+    keep = None if args.upgrade else REQ / "test.lock"
     torch_src: list[str] = []
     if args.torch_index:
         torch_src = ["--extra-index-url", args.torch_index, "--index-strategy", "unsafe-best-match"]
@@ -107,7 +114,7 @@ def main() -> int:
         tmp = Path(d)
         nodeps = compile_(args.uv, [str(REQ / "nodeps.in")], tmp / "nodeps.txt", "--no-deps")
         test = compile_(args.uv, ["pyproject.toml", str(REQ / "build.in")], tmp / "test.txt", "--extra", "test",
-                        *torch)
+                        *torch, prefer=keep)
         (tmp / "pins.txt").write_text("".join(f"{n}=={v}\n" for n, v in pins(test).items()))
         cpu = compile_(args.uv, ["pyproject.toml", str(REQ / "build.in")], tmp / "cpu.txt",
                        "-c", str(tmp / "pins.txt"), *torch)

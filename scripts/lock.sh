@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerate requirements/cpu.lock, requirements/test.lock and scripts/gpu_wheels.txt from pyproject.toml (one
 # resolution, exact versions + sha256 hashes). Moving the lock forward: CONTRIBUTING.md.
-# Usage: bash scripts/lock.sh   (SIU3R_TORCH_WHEELS=DIR or SIU3R_TORCH_INDEX=URL: where the torch CPU wheel is)
+# Usage: bash scripts/lock.sh [--upgrade]   (without --upgrade every pin the ranges still allow is kept;
+#        SIU3R_TORCH_WHEELS=DIR or SIU3R_TORCH_INDEX=URL: where the torch CPU wheel is)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 UV_VERSION=0.13.15
