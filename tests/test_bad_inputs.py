@@ -261,16 +261,21 @@ CASES = {
 }
 
 
-def assert_clean_failure(proc, ws: Path, before: str, code: int = 2) -> None:
+def assert_clean_failure(proc, ws: Path, before: str, code: int = 2, message: str | None = None) -> str:
+    """Exit ``code``, one stderr line (holding ``message`` if given), inputs unchanged, nothing written under out/,
+    no temporaries or interrupted-replace copies left; returns the line."""
     assert proc.returncode == code, (proc.returncode, proc.stderr)
     assert "Traceback" not in proc.stderr, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, proc.stderr
+    if message is not None:
+        assert message in lines[0], lines[0]
     assert tree_hash(ws / I) == before, "an input was modified"
     assert not any((ws / "out").iterdir()), f"output left behind: {list((ws / 'out').iterdir())}"
-    leftovers = [p for p in ws.rglob("*.tmp")] + [p for p in ws.rglob(".siu3r-partial")]
+    leftovers = [p for p in ws.rglob("*") if p.name.endswith((".tmp", ".replaced")) or p.name == ".siu3r-partial"]
     assert not leftovers, leftovers
     assert not (ws / I / "PWNED").exists() and not (ws.parent / "PWNED").exists()
+    return lines[0]
 
 
 def test_corpus_is_large_and_covers_every_command():

@@ -33,15 +33,7 @@ def infer(ws: Path, *extra: str, imgs=("img/view1.jpg", "img/view2.jpg"), ckpt: 
 
 
 def assert_refused(proc, ws: Path, before: str, message: str) -> str:
-    assert proc.returncode == 2, (proc.returncode, proc.stderr)
-    assert "Traceback" not in proc.stderr, proc.stderr
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, proc.stderr
-    assert message in lines[0], lines[0]
-    assert tree_hash(ws / I) == before, "an input was modified"
-    assert not any((ws / "out").iterdir()), list((ws / "out").iterdir())
-    assert not [p for p in ws.rglob("*") if p.name.endswith(".tmp") or p.name == ".siu3r-partial"]
-    return lines[0]
+    return corpus.assert_clean_failure(proc, ws, before, message=message)
 
 
 def _write(ws: Path, name: str, data: str | bytes) -> Path:

@@ -38,15 +38,7 @@ def refused(ws: Path, args: list[str], message: str, cwd: Path | None = None, en
     """Exit 2, one stderr line holding ``message``, inputs unchanged, nothing written, no temporaries left."""
     before = tree_hash(ws / I)
     proc = run_cli(*args, "--quiet", cwd=cwd or ws, env=env, timeout=300)
-    assert proc.returncode == 2, (proc.returncode, proc.stderr)
-    assert "Traceback" not in proc.stderr, proc.stderr
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, proc.stderr
-    assert message in lines[0], lines[0]
-    assert tree_hash(ws / I) == before, "an input was modified"
-    assert not any((ws / "out").iterdir()), list((ws / "out").iterdir())
-    leftovers = [p for p in ws.rglob("*") if p.name.endswith((".tmp", ".replaced")) or p.name == ".siu3r-partial"]
-    assert not leftovers, leftovers
+    corpus.assert_clean_failure(proc, ws, before, message=message)
 
 
 def _foreign_dir(ws: Path) -> Path:
