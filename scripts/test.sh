@@ -5,11 +5,14 @@
 #   bash scripts/test.sh --fast     ruff + the fast tier (pytest -m "not slow") in .venv: everyday work
 #   bash scripts/test.sh --latest   the latest-versions tier alone
 # Further arguments go to pytest (e.g. bash scripts/test.sh --fast tests/test_ply.py -x).
+# Tests run in one pytest-xdist worker per core (each test is single-threaded: tests/conftest.py sets torch to one
+# thread and OMP_NUM_THREADS=1 for the CLI it runs); SIU3R_TEST_WORKERS=0 runs them in the pytest process itself.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tier=full
 case "${1:-}" in --fast|--latest) tier=${1#--}; shift ;; esac
 export OMP_WAIT_POLICY=PASSIVE
+workers=(-n "${SIU3R_TEST_WORKERS:-auto}")
 
 latest_tier() {
     echo "== latest-versions tier: the fast tests with the newest releases that pyproject.toml allows"
@@ -21,7 +24,7 @@ latest_tier() {
         return 0
     fi
     .venv-latest/bin/python scripts/check_lock.py requirements/test.lock 2>&1 | sed 's/^error: this environment differs from/newer than/' || true
-    .venv-latest/bin/python -m pytest -q -m "not slow" -p no:cacheprovider "$@"
+    .venv-latest/bin/python -m pytest -q "${workers[@]}" -m "not slow" -p no:cacheprovider "$@"
 }
 
 if [ "$tier" = latest ]; then latest_tier "$@"; exit; fi
@@ -36,7 +39,7 @@ if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/
 fi
 # lint first: CI fails on a lint error (ruff comes with the test extra; rules in pyproject.toml [tool.ruff])
 .venv/bin/ruff check src tests benchmarks scripts examples
-if [ "$tier" = fast ]; then exec .venv/bin/python -m pytest -q -m "not slow" "$@"; fi
+if [ "$tier" = fast ]; then exec .venv/bin/python -m pytest -q "${workers[@]}" -m "not slow" "$@"; fi
 echo "== locked tier: the whole suite in .venv (requirements/test.lock)"
-.venv/bin/python -m pytest -q "$@"
+.venv/bin/python -m pytest -q "${workers[@]}" "$@"
 latest_tier "$@"
