@@ -36,6 +36,10 @@ if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/
 fi
 # lint first: CI fails on a lint error (ruff comes with the test extra; rules in pyproject.toml [tool.ruff])
 .venv/bin/ruff check src tests benchmarks scripts examples
+# the facade as tools see it: its stubs match the export tables, and basedpyright (basic mode, pyrightconfig.json:
+# src/siu3r + tests/typing) resolves every public name against the core
+.venv/bin/python scripts/gen_facade_stubs.py --check
+.venv/bin/basedpyright --pythonpath .venv/bin/python
 if [ "$tier" = fast ]; then exec .venv/bin/python -m pytest -q -m "not slow" "$@"; fi
 echo "== locked tier: the whole suite in .venv (requirements/test.lock)"
 .venv/bin/python -m pytest -q "$@"

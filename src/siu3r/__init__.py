@@ -9,58 +9,50 @@ stable across releases (``siu3r_core.*`` internals may move).
     semantic, instance = pred.labels(0)                 # view 0's labels in its image's own frame
     siu3r.write_bundle(pred.scene, "out/scene")
 
-Attributes load lazily (module ``__getattr__``): ``import siu3r`` imports neither torch nor the model, so the
-CLI's help path stays light. Beyond scripts' needs, the command-line tool's (which imports only ``siu3r``) are
-public submodules, lazy too: ``siu3r.infer`` (one scene -> one bundle), ``siu3r.io`` (bundles, safe outputs),
-``siu3r.checkpoints``, ``siu3r.download``, ``siu3r.train``, ``siu3r.evaluation``, ``siu3r.data``,
-``siu3r.export``, ``siu3r.viewer``.
+Attributes load lazily: ``import siu3r`` imports neither torch nor the model, so the CLI's help path stays
+light; type checkers and IDEs read the checked-in stubs (``__init__.pyi`` and one beside each submodule, generated
+from the ``EXPORTS`` tables by ``scripts/gen_facade_stubs.py``). Beyond scripts' needs, the command-line tool's
+(which imports only ``siu3r``) are public submodules, lazy too, each named after the core module (or package) it
+re-exports, ``siu3r.X`` <- ``siu3r_core.X``:
+
+- ``siu3r.infer_job`` (one scene -> one bundle; keyframes, torchrun sharding), ``siu3r.io`` (bundles, safe
+  outputs), ``siu3r.checkpoints``, ``siu3r.download``, ``siu3r.train``, ``siu3r.data``, ``siu3r.export``,
+  ``siu3r.viewer``, ``siu3r.edit`` (select, remove, recolor, move, extract, duplicate, refill, finish; the edit
+  operations are also here at the top level).
+- One exception: ``siu3r.evaluation`` re-exports ``siu3r_core.evaluate``, because ``siu3r.evaluate`` is the
+  function (as ``siu3r_core.evaluate.evaluate`` is in the core), like ``siu3r.render``.
+- Old names kept working: ``siu3r.infer`` is ``siu3r.infer_job`` (the same module object).
+
+Every name here is the core's own name for the same object; nothing is renamed on the way out.
 """
 from __future__ import annotations
 
-from importlib import import_module
+from ._lazy import lazy_module
 
-# public name -> (module, attribute)
-_EXPORTS = {
+EXPORTS = {
     # predicting
-    "Predictor": ("siu3r_core.predictor", "Predictor"),
-    "Prediction": ("siu3r_core.predictor", "Prediction"),
-    "LiftingConfig": ("siu3r_core.lifting", "LiftingConfig"),
-    "IntrinsicsSpec": ("siu3r_core.intrinsics", "IntrinsicsSpec"),
-    "load_model": ("siu3r_core.checkpoints", "load_model"),
-    "PrecisionChoice": ("siu3r_core.precision", "PrecisionChoice"),
-    "PrecisionWarning": ("siu3r_core.precision", "PrecisionWarning"),
-    "cpu_info": ("siu3r_core.precision", "cpu_info"),
+    "siu3r_core.predictor": ("Predictor", "Prediction"),
+    "siu3r_core.lifting": ("LiftingConfig",),
+    "siu3r_core.intrinsics": ("IntrinsicsSpec",),
+    "siu3r_core.checkpoints": ("load_model",),
+    "siu3r_core.precision": ("PrecisionChoice", "PrecisionWarning", "cpu_info"),
     # the scene and its bundle on disk
-    "Scene": ("siu3r_core.scene", "Scene"),
-    "ViewMaps": ("siu3r_core.scene", "ViewMaps"),
-    "Gaussians": ("siu3r_core.types", "Gaussians"),
-    "Cameras": ("siu3r_core.types", "Cameras"),
-    "read_bundle": ("siu3r_core.io.bundle", "read_bundle"),
-    "write_bundle": ("siu3r_core.io.bundle", "write_bundle"),
+    "siu3r_core.scene": ("Scene", "ViewMaps"),
+    "siu3r_core.types": ("Gaussians", "Cameras"),
+    "siu3r_core.io.bundle": ("read_bundle", "write_bundle"),
     # rendering and evaluation
-    "render": ("siu3r_core.render", "render"),
-    "LabelledViews": ("siu3r_core.render.labelled", "LabelledViews"),
-    "evaluate": ("siu3r_core.evaluate", "evaluate"),
-    # editing (siu3r.edit is the module: select, remove, recolor, move, extract, duplicate, refill, finish)
-    "edit": ("siu3r_core.edit", None),
-    "select": ("siu3r_core.edit", "select"),
-    "remove": ("siu3r_core.edit", "remove"),
-    "recolor": ("siu3r_core.edit", "recolor"),
-    "move": ("siu3r_core.edit", "move"),
-    "extract": ("siu3r_core.edit", "extract"),
-    "duplicate": ("siu3r_core.edit", "duplicate"),
-    "refill": ("siu3r_core.edit", "refill"),
+    "siu3r_core.render": ("render",),
+    "siu3r_core.render.labelled": ("LabelledViews",),
+    "siu3r_core.evaluate": ("evaluate",),
+    # editing (the rest of it in siu3r.edit)
+    "siu3r_core.edit": ("select", "remove", "recolor", "move", "extract", "duplicate", "refill"),
     # errors (each carries the CLI exit code it maps to)
-    "Siu3rError": ("siu3r_core.errors", "Siu3rError"),
-    "BadInputError": ("siu3r_core.errors", "BadInputError"),
-    "ParameterError": ("siu3r_core.errors", "ParameterError"),
-    "CheckpointError": ("siu3r_core.errors", "CheckpointError"),
+    "siu3r_core.errors": ("Siu3rError", "BadInputError", "ParameterError", "CheckpointError"),
 }
 
-# public submodules (each a thin lazy re-export, see its docstring)
-SUBMODULES = ("checkpoints", "data", "download", "evaluation", "export", "infer", "io", "train", "viewer")
-
-__all__ = ["__version__", *_EXPORTS]
+# public submodules (each a lazy re-export, see its docstring); infer: the old name of infer_job
+SUBMODULES = ("checkpoints", "data", "download", "edit", "evaluation", "export", "infer", "infer_job", "io", "train",
+              "viewer")
 
 
 def _version() -> str:
@@ -80,20 +72,5 @@ def _version() -> str:
         return "unknown"
 
 
-def __getattr__(name: str):
-    if name == "__version__":  # read on first use: importlib.metadata costs ~35 ms of every CLI start
-        globals()["__version__"] = value = _version()
-        return value
-    if name in SUBMODULES:  # `siu3r.train` without `import siu3r.train` first
-        return import_module(f"{__name__}.{name}")
-    try:
-        module, attr = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module 'siu3r' has no attribute {name!r}") from None
-    value = import_module(module) if attr is None else getattr(import_module(module), attr)
-    globals()[name] = value  # later lookups skip __getattr__
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted([*__all__, *SUBMODULES])
+# __version__ is read on first use: importlib.metadata costs ~35 ms of every CLI start
+lazy_module(__name__, EXPORTS, globals(), SUBMODULES, {"__version__": _version})

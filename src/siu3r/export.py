@@ -1,13 +1,8 @@
 """Exporters (``siu3r export``): a bundle to viewer PLYs, per-instance PLYs, point clouds, COLMAP, nerfstudio,
 labelled meshes (``mesh``, ``instance_meshes``: trimesh objects)."""
-from ._lazy import lazy_exports
+from ._lazy import lazy_module
 
-_EXPORTS = {
-    "export_scene": ("siu3r_core.export", "export_scene"),
-    "EXPORTERS": ("siu3r_core.export", "EXPORTERS"),
-    "check_export_output": ("siu3r_core.export", "check_export_output"),
-    "mesh": ("siu3r_core.export", "mesh"),
-    "instance_meshes": ("siu3r_core.export", "instance_meshes"),
+EXPORTS = {
+    "siu3r_core.export": ("export_scene", "EXPORTERS", "check_export_output", "mesh", "instance_meshes"),
 }
-__all__ = list(_EXPORTS)
-__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
+lazy_module(__name__, EXPORTS, globals())
