@@ -39,8 +39,10 @@ def test_every_help_path_imports_nothing_heavy():
 
 def test_export_formats_listed_by_the_cli_are_the_exporters():
     from siu3r_cli.export import FORMATS
+    from siu3r_core import export_formats
     from siu3r_core.export import EXPORTERS
 
+    assert FORMATS is export_formats.FORMATS  # imported from the core, not copied
     assert tuple(EXPORTERS) == FORMATS
 
 

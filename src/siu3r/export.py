@@ -3,6 +3,7 @@ labelled meshes (``mesh``, ``instance_meshes``: trimesh objects)."""
 from ._lazy import lazy_module
 
 EXPORTS = {
+    "siu3r_core.export_formats": ("FORMATS",),
     "siu3r_core.export": ("export_scene", "EXPORTERS", "check_export_output", "mesh", "instance_meshes"),
 }
 lazy_module(__name__, EXPORTS, globals())

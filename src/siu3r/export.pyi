@@ -7,10 +7,12 @@ from siu3r_core.export import check_export_output as check_export_output
 from siu3r_core.export import export_scene as export_scene
 from siu3r_core.export import instance_meshes as instance_meshes
 from siu3r_core.export import mesh as mesh
+from siu3r_core.export_formats import FORMATS as FORMATS
 
 EXPORTS: Exports
 
 __all__ = [
+    "FORMATS",
     "export_scene",
     "EXPORTERS",
     "check_export_output",

@@ -6,10 +6,9 @@ from pathlib import Path
 
 import typer
 
-from .common import JsonOption, OverwriteOption, QuietOption, Reporter, fail, handle_errors
+from siu3r.export import FORMATS  # the names alone: no torch for `--help`
 
-# the names of siu3r.export.EXPORTERS, spelled out so that `--help` needs no torch (a test keeps them equal)
-FORMATS = ("ply", "ply-dc", "instances", "points", "colmap", "nerfstudio", "mesh", "instance-meshes")
+from .common import JsonOption, OverwriteOption, QuietOption, Reporter, fail, handle_errors
 
 
 @handle_errors

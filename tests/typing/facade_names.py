@@ -115,6 +115,7 @@ EVALUATION = (
 
 EXPORT = (
     siu3r.export,
+    siu3r.export.FORMATS,
     siu3r.export.export_scene,
     siu3r.export.EXPORTERS,
     siu3r.export.check_export_output,
