@@ -3,7 +3,7 @@ importing ``siu3r`` (or ``siu3r.train`` ...) costs nothing until a name is used 
 
 Each public module holds one table, ``EXPORTS = {core module: (names...)}``, and ends in one
 ``lazy_module(__name__, EXPORTS, globals())`` call. Tools read the same tables through the checked-in ``.pyi``
-stubs beside each module, written by ``scripts/gen_facade_stubs.py`` (``tests/test_facade_stubs.py`` fails when a
+stubs beside each module, written by ``scripts/gen_facade_stubs.py`` (``tests/test_facade.py`` fails when a
 stub is out of date, and basedpyright resolves every stub import against the core in CI).
 """
 from __future__ import annotations

@@ -81,3 +81,20 @@ def test_basedpyright_reports_a_missing_name(tmp_path):
     for missing in ("read_bundles", "Predictors", "Predictr", "run_scenes"):
         assert any(f'"{missing}"' in ln for ln in errors), (missing, proc.stdout)
     assert len(errors) == 4, proc.stdout  # and siu3r.Predictor itself resolves
+
+
+def test_public_modules_are_the_cores_objects_and_old_names_still_work():
+    import siu3r
+    import siu3r.edit
+    import siu3r.infer
+    import siu3r.infer_job
+    from siu3r_core import edit, infer_job
+
+    assert siu3r.infer is siu3r.infer_job  # the old name is the same module: patching one patches both
+    assert siu3r.infer.run_scene is infer_job.run_scene
+    assert siu3r.edit.finish is edit.finish and siu3r.remove is siu3r.edit.remove is edit.remove
+    assert set(siu3r.SUBMODULES) <= set(dir(siu3r)) and set(siu3r.__all__) <= set(dir(siu3r))
+    with pytest.raises(ValueError, match="'x' is exported from both a and b"):
+        from siu3r._lazy import exported_names
+
+        exported_names({"a": ("x",), "b": ("x",)})
