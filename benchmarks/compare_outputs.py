@@ -16,8 +16,9 @@ The manifest maps each output file (path relative to OUT) to the sha256 of its n
 command's exit code and its --json result (normalised the same way).
 
 Normalised, because they differ between two runs of the same code (found by running it twice):
-  - OUT itself and the repository root inside any text output (JSON strings, COLMAP/OBJ text) -> "<OUT>" and
-    "<REPO>", so that two output folders or checkouts compare;
+  - OUT itself, the src/ folder of the code that ran (the bundled model's path in each bundle's provenance) and
+    the repository root inside any text output (JSON strings, COLMAP/OBJ text) -> "<OUT>", "<SRC>", "<REPO>", so
+    that two output folders or checkouts compare;
   - JSON keys that hold wall-clock times: any key in TIME_KEYS, and any key that ends in "_s" or "seconds"
     (durations of stages, e.g. "render_s" / "total_s" in a prepared scene's .complete), value -> "<time>";
     any file whose content is JSON counts, whatever its name (.complete);
@@ -54,25 +55,35 @@ def _is_time_key(key: str) -> bool:
     return k in TIME_KEYS or k.endswith("_s") or k.endswith("seconds")
 
 
-def _normalise_str(s: str, out: Path) -> str:
-    return s.replace(str(out.resolve()), "<OUT>").replace(str(out), "<OUT>").replace(str(REPO), "<REPO>")
+Roots = tuple[tuple[Path, str], ...]  # (folder, the token that replaces it in text outputs)
 
 
-def _normalise_json(value, out: Path):
+def roots_of(out: Path, src: Path | None) -> Roots:
+    """OUT, the src/ folder of the code that runs, the repository: longest first, as they nest."""
+    return (out, "<OUT>"), (src or REPO / "src", "<SRC>"), (REPO, "<REPO>")
+
+
+def _normalise_str(s: str, roots: Roots) -> str:
+    for path, token in roots:
+        s = s.replace(str(path.resolve()), token).replace(str(path), token)
+    return s
+
+
+def _normalise_json(value, roots: Roots):
     if isinstance(value, dict):
-        return {k: "<time>" if _is_time_key(k) else _normalise_json(v, out) for k, v in value.items()}
+        return {k: "<time>" if _is_time_key(k) else _normalise_json(v, roots) for k, v in value.items()}
     if isinstance(value, list):
-        return [_normalise_json(v, out) for v in value]
+        return [_normalise_json(v, roots) for v in value]
     if isinstance(value, str):
-        return _normalise_str(value, out)
+        return _normalise_str(value, roots)
     return value
 
 
-def normalised_bytes(path: Path, out: Path) -> bytes:
+def normalised_bytes(path: Path, roots: Roots) -> bytes:
     data = path.read_bytes()
     if data.lstrip()[:1] in (b"{", b"["):
         try:
-            return json.dumps(_normalise_json(json.loads(data), out), sort_keys=True).encode()
+            return json.dumps(_normalise_json(json.loads(data), roots), sort_keys=True).encode()
         except ValueError:  # not JSON after all: compared as text or bytes
             pass
     if path.suffix == ".pt" and zipfile.is_zipfile(path):
@@ -81,7 +92,7 @@ def normalised_bytes(path: Path, out: Path) -> bytes:
                             for info in sorted(z.infolist(), key=lambda i: i.filename))
     if path.suffix in TEXT_SUFFIXES:
         try:
-            return _normalise_str(data.decode(), out).encode()
+            return _normalise_str(data.decode(), roots).encode()
         except UnicodeDecodeError:
             pass
     return data
@@ -94,6 +105,7 @@ def manifest_key(path: Path, out: Path) -> str:
 class Runner:
     def __init__(self, out: Path, src: Path | None):
         self.out = out
+        self.roots = roots_of(out, src)
         self.env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1", MKL_NUM_THREADS="1",
                         OMP_WAIT_POLICY="PASSIVE", PYTHONHASHSEED="0")
         if src is not None:  # another checkout's code first on the path (the editable install stays behind it)
@@ -108,7 +120,7 @@ class Runner:
         if proc.returncode != 0:
             sys.exit(f"error: `siu3r {' '.join(args)}` exited {proc.returncode}:\n{proc.stderr[-3000:]}")
         result = json.loads(proc.stdout) if proc.stdout.strip() else None
-        self.results[name] = {"rc": proc.returncode, "json": _normalise_json(result, self.out)}
+        self.results[name] = {"rc": proc.returncode, "json": _normalise_json(result, self.roots)}
         return result
 
 
@@ -138,7 +150,7 @@ def run_all(out: Path, src: Path | None) -> dict:
         siu3r(f"export-{fmt}", "export", "room1", "--format", fmt, "--out", target, *extra)
     siu3r("eval", "eval", "--data", "data", "--split", "val", "--limit", "1", "--precision", "exact", "--out",
           "eval")
-    files = {manifest_key(p, out): hashlib.sha256(normalised_bytes(p, out)).hexdigest()
+    files = {manifest_key(p, out): hashlib.sha256(normalised_bytes(p, siu3r.roots)).hexdigest()
              for p in sorted(out.rglob("*")) if p.is_file()}
     return {"files": files, "commands": siu3r.results}
 
