@@ -200,7 +200,6 @@ class Predictor:
             self.text_module_trained = bool(provenance.get("text_module_trained", False))
         else:
             self.text_module_trained = True
-        self.model_provenance = provenance
         self._sha = None
         self.load_seconds = time.perf_counter() - t0
 

@@ -245,10 +245,6 @@ class SceneDir:
     def mark_complete(self, summary: dict) -> None:
         write_json(self.path / DONE_FILE, summary)
 
-    def scene_description(self) -> dict | None:
-        p = self.path / SCENE_FILE
-        return read_json(p) if p.is_file() else None
-
 
 class FrameWriter:
     """Writes one scene's frames in the processed layout."""

@@ -85,10 +85,3 @@ class Cache:
             entries[name] = record
             write_text_atomic(self.manifest_path,
                               json.dumps({"version": MANIFEST_VERSION, "entries": entries}, indent=1, sort_keys=True))
-
-    def drop(self, name: str) -> None:
-        with self._locked():
-            entries = self.records()
-            if entries.pop(name, None) is not None:
-                write_text_atomic(self.manifest_path, json.dumps({"version": MANIFEST_VERSION, "entries": entries},
-                                                                 indent=1, sort_keys=True))

@@ -356,5 +356,3 @@ def finish_part(part: Path, target: Path, keep_sidecar: bool = False) -> Path:
         _sidecar(part).unlink()
     return target
 
-
-ProgressFactory = Callable[[], Progress]

@@ -393,12 +393,6 @@ def resize_center_crop(image: np.ndarray, K: np.ndarray, size: int | tuple[int, 
     return out, frame.K_model
 
 
-def resize_pad(image: np.ndarray, K: np.ndarray, size: int | tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Resize so the whole image fits ``size``, letterbox it (grey bands), and carry pixel K through exactly."""
-    out, frame = fit_image(image, K, size, "pad")
-    return out, frame.K_model
-
-
 def colorize_depth(depth_m: np.ndarray, value_range: tuple[float, float] | None = None) -> np.ndarray:
     """[H, W] depth (0 = none) -> [H, W, 3] uint8 RGB for viewing: turbo colours, near = red, far = blue.
 

@@ -73,9 +73,6 @@ class VGG16Features(nn.Module):
                 in_ch = int(item)
         self.features = nn.Sequential(*layers)
 
-    def conv_indices(self) -> list[int]:
-        return [i for i, m in enumerate(self.features) if isinstance(m, nn.Conv2d)]
-
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """x: [N, 3, H, W] scaled input -> the five tapped activations [N, C_l, H / 2^l, W / 2^l]."""
         taps = []
