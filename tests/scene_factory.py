@@ -12,7 +12,8 @@ import numpy as np
 import torch
 
 from siu3r_core.classes import SCANNET20
-from siu3r_core.scene import Scene, ViewMaps, summarize_instances
+from siu3r_core.render.labelled import render_scene_views
+from siu3r_core.scene import Scene, summarize_instances
 from siu3r_core.sh import rgb_to_sh0
 from siu3r_core.types import Cameras, Gaussians, rotmat_to_quat
 
@@ -123,18 +124,8 @@ def primitive_scene(seed: int = 0, density: float = 300.0) -> Scene:
     scene = Scene(gaussians=g, cameras=cams, instances=summarize_instances(g), view_names=["view0", "view1"],
                   provenance={"model": "tests/scene_factory.primitive_scene", "seed": seed,
                               "note": "synthetic primitives, not a model prediction"})
-    scene.views = _render_views(g, cams, scene.view_names)
+    scene.views = render_scene_views(scene)  # colour, depth and labels in its cameras (one pass per view)
     return scene
-
-
-def _render_views(g: Gaussians, cams: Cameras, names: list[str]) -> list[ViewMaps]:
-    """Rendered colour, depth and labels of the demo scene in its cameras (one pass per view)."""
-    from siu3r_core.lifting import id_channels
-    from siu3r_core.render.labelled import render_labelled
-
-    r = render_labelled(g, cams, id_channels(g.semantic_label, g.instance_label))
-    return [ViewMaps(name, r.rgb[i].numpy(), r.depth[i].numpy(), r.semantic[i].numpy(), r.instance[i].numpy())
-            for i, name in enumerate(names)]
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import torch
 
 from siu3r_core.io.colmap import read_colmap_text, write_colmap_text
 from siu3r_core.io.nerfstudio import read_transforms_json, write_transforms_json
-from siu3r_core.types import Cameras, quat_to_rotmat, rigid_inverse
+from siu3r_core.types import Cameras, look_at, normalised_intrinsics, quat_to_rotmat, rigid_inverse
 
 
 def random_cameras(v=3, seed=0):
@@ -26,6 +26,45 @@ def test_normalised_intrinsics():
     assert c.intrinsics[0, 0, 2].item() == pytest.approx(160.5 / 320)
     assert c.intrinsics[0, 1, 2].item() == pytest.approx(120.25 / 240)
     torch.testing.assert_close(c.pixel_intrinsics()[1], torch.tensor([[300.0, 0, 160.5], [0, 310.0, 120.25], [0, 0, 1]]))
+
+
+def test_one_normalisation_for_one_or_many_matrices():
+    k = torch.tensor([[300.0, 0, 160.5], [0, 310.0, 120.25], [0, 0, 1]])
+    one = normalised_intrinsics(k, 320, 240)
+    many = normalised_intrinsics(torch.stack([k, 2 * k]), torch.tensor([320, 640]), torch.tensor([240, 480]))
+    torch.testing.assert_close(one, torch.tensor([[300 / 320, 0, 160.5 / 320], [0, 310 / 240, 120.25 / 240], [0, 0, 1]]))
+    torch.testing.assert_close(many[1, :2], one[:2])  # twice K at twice the size: the same normalised rows
+    torch.testing.assert_close(many[1, 2], 2 * one[2])
+    assert torch.equal(k, torch.tensor([[300.0, 0, 160.5], [0, 310.0, 120.25], [0, 0, 1]]))  # input untouched
+    torch.testing.assert_close(random_cameras().intrinsics[0], one)
+
+
+def test_look_at_points_the_optical_axis_at_the_target():
+    eye, target = np.array([1.0, -0.5, 0.2]), np.array([0.3, 0.1, 3.0])
+    c2w = look_at(eye, target)
+    r = c2w[:3, :3]
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+    assert np.linalg.det(r) == pytest.approx(1.0)
+    np.testing.assert_allclose(c2w[:3, 3], eye)
+    np.testing.assert_allclose(r[:, 2], (target - eye) / np.linalg.norm(target - eye))
+    assert r[:, 1] @ np.array([0.0, 1.0, 0.0]) > 0.9  # image-down stays along +y (OpenCV)
+    straight_down = look_at(np.zeros(3), np.array([0.0, 5.0, 0.0]))  # along ``down`` itself: still a rotation
+    np.testing.assert_allclose(straight_down[:3, :3].T @ straight_down[:3, :3], np.eye(3), atol=1e-12)
+
+
+def test_orbit_cameras_circle_view_0_and_look_at_the_depth_point():
+    ref = random_cameras()
+    orbit = ref.orbit(8, depth=2.0, radius_frac=0.25)
+    assert len(orbit) == 8 and int(orbit.widths[0]) == 320 and int(orbit.heights[0]) == 240
+    torch.testing.assert_close(orbit.intrinsics, ref.intrinsics[:1].expand(8, 3, 3))
+    centres = orbit.centers().double().numpy()
+    np.testing.assert_allclose(centres[:, 2], 0.0, atol=1e-7)
+    np.testing.assert_allclose(np.abs(centres[:, 0]).max(), 0.5, rtol=1e-6)  # radius_frac * depth along x
+    np.testing.assert_allclose(np.abs(centres[:, 1]).max(), 0.25, rtol=1e-6)  # half that along y
+    target = np.array([0.0, 0.0, 2.0])
+    for c2w in orbit.extrinsics.double().numpy():  # every optical axis passes through the target
+        ray = target - c2w[:3, 3]
+        np.testing.assert_allclose(c2w[:3, 2], ray / np.linalg.norm(ray), atol=1e-6)
 
 
 def test_world_to_camera_is_inverse():

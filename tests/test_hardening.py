@@ -138,7 +138,7 @@ def encoder():
 
 def test_object_phrase_never_selects_stuff(encoder):
     from siu3r_core.classes import SCANNET20
-    from siu3r_core.lifting import match_class
+    from siu3r_core.text.class_match import match_class
 
     floor, wall = SCANNET20.by_name("floor").id, SCANNET20.by_name("wall").id
     chair = SCANNET20.by_name("chair").id

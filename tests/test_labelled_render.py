@@ -5,9 +5,8 @@ import json
 
 import torch
 
-from siu3r_core.lifting import id_channels
 from siu3r_core.render import render
-from siu3r_core.render.labelled import render_labelled
+from siu3r_core.render.labelled import id_channels, render_labelled
 from siu3r_core.types import Cameras, Gaussians
 
 rasterize_module = importlib.import_module("siu3r_core.render.rasterize")  # the package re-exports the function

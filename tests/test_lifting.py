@@ -4,8 +4,9 @@ import pytest
 import torch
 
 from siu3r_core.classes import SCANNET20
-from siu3r_core.lifting import LiftingConfig, lift, scene_channels, select_by_class_name, select_by_text_module
+from siu3r_core.lifting import LiftingConfig, lift, scene_channels
 from siu3r_core.render.labelled import render_labelled
+from siu3r_core.text.selection import select_by_class_name, select_by_text_module
 from siu3r_core.types import Cameras, Gaussians
 
 S = 32  # image side

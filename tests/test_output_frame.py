@@ -257,7 +257,7 @@ def _swatch_present(img, color, w0):
 
 def test_cli_output_size_crop_warning_legend_depth_vis(cli, tiny_checkpoint, tmp_path):
     from siu3r_core.classes import SCANNET20
-    from siu3r_core.scene import instance_colors
+    from siu3r_core.drawing import instance_colors
 
     a, b = tmp_path / "a.png", tmp_path / "b.png"
     _photo(a, 0)

@@ -63,26 +63,11 @@ SUBMODULES = ("checkpoints", "data", "download", "evaluation", "export", "infer"
 __all__ = ["__version__", *_EXPORTS]
 
 
-def _version() -> str:
-    try:
-        from importlib.metadata import PackageNotFoundError, version
-
-        return version("siu3r")
-    except PackageNotFoundError:  # a source tree on sys.path, not installed: read pyproject.toml
-        import re
-        from pathlib import Path
-
-        pyproject = Path(__file__).resolve().parents[2] / "pyproject.toml"
-        if pyproject.is_file():
-            m = re.search(r'^version\s*=\s*"([^"]+)"', pyproject.read_text(), re.MULTILINE)
-            if m:
-                return m.group(1)
-        return "unknown"
-
-
 def __getattr__(name: str):
     if name == "__version__":  # read on first use: importlib.metadata costs ~35 ms of every CLI start
-        globals()["__version__"] = value = _version()
+        from siu3r_core.version import package_version
+
+        globals()["__version__"] = value = package_version()
         return value
     if name in SUBMODULES:  # `siu3r.train` without `import siu3r.train` first
         return import_module(f"{__name__}.{name}")

@@ -56,9 +56,9 @@ app.add_typer(edit_cmd.app, name="edit", short_help="3D editing of a scene bundl
 
 def _version_callback(value: bool) -> None:
     if value:
-        from importlib.metadata import version
+        from siu3r import __version__
 
-        typer.echo(f"siu3r {version('siu3r')}")
+        typer.echo(f"siu3r {__version__}")
         raise typer.Exit()
 
 

@@ -18,7 +18,7 @@ import torch
 from .errors import BadInputError, ParameterError
 from .io.bundle import write_bundle
 from .io.images import float_to_uint8
-from .scene import Scene, ViewMaps, renderable_mask, summarize_instances
+from .scene import Scene, renderable_mask, summarize_instances
 from .sh import SH_C0
 from .types import Gaussians
 
@@ -80,7 +80,7 @@ def _select_text(scene: Scene, bundle: Path, text: str, encoder) -> tuple[list[i
         from .text import get_text_encoder
 
         encoder = get_text_encoder("minilm")
-    from .lifting import match_class
+    from .text.class_match import match_class
     from .text.referral import resolve_in_scene
 
     ref = resolve_in_scene(scene, text, encoder)  # a relational sentence ("the chair on the right"), in 3D
@@ -253,22 +253,6 @@ class EditResult:
     holes: list[dict] = field(default_factory=list)
 
 
-def render_views(scene: Scene) -> list[ViewMaps]:
-    """Re-render the bundle's input views (colour, depth, labels: one pass per view) from the Gaussians."""
-    from .lifting import id_channels
-    from .render.labelled import render_labelled
-
-    g, cams = scene.gaussians, scene.cameras
-    labelled = g.instance_label is not None and g.semantic_label is not None and len(g)
-    r = render_labelled(g, cams, id_channels(g.semantic_label, g.instance_label) if labelled else None)
-    out = []
-    for i, name in enumerate(scene.view_names):
-        out.append(ViewMaps(name, r.rgb[i].numpy(), r.depth[i].numpy(),
-                            None if r.semantic is None else r.semantic[i].numpy(),
-                            None if r.instance is None else r.instance[i].numpy()))
-    return out
-
-
 def history_entry(op: str, sel: Selection, params: dict, **extra) -> dict:
     """One ``scene.json`` ``edit_history`` record: the operation, what it selected, its parameters, when."""
     return {"op": op, "selection": {"how": sel.how, "ids": sel.ids, "gaussians": int(sel.mask.sum())},
@@ -289,8 +273,10 @@ def finish(scene: Scene, new_g: Gaussians, op: str, params: dict, sel: Selection
         edit_history=list(scene.edit_history) + [history_entry(op, sel, params)],
         notes=list(scene.notes) + list(notes or []), frames=list(scene.frames), output_frame=scene.output_frame,
     )
-    before = render_views(scene) if len(scene.cameras) else []
-    edited.views = render_views(edited) if len(new_g) else []
+    from .render.labelled import render_scene_views
+
+    before = render_scene_views(scene) if len(scene.cameras) else []
+    edited.views = render_scene_views(edited) if len(new_g) else []
     files = dict(extra or {})
     for b, a in zip(before, edited.views):
         files[f"views/{a.name}_before_after.png"] = encode_png(
@@ -318,7 +304,7 @@ def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, m
     import cv2
 
     from .io.images import read_image_raw
-    from .lifting import render_labels
+    from .render.labelled import render_labels
 
     g = scene.gaussians
     seg = render_labels(g.semantic_label, g.instance_label, g, scene.cameras)

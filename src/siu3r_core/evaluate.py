@@ -22,6 +22,7 @@ import torch.nn.functional as F
 
 from .data import layout
 from .distributed import env_info
+from .drawing import overlay, semantic_colors
 from .errors import BadInputError, ParameterError
 from .intrinsics import IntrinsicsSpec
 from .io.atomic import write_text_atomic
@@ -33,8 +34,7 @@ from .metrics.sample import Sample, ScoredSegment, ViewSet, sample_key
 from .prediction_dirs import load_gt_sample
 from .predictor import Predictor
 from .render.labelled import render_labelled
-from .scene import overlay, semantic_colors
-from .types import Cameras
+from .types import Cameras, normalised_intrinsics
 
 ProgressFn = Callable[[int, int, str], None]
 
@@ -79,9 +79,7 @@ def predict_pair(predictor: Predictor, scene_dir: Path, context_ids: Sequence[in
     pred = predictor.predict(images, texts, spec, known_poses=ctx_poses)
     g = pred.scene.gaussians
     h, w = _image_size(sd, ctx[0])
-    k_norm = torch.tensor(k[:3, :3]).float().clone()
-    k_norm[0] /= w
-    k_norm[1] /= h
+    k_norm = normalised_intrinsics(torch.tensor(k[:3, :3]).float(), w, h)
     tposes = torch.tensor(np.stack([ref_inv @ sd.extrinsic(f) for f in tgt])).float()
     tcams = Cameras(tposes, k_norm.expand(len(tgt), 3, 3).clone(), w, h)
     res = pred.lift

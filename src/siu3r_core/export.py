@@ -14,13 +14,14 @@ from typing import Callable
 import numpy as np
 import torch
 
+from .drawing import instance_colors, semantic_colors
 from .errors import BadInputError, ParameterError
 from .io.atomic import atomic_directory, atomic_path, write_text_atomic
 from .io.colmap import point_observations, write_colmap_text
 from .io.nerfstudio import write_transforms_json
 from .io.ownership import COLMAP_EXPORT, INSTANCES_EXPORT, KINDS, NERFSTUDIO_EXPORT, check_output, mark_glb
 from .io.ply import write_ply, write_point_cloud_ply
-from .scene import Scene, instance_colors, semantic_colors
+from .scene import Scene
 
 MAX_POINTS3D = 200_000
 SPARSE_MIN_OPACITY = 0.5  # COLMAP / nerfstudio points: only confident surfaces (docs/FORMAT.md)

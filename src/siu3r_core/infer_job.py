@@ -8,6 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .drawing import overlay, semantic_colors
 from .errors import BadInputError, ParameterError
 from .intrinsics import IntrinsicsSpec, read_intrinsics_file, resolve_intrinsics
 from .io.bundle import FORMAT_NAME, write_bundle
@@ -15,7 +16,6 @@ from .io.images import float_to_uint8, not_a_file_reason, probe_image
 from .io.video import encode_animation
 from .io.video_frames import is_video_path, open_video
 from .predictor import Prediction, Predictor
-from .scene import overlay, semantic_colors
 
 
 def check_image_path(path: Path, kind: str = "image") -> None:

@@ -26,7 +26,14 @@ import torch.nn.functional as F
 
 from .classes import SCANNET20, ClassTable
 from .postprocess import panoptic_postprocess
-from .render.labelled import LabelChannels, LabelledViews, render_labelled
+from .render.labelled import (  # noqa: F401 - ViewSegmentation re-exported (its old home)
+    LabelChannels,
+    LabelledViews,
+    ViewSegmentation,
+    decode_unlabelled,
+    id_channels,
+    render_labelled,
+)
 from .types import Cameras, Gaussians
 
 
@@ -47,14 +54,6 @@ class SegmentInfo:
     is_thing: bool
     score: float
     queries: list[int]  # producing query indices (several for a fused stuff class)
-
-
-@dataclass
-class ViewSegmentation:
-    """Decoded maps of a set of views: semantic [V,H,W] int32 (semantic id), instance [V,H,W] int32."""
-
-    semantic: torch.Tensor
-    instance: torch.Tensor
 
 
 @dataclass
@@ -216,7 +215,7 @@ def aggregated_channels(gz: torch.Tensor, num_classes: int, thing_ids: dict[int,
     k1 = num_classes + 1
     qk = gz.shape[1] // k1
     if qk == 0:
-        return LabelChannels(gz.new_zeros(gz.shape[0], 1), _unlabelled)
+        return LabelChannels(gz.new_zeros(gz.shape[0], 1), decode_unlabelled)
 
     def decode(feats: torch.Tensor, alpha: torch.Tensor) -> ViewSegmentation:
         c, h, w, _ = feats.shape
@@ -224,36 +223,6 @@ def aggregated_channels(gz: torch.Tensor, num_classes: int, thing_ids: dict[int,
                                pixel_threshold)
 
     return LabelChannels(gz, decode)
-
-
-def _unlabelled(feats: torch.Tensor, alpha: torch.Tensor) -> ViewSegmentation:
-    z = torch.zeros(alpha.shape, dtype=torch.int32)
-    return ViewSegmentation(z, z.clone())
-
-
-def id_channels(semantic: torch.Tensor, instance: torch.Tensor, min_alpha: float = 0.5) -> LabelChannels:
-    """Integer per-Gaussian labels as render channels: one-hot per instance id, the largest blended weight wins
-    a pixel, pixels with alpha below ``min_alpha`` stay unlabeled, an instance keeps its Gaussians' modal class.
-
-    Args:
-        semantic, instance: [N] int (0 = unlabeled).
-    """
-    ids = torch.unique(instance)
-    ids = ids[ids > 0]
-    if len(ids) == 0:
-        return LabelChannels(torch.zeros(instance.shape[0], 1), _unlabelled)
-    onehot = (instance[:, None] == ids[None]).float()
-    lut = torch.zeros(int(ids.max()) + 1, dtype=torch.int32)
-    for i in ids.tolist():
-        lut[i] = int(torch.mode(semantic[instance == i]).values)
-
-    def decode(feats: torch.Tensor, alpha: torch.Tensor) -> ViewSegmentation:
-        arg = feats.argmax(-1)
-        covered = alpha >= min_alpha  # background stays unlabeled
-        inst = torch.where(covered, ids[arg].to(torch.int32), torch.zeros_like(arg, dtype=torch.int32))
-        return ViewSegmentation(lut[inst.long()], inst)
-
-    return LabelChannels(onehot, decode)
 
 
 def scene_channels(result: LiftResult, class_table: ClassTable = SCANNET20,
@@ -318,128 +287,3 @@ def _lift_2d(class_logits, mask_logits, size, idx, scores, classes, class_table,
     notes = [] if res.segments else ["no segment passed the 2D post-processing thresholds"]
     return LiftResult("2d", idx, scores, classes, sorted(segments.values(), key=lambda s: s.id), seg, sem_g, ins_g,
                       None, q2i, notes)
-
-
-def render_labels(semantic: torch.Tensor, instance: torch.Tensor, gaussians: Gaussians, cameras: Cameras,
-                  min_alpha: float = 0.5) -> ViewSegmentation:
-    """Labels alone of per-Gaussian integer labels rendered into views (see :func:`id_channels`)."""
-    views = render_labelled(gaussians, cameras, id_channels(semantic, instance, min_alpha), rgb=False)
-    return ViewSegmentation(views.semantic, views.instance)
-
-
-# ------------------------------------------------------------------------------------------------- text referral
-@dataclass
-class TextSelection:
-    text: str
-    query: int  # selected query (-1 for the class-name fallback)
-    instance_id: int  # 0 if nothing matched
-    score: float
-    method: str  # "text_module" | "class_name_fallback"
-    masks: torch.Tensor  # [V, H, W] bool on the context views
-    gaussian_mask: torch.Tensor  # [N] bool
-    note: str = ""
-
-
-def referred_query(text_logits: torch.Tensor) -> tuple[int, float]:
-    """The query a sentence refers to (largest text-query score, logits [Q]) and its softmax score."""
-    text_logits = text_logits.detach().float().cpu()
-    q = int(text_logits.argmax())
-    return q, float(text_logits.softmax(-1)[q])
-
-
-def query_mask(mask_logits: torch.Tensor, query: int, size: tuple[int, int]) -> torch.Tensor:
-    """[V, H, W] mask probability of one query (mask_logits [Q, V, h, w]) at ``size`` (H, W)."""
-    m = mask_logits[query].detach().float().cpu()[None]
-    return F.interpolate(m, size=size, mode="bilinear", align_corners=False)[0].sigmoid()
-
-
-def select_by_text_module(text: str, text_logits: torch.Tensor, mask_logits: torch.Tensor, result: LiftResult,
-                          gaussians: Gaussians, cameras: Cameras, config: LiftingConfig | None = None,
-                          lifted: torch.Tensor | None = None) -> TextSelection:
-    """Paper Eq. (txt): the query with the largest text-query score; its mask lifted like Z.
-
-    Args:
-        text_logits: [Q] scores of this sentence against every query; mask_logits: [Q, V, h, w].
-        lifted: [V, H, W] that mask already rendered into ``cameras`` (``lift(..., extra=...)`` does it in the
-            aggregation's pass); None renders it here (aggregation mode).
-    """
-    config = config or LiftingConfig()
-    h, w = int(cameras.heights[0]), int(cameras.widths[0])
-    q, score = referred_query(text_logits)
-    if result.method == "aggregation" and lifted is not None:
-        prob = lifted
-    else:
-        prob = query_mask(mask_logits, q, (h, w))
-        if result.method == "aggregation":
-            prob = render_labelled(gaussians, cameras, extra=prob.reshape(-1, 1), rgb=False).extra[..., 0]
-    masks = prob >= config.text_mask_threshold
-    gmask = masks.reshape(-1).clone()
-    iid = result.query_to_instance.get(q, 0)
-    note = ""
-    if iid == 0 and masks.any():  # the query was not kept: name the instance it overlaps most
-        inst = result.context.instance[masks]
-        inst = inst[inst > 0]
-        if inst.numel():
-            iid = int(torch.mode(inst).values)
-            note = "selected query was not a kept query; matched to the instance it overlaps most"
-    if iid == 0:
-        note = f'text "{text}": no match (the referred query covers no instance of this scene)'
-    return TextSelection(text, q, iid, score, "text_module", masks, gmask, note)
-
-
-def rank_classes_by_text(text: str, encoder, class_table: ClassTable = SCANNET20) -> tuple[list[int], torch.Tensor]:
-    """Class indices (0-based) from best to worst match of ``text`` against "a <class name>", and the cosine
-    similarities [K] (the text encoder's embeddings are normalised)."""
-    emb = encoder.encode([text] + [f"a {n}" for n in class_table.names])
-    sims = (emb[1:] @ emb[0]).float()
-    return torch.argsort(sims, descending=True).tolist(), sims
-
-
-# Cosine similarity of a sentence to "a <class>" below which the class is not what the sentence names: MiniLM puts
-# unrelated pairs at 0.35-0.5 ("the wardrobe" / "a floor" 0.39) and a named class at 0.7-0.9.
-MIN_CLASS_SIMILARITY = 0.55
-
-
-def match_class(text: str, encoder, class_table: ClassTable, present: set[int]) -> tuple[int | None, float, str]:
-    """The class a sentence names among the semantic ids ``present`` in the scene.
-
-    A stuff class (wall, floor) is chosen only when the sentence names it, never as the nearest thing for an object
-    phrase. Returns (semantic id or None, similarity, note); the note says why nothing matched.
-    """
-    import re
-
-    names = class_table.names
-    order, sims = rank_classes_by_text(text, encoder, class_table)
-    words = set(re.findall(r"[a-z]+", text.lower()))
-    for ci in order:
-        cid, sim = ci + 1, float(sims[ci])
-        if sim < MIN_CLASS_SIMILARITY:
-            break
-        if cid not in present:
-            continue
-        info = class_table.by_id(cid)
-        if not info.is_thing and not (set(re.findall(r"[a-z]+", info.name.lower())) <= words):
-            continue
-        note = f"matched the class name '{names[ci]}' (similarity {sim:.2f})"
-        if ci != order[0]:
-            note += f"; the best-matching class '{names[order[0]]}' has no instance in this scene"
-        return cid, sim, note
-    best = order[0]
-    return None, float(sims[best]), (f"no match: no instance of this scene is a class the sentence names (closest "
-                                     f"class '{names[best]}', similarity {float(sims[best]):.2f})")
-
-
-def select_by_class_name(text: str, encoder, result: LiftResult, class_table: ClassTable = SCANNET20
-                         ) -> TextSelection:
-    """Fallback without a trained text module: the class whose name the sentence names (same text encoder, see
-    :func:`match_class`), then the best-scoring instance of that class; instance 0 and a "no match" note if none."""
-    seg = result.context
-    cid, sim, note = match_class(text, encoder, class_table, {s.class_id for s in result.segments})
-    if cid is not None:
-        best = max((s for s in result.segments if s.class_id == cid), key=lambda s: s.score)
-        masks = seg.instance == best.id
-        return TextSelection(text, -1, best.id, sim, "class_name_fallback", masks, masks.reshape(-1).clone(),
-                             f"no trained text module: {note} and took its best-scoring instance")
-    empty = torch.zeros_like(seg.instance, dtype=torch.bool)
-    return TextSelection(text, -1, 0, 0.0, "class_name_fallback", empty, empty.reshape(-1).clone(),
-                         f'text "{text}": {note}')

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from .errors import BadInputError, ParameterError
-from .types import Cameras, Gaussians
+from .types import Cameras, Gaussians, look_at
 
 VOXELS_PER_EXTENT = 256  # default voxel size: the scene's longest side (2nd-98th percentile box) over this
 TRUNC_VOXELS = 4.0  # default truncation distance in voxels
@@ -134,19 +134,6 @@ def check_grid_memory(shape: tuple[int, int, int], voxel: float, max_bytes: int 
 
 
 # ---------------------------------------------------------------------------------------------------- cameras
-def look_at_c2w(eye: np.ndarray, target: np.ndarray, down: np.ndarray) -> np.ndarray:
-    """[4, 4] camera-to-world (OpenCV) at ``eye`` looking at ``target``, image-down as close to ``down`` as can be."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(down, z)
-    if np.linalg.norm(x) < 1e-6:  # looking along ``down``: any perpendicular will do
-        x = np.cross(np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 0.0, 1.0]), z)
-    x = x / np.linalg.norm(x)
-    c2w = np.eye(4)
-    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = x, np.cross(z, x), z, eye
-    return c2w
-
-
 def _cap_directions(axis: np.ndarray, n: int, cap_deg: float) -> np.ndarray:
     """``n`` unit vectors spread evenly (Fibonacci spiral) over the spherical cap of half-angle ``cap_deg`` about
     ``axis``; [n, 3]."""
@@ -176,7 +163,7 @@ def covering_cameras(cameras: Cameras, target: np.ndarray, n: int, cap_deg: floa
         mean_dir = c2w[0, :3, 2]
     down = c2w[:, :3, 1].mean(0)
     dirs = _cap_directions(mean_dir, n, cap_deg)
-    poses = np.stack([look_at_c2w(target - d * max(dist, 1e-3), target, down) for d in dirs])
+    poses = np.stack([look_at(target - d * max(dist, 1e-3), target, down) for d in dirs])
     w, h = int(cameras.widths[0]), int(cameras.heights[0])
     s = min(1.0, MAX_RENDER_SIDE / max(w, h))
     w2, h2 = max(8, int(round(w * s))), max(8, int(round(h * s)))
@@ -209,8 +196,7 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
     larger than ``depth_edge`` (their expected depth lies between two surfaces) and faint pixels are invalid."""
     from scipy.ndimage import maximum_filter, minimum_filter
 
-    from .lifting import id_channels
-    from .render.labelled import render_labelled
+    from .render.labelled import id_channels, render_labelled
 
     n = len(gaussians)
     sem = gaussians.semantic_label if gaussians.semantic_label is not None else torch.zeros(n, dtype=torch.int32)

@@ -7,9 +7,7 @@ resolves text queries, and returns a ``Scene`` ready for ``io.bundle.write_bundl
 """
 from __future__ import annotations
 
-import hashlib
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,40 +20,28 @@ from .bundled import ASSETS, BUNDLED_MODEL, default_checkpoint  # noqa: F401 - r
 from .errors import BadInputError, CheckpointError, ParameterError
 from .framing import CROP_MODES, ImageFrame, fit_image
 from .intrinsics import IntrinsicsSpec, as_intrinsics_list, check_intrinsics, resolve_intrinsics
+from .io.checksum import sha256_file
 from .io.images import as_image_list, float_to_uint8, load_rgb
 from .keyframes import Keyframes, frames_at_times, select_keyframes
-from .lifting import (
-    LiftingConfig,
-    LiftResult,
+from .lifting import LiftingConfig, LiftResult, lift, scene_channels
+from .pose import estimate_pose, near_duplicate_views
+from .precision import PrecisionChoice, check_precision, resolve_precision, warn_once
+from .render.labelled import LabelledViews, render_labelled, view_maps
+from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
+from .text.relations import parse_referral
+from .text.selection import (
     TextSelection,
-    lift,
     query_mask,
     referred_query,
-    scene_channels,
     select_by_class_name,
     select_by_text_module,
 )
-from .pose import estimate_pose, near_duplicate_views
-from .precision import PrecisionChoice, check_precision, resolve_precision, warn_once
-from .render.labelled import LabelledViews, render_labelled
-from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
-from .text.relations import parse_referral
-from .types import Cameras, Gaussians
+from .types import Cameras, Gaussians, normalised_intrinsics
+from .version import package_version
 
 OUTPUT_SIZES = ("original", "model")
 CROP_WARN_FRACTION = 0.10
 """Warn when the centre crop drops more than this share of an image's area."""
-
-
-def sha256_file(path: str | Path, chunk: int = 1 << 22) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while True:
-            b = fh.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
 
 
 @dataclass
@@ -318,7 +304,7 @@ class Predictor:
         Args:
             images: [V, H, W, 3] array or tensor (uint8, uint16, or float in [0, 1]), or a list of V [H, W, 3]
                 (or [H, W] grey) images of any sizes; V >= 2. RGB order.
-            K: pixel intrinsics of those images, [3, 3] (shared) or [V, 3, 3] (pixel-centre convention).
+            K: pixel intrinsics of those images, [3, 3] (shared) or [V, 3, 3] (pixel-centre convention, OpenCV).
             poses: optional [V, 4, 4] camera-to-view-0 (OpenCV); None = estimated from the Gaussians (PnP).
             texts: referring sentences to resolve to instances.
             orbit_views: render this many novel views around view 0 (``Prediction.orbit``).
@@ -344,9 +330,7 @@ class Predictor:
         texts = list(texts)
         v = len(prep.names)
         h, w = self.cfg.image_size
-        K_norm = prep.K_model.clone()
-        K_norm[:, 0] /= w
-        K_norm[:, 1] /= h
+        K_norm = normalised_intrinsics(prep.K_model, w, h)
 
         text_emb = None
         use_module = bool(texts) and self.text_module_trained
@@ -448,10 +432,8 @@ class Predictor:
         rendered = res.context_render  # the aggregation's pass already drew them
         if rendered is None:  # 2D-only decoding renders nothing while lifting
             rendered = render_labelled(gaussians, cams)
-        for i in range(v):
-            seen = prep.frames[i].image_mask_in_model()
-            views.append(ViewMaps(f"{prep.names[i]}_render", rendered.rgb[i].numpy(),
-                                  np.where(seen, rendered.depth[i].numpy(), 0.0).astype(np.float32)))
+        views += view_maps(rendered, [f"{name}_render" for name in prep.names], labels=False,
+                           seen=[f.image_mask_in_model() for f in prep.frames])
         scores = {s.id: s.score for s in res.segments}
         keep = renderable_mask(gaussians)  # counts are those of scene.ply, everywhere
         instances = summarize_instances(gaussians.filter(keep), self.classes, scores)
@@ -480,7 +462,7 @@ class Predictor:
             "pose_estimation": pose_notes,
             "depth_scale_note": (f"units are the model's: metric metres if it was trained on metric data "
                                  f"(median baseline to view 0: {scale:.3f})"),
-            "siu3r_version": _version(),
+            "siu3r_version": package_version(),
         }
         return Scene(gaussians=gaussians, cameras=cams, class_table=self.classes, instances=instances,
                      text_queries=queries, views=views, view_names=list(prep.names), provenance=provenance,
@@ -490,37 +472,8 @@ class Predictor:
         """``n`` novel views on a circle around the reference camera, looking at the scene's median depth point:
         colour, depth and labels of each from one rasterizer pass."""
         g = scene.gaussians
-        ref = scene.cameras[0]
         depth = float(torch.median(g.means[:, 2]).clamp_min(0.1))
-        target = np.array([0.0, 0.0, depth])
-        poses = []
-        for k in range(n):
-            a = 2 * math.pi * k / n
-            eye = np.array([math.cos(a), math.sin(a) * 0.5, 0.0]) * radius_frac * depth
-            poses.append(look_at(eye, target))
-        cams = Cameras(torch.tensor(np.stack(poses)).float(), ref.intrinsics.expand(n, 3, 3).clone(),
-                       ref.widths.expand(n).clone(), ref.heights.expand(n).clone())
+        cams = scene.cameras.orbit(n, depth, radius_frac)
         r = render_labelled(g, cams, scene_channels(res, scene.class_table, self.lifting))
-        return [ViewMaps(f"orbit{k:03d}", r.rgb[k].numpy(), r.depth[k].numpy(), r.semantic[k].numpy(),
-                         r.instance[k].numpy(), {}) for k in range(n)]
+        return view_maps(r, [f"orbit{k:03d}" for k in range(n)])
 
-
-def look_at(eye: np.ndarray, target: np.ndarray, down: np.ndarray = np.array([0.0, 1.0, 0.0])) -> np.ndarray:
-    """Camera-to-world (OpenCV) at ``eye`` looking at ``target`` with image-down roughly along ``down``."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(down, z)
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    c2w = np.eye(4)
-    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = x, y, z, eye
-    return c2w
-
-
-def _version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("siu3r")
-    except Exception:  # noqa: BLE001
-        return "unknown"

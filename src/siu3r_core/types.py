@@ -8,9 +8,11 @@ Conventions used everywhere in siu3r:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from . import sh as sh_lib
@@ -70,10 +72,21 @@ class Cameras:
         v = extrinsics.shape[0]
         w = torch.as_tensor(widths, dtype=torch.int64).reshape(-1).expand(v)
         h = torch.as_tensor(heights, dtype=torch.int64).reshape(-1).expand(v)
-        norm = K.clone().expand(v, 3, 3).clone()
-        norm[:, 0] = norm[:, 0] / w[:, None].to(K.dtype)
-        norm[:, 1] = norm[:, 1] / h[:, None].to(K.dtype)
-        return cls(extrinsics, norm, w, h)
+        return cls(extrinsics, normalised_intrinsics(K.expand(v, 3, 3), w, h), w, h)
+
+    def orbit(self, n: int, depth: float, radius_frac: float = 0.15) -> "Cameras":
+        """``n`` novel cameras on a circle about the frame's origin (camera 0 of a predicted scene, whose frame is
+        that camera's), all looking at the point ``depth`` straight ahead of it: the circle lies in the frame's
+        x-y plane, of radius ``radius_frac * depth`` along x and half that along y. Intrinsics and image size are
+        camera 0's. Returns [n] ``Cameras``."""
+        target = np.array([0.0, 0.0, depth])
+        poses = []
+        for k in range(n):
+            a = 2 * math.pi * k / n
+            eye = np.array([math.cos(a), math.sin(a) * 0.5, 0.0]) * radius_frac * depth
+            poses.append(look_at(eye, target))
+        return Cameras(torch.tensor(np.stack(poses)).float(), self.intrinsics[:1].expand(n, 3, 3).clone(),
+                       self.widths[:1].expand(n).clone(), self.heights[:1].expand(n).clone())
 
     # ----------------------------------------------------------------- views
     def __len__(self) -> int:
@@ -157,6 +170,33 @@ class Cameras:
             torch.tensor([v["intrinsics_normalized"] for v in views], dtype=torch.float32),
             torch.tensor([v["width"] for v in views]), torch.tensor([v["height"] for v in views]),
         )
+
+
+def normalised_intrinsics(K: torch.Tensor, widths: torch.Tensor | int, heights: torch.Tensor | int) -> torch.Tensor:
+    """Pixel K [V, 3, 3] (or [3, 3]) -> normalised K: row 0 divided by the image width, row 1 by the height
+    (``widths`` / ``heights``: [V] or one int). A new tensor of K's dtype."""
+    K = torch.as_tensor(K)
+    shape = (-1, 1) if K.dim() == 3 else ()  # one size per matrix, or one for a single matrix
+    w = torch.as_tensor(widths).reshape(shape).to(K.dtype)
+    h = torch.as_tensor(heights).reshape(shape).to(K.dtype)
+    norm = K.clone()
+    norm[..., 0, :] = norm[..., 0, :] / w
+    norm[..., 1, :] = norm[..., 1, :] / h
+    return norm
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, down: np.ndarray = np.array([0.0, 1.0, 0.0])) -> np.ndarray:
+    """[4, 4] camera-to-world (OpenCV) at ``eye`` [3] looking at ``target`` [3], image-down as close to ``down`` as
+    can be (looking along ``down``, any perpendicular)."""
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(down, z)
+    if np.linalg.norm(x) < 1e-6:  # looking along ``down``: any perpendicular will do
+        x = np.cross(np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 0.0, 1.0]), z)
+    x = x / np.linalg.norm(x)
+    c2w = np.eye(4)
+    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = x, np.cross(z, x), z, eye
+    return c2w
 
 
 def rigid_inverse(t: torch.Tensor) -> torch.Tensor:

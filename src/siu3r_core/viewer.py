@@ -20,8 +20,9 @@ from typing import Callable
 
 import numpy as np
 
+from .drawing import instance_colors, semantic_colors
 from .errors import BadInputError
-from .scene import InstanceInfo, Scene, instance_colors, semantic_colors
+from .scene import InstanceInfo, Scene
 
 COLOR_MODES = ("rgb", "semantic", "instance", "text query")
 UNLABELED_RGB = (128, 128, 128)

@@ -27,6 +27,7 @@ from torch.utils.data import Dataset
 
 from ..classes import PANOPTIC_ID_DIVISOR, SCANNET20
 from ..errors import BadInputError
+from ..types import normalised_intrinsics
 from . import layout
 from .pairs import NoValidPairError, PairRules, sample_training_views
 
@@ -198,9 +199,7 @@ class ProcessedScanNet(Dataset):
         h, w = imgs[0].shape[:2]
         if any(i.shape[:2] != (h, w) for i in imgs):
             raise BadInputError(sd.path, "views of one sample have different sizes")
-        k = k_pix.copy()
-        k[0] /= w
-        k[1] /= h
+        k = normalised_intrinsics(torch.from_numpy(k_pix), w, h).numpy()
         return {"images": np.stack(imgs), "depths": np.stack(deps), "extrinsics": np.stack(exts),
                 "semantic": np.stack(sems), "instance": np.stack(inss), "intrinsics": np.stack([k] * len(ids))}
 

@@ -21,12 +21,13 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import BadInputError, CheckpointError, ParameterError
+from ..io.checksum import sha256_file
 from .cache import Cache
 from .errors import DownloadError, NetworkError
 from .hub import Hub
 from .registry import Entry
 from .space import check_free, disk_errors, human_bytes
-from .transfer import Expected, Fetched, Progress, discard, fetch, finish_part, reuse_verified, sha256_file
+from .transfer import Expected, Fetched, Progress, discard, fetch, finish_part, reuse_verified
 
 
 def present(entry: Entry, cache: Cache | None = None) -> dict[str, Any] | None:

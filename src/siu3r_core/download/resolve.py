@@ -10,9 +10,9 @@ import os
 from pathlib import Path
 
 from ..errors import BadInputError, ParameterError
+from ..io.checksum import sha256_file
 from . import registry
 from .cache import Cache
-from .transfer import sha256_file
 
 ENV_CHECKPOINT = "SIU3R_CHECKPOINT"
 

@@ -31,7 +31,7 @@ from .space import disk_errors
 CHUNK = 1 << 20
 
 __all__ = ["DownloadError", "Expected", "Fetched", "NetworkError", "Progress", "discard", "fetch", "finish_part",
-           "is_offline", "reuse_verified", "sha256_file"]
+           "is_offline", "reuse_verified"]
 
 
 class Progress(Protocol):
@@ -85,14 +85,6 @@ def is_offline() -> bool:
     """``HF_HUB_OFFLINE`` / ``TRANSFORMERS_OFFLINE`` (as huggingface_hub reads them): no network at all."""
     return os.environ.get("HF_HUB_OFFLINE", os.environ.get("TRANSFORMERS_OFFLINE", "")).strip().upper() in (
         "1", "ON", "YES", "TRUE")
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for buf in iter(lambda: fh.read(CHUNK), b""):
-            h.update(buf)
-    return h.hexdigest()
 
 
 def _sidecar(part: Path) -> Path:

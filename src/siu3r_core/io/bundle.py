@@ -24,20 +24,10 @@ from typing import Sequence
 import numpy as np
 
 from ..classes import ClassTable
+from ..drawing import instance_colors, instance_legend, overlay, semantic_colors, semantic_legend, with_legend
 from ..errors import BadInputError
 from ..framing import ImageFrame
-from ..scene import (
-    InstanceInfo,
-    Scene,
-    TextQuery,
-    ViewMaps,
-    instance_colors,
-    instance_legend,
-    overlay,
-    semantic_colors,
-    semantic_legend,
-    with_legend,
-)
+from ..scene import InstanceInfo, Scene, TextQuery, ViewMaps
 from ..types import Cameras
 from . import images as im
 from .atomic import atomic_directory, write_text_atomic

@@ -2,18 +2,22 @@
 
 The labels travel as per-Gaussian feature channels (``LabelChannels``: the lifted Z of Algorithm 1, or a one-hot of
 integer instance ids) blended with the same weights as the colour, so RGB, depth and segmentation always agree
-and a view is projected, sorted and composited once. ``lifting`` builds the channels and their decoders; infer
-(context views, orbit), eval (novel views) and edit (before/after, refill holes) all render through here.
+and a view is projected, sorted and composited once. ``lifting`` builds the lifted-Z channels and their decoder,
+``id_channels`` here those of integer labels; infer (context views, orbit), eval (novel views), edit (a bundle's
+views before/after, refill holes) and meshing all render through here, and ``view_maps`` turns a render into the
+scene's per-view maps.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from ..errors import BadInputError
+from ..scene import Scene, ViewMaps
 from ..types import Cameras, Gaussians
 from .rasterize import render
 
@@ -23,17 +27,25 @@ MAX_FEATURE_BYTES = 256 * 2**20
 
 
 @dataclass
+class ViewSegmentation:
+    """Decoded maps of a set of views: semantic [V,H,W] int32 (semantic id), instance [V,H,W] int32."""
+
+    semantic: Tensor
+    instance: Tensor
+
+
+@dataclass
 class LabelChannels:
     """Per-Gaussian label features and how their rendered image decodes.
 
     Attributes:
         features: [N, D] float, one row per Gaussian.
-        decode: (features [C, H, W, D], alpha [C, H, W]) -> an object with ``semantic`` and ``instance``, both
-            [C, H, W] int32 (0 = unlabeled).
+        decode: (features [C, H, W, D], alpha [C, H, W]) -> ``ViewSegmentation`` (``semantic`` and ``instance``,
+            both [C, H, W] int32, 0 = unlabeled).
     """
 
     features: Tensor
-    decode: Callable[[Tensor, Tensor], object]
+    decode: Callable[[Tensor, Tensor], ViewSegmentation]
 
 
 @dataclass
@@ -102,3 +114,69 @@ def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannel
         return items[0] if len(items) == 1 else torch.cat(items)
 
     return LabelledViews(cat("rgb"), cat("depth"), cat("alpha"), cat("semantic"), cat("instance"), cat("extra"))
+
+
+def decode_unlabelled(feats: Tensor, alpha: Tensor) -> ViewSegmentation:
+    """The decoder of channels that label nothing: every pixel of alpha [C, H, W] unlabeled."""
+    z = torch.zeros(alpha.shape, dtype=torch.int32)
+    return ViewSegmentation(z, z.clone())
+
+
+def id_channels(semantic: Tensor, instance: Tensor, min_alpha: float = 0.5) -> LabelChannels:
+    """Integer per-Gaussian labels as render channels: one-hot per instance id, the largest blended weight wins
+    a pixel, pixels with alpha below ``min_alpha`` stay unlabeled, an instance keeps its Gaussians' modal class.
+
+    Args:
+        semantic, instance: [N] int (0 = unlabeled).
+    """
+    ids = torch.unique(instance)
+    ids = ids[ids > 0]
+    if len(ids) == 0:
+        return LabelChannels(torch.zeros(instance.shape[0], 1), decode_unlabelled)
+    onehot = (instance[:, None] == ids[None]).float()
+    lut = torch.zeros(int(ids.max()) + 1, dtype=torch.int32)
+    for i in ids.tolist():
+        lut[i] = int(torch.mode(semantic[instance == i]).values)
+
+    def decode(feats: Tensor, alpha: Tensor) -> ViewSegmentation:
+        arg = feats.argmax(-1)
+        covered = alpha >= min_alpha  # background stays unlabeled
+        inst = torch.where(covered, ids[arg].to(torch.int32), torch.zeros_like(arg, dtype=torch.int32))
+        return ViewSegmentation(lut[inst.long()], inst)
+
+    return LabelChannels(onehot, decode)
+
+
+def render_labels(semantic: Tensor, instance: Tensor, gaussians: Gaussians, cameras: Cameras,
+                  min_alpha: float = 0.5) -> ViewSegmentation:
+    """Labels alone of per-Gaussian integer labels rendered into views (see :func:`id_channels`)."""
+    views = render_labelled(gaussians, cameras, id_channels(semantic, instance, min_alpha), rgb=False)
+    return ViewSegmentation(views.semantic, views.instance)
+
+
+def view_maps(views: LabelledViews, names: Sequence[str], labels: bool = True,
+              seen: Sequence[np.ndarray] | None = None) -> list[ViewMaps]:
+    """One ``ViewMaps`` per rendered camera: colour, depth and (``labels`` and rendered) labels as numpy arrays.
+
+    Args:
+        views: a render of C cameras; names: C file stems.
+        seen: optional C [H, W] bool: depth is 0 (unknown) where False (letterbox bands).
+    """
+    out = []
+    for i, name in enumerate(names):
+        depth = views.depth[i].numpy()
+        if seen is not None:
+            depth = np.where(seen[i], depth, 0.0).astype(np.float32)
+        sem = None if not labels or views.semantic is None else views.semantic[i].numpy()
+        ins = None if not labels or views.instance is None else views.instance[i].numpy()
+        out.append(ViewMaps(name, views.rgb[i].numpy(), depth, sem, ins))
+    return out
+
+
+def render_scene_views(scene: Scene) -> list[ViewMaps]:
+    """The labelled render of a scene (a bundle's) in its own cameras: colour, depth and, when its Gaussians are
+    labelled, labels of every view (one rasterizer pass per view), named as its views."""
+    g, cams = scene.gaussians, scene.cameras
+    labelled = g.instance_label is not None and g.semantic_label is not None and len(g)
+    return view_maps(render_labelled(g, cams, id_channels(g.semantic_label, g.instance_label) if labelled else None),
+                     scene.view_names)

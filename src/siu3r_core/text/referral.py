@@ -1,7 +1,7 @@
 """Referring sentences resolved against the scene's instances in 3D ("the chair next to the cabinet").
 
 ``text.relations.parse_referral`` splits a sentence into the target phrase, binary relations to anchor phrases and
-unary selectors; here the target and anchor classes are found with the text encoder (``lifting.match_class`` for
+unary selectors; here the target and anchor classes are found with the text encoder (``text.class_match.match_class`` for
 the target, the encoder's best class for an anchor) and the relations are evaluated on each instance's 3D extent:
 
 - geometry: ``scene_geometry`` puts every instance's Gaussians into a gravity-aligned frame (right, up, forward):
@@ -28,8 +28,9 @@ import numpy as np
 import torch
 
 from ..classes import ClassTable
-from ..lifting import MIN_CLASS_SIMILARITY, TextSelection, match_class, rank_classes_by_text
+from .class_match import MIN_CLASS_SIMILARITY, match_class, rank_classes_by_text
 from .relations import ParsedReferral, Relation, Selector, parse_referral
+from .selection import TextSelection
 
 NEAR_FRACTION = 0.5  # "next to": box gap at most this share of the median object size
 SUPPORT_FRACTION = 0.25  # "on": bottom within this share of the median object size of the anchor's top
@@ -552,7 +553,7 @@ def relational_selection(text: str, base, result, gaussians, cameras, encoder, c
     unchanged) for a plain one.
 
     Args:
-        base: ``lifting.TextSelection`` of today's path; result: the ``LiftResult``; gaussians: the labelled
+        base: ``text.selection.TextSelection`` of today's path; result: the ``LiftResult``; gaussians: the labelled
             pixel-aligned Gaussians (labels set from ``result``); cameras: the context ``Cameras``;
         text_logits: [Q] the trained text module's scores of this sentence (None without a module);
         geometry: a ``SceneGeometry`` already built for these Gaussians (several sentences share one).

@@ -310,8 +310,8 @@ def compute_losses(model, batch: dict, cfg: TrainConfig, info: DistInfo, step: i
 def validate(model, val: ProcessedScanNet, cfg: TrainConfig, device: str, out_png: Path | None) -> dict[str, float]:
     """Quick check on a few validation pairs: target-view PSNR, context depth AbsRel, context pixel accuracy
     (2D decoding). ``siu3r eval`` computes the full metric table."""
+    from ..drawing import semantic_colors
     from ..io.images import float_to_uint8, write_png
-    from ..scene import semantic_colors
 
     was_training = model.training
     model.eval()
