@@ -67,14 +67,14 @@ def bench(config: str, ckpt: Path | None, images: list[Path], runs: int, tmp: Pa
         res = {}
 
         def run():
-            res["p"] = pred.predict(images, ["the chair"])
+            res["p"] = pred.predict(images, texts=["the chair"])
 
         tmin, tmed, _ = timed(run, runs)
         t = res["p"].timings
         key = "agg" if agg else "2d"
         out[key] = {"total_min_s": round(tmin, 3), "total_median_s": round(tmed, 3),
                     **{f"{k}_s": round(v, 3) for k, v in t.items()}, "load_s": round(pred.load_seconds, 3),
-                    "kept_queries": int(len(res["p"].lift.kept_queries))}
+                    "kept_queries": int(len(res["p"].lift_result.kept_queries))}
     return out
 
 
@@ -147,7 +147,7 @@ def orbit_worker(n: int, runs: int, data: Path) -> dict:
             ts.append(time.perf_counter() - t)
         return ts, dict(count)
 
-    orbit_t, orbit_c = counted(lambda: pred.render_orbit(p.scene, p.lift, n))
+    orbit_t, orbit_c = counted(lambda: pred.render_orbit(p.scene, p.lift_result, n))
     from siu3r_core.evaluate import predict_pair
 
     pairs = json.loads((data / "val_pair.json").read_text())
@@ -155,7 +155,7 @@ def orbit_worker(n: int, runs: int, data: Path) -> dict:
     eval_t, eval_c = counted(lambda: predict_pair(pred, data / "val" / pair["scan"], pair["context_ids"],
                                                   pair["target_ids"]))
     return {"orbit_s": orbit_t, "orbit_rasterizer": orbit_c, "eval_pair_s": eval_t, "eval_pair_rasterizer": eval_c,
-            "kept_queries": int(len(p.lift.kept_queries)),
+            "kept_queries": int(len(p.lift_result.kept_queries)),
             "eval_views": {"context": len(pair["context_ids"]), "target": len(pair["target_ids"])},
             "median_orbit_s": statistics.median(orbit_t)}
 

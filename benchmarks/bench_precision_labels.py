@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         preds = {}
         for i in range(args.repeats + 1):
             for name, p in (("exact", exact), ("fast", fast)):
-                preds[name] = p.predict(images, intrinsics=spec)
+                preds[name] = p.predict(images, spec)
                 if i:  # the first round warms up
                     times[name].append(preds[name].timings["forward"])
         r = compare(preds["exact"], preds["fast"])

@@ -191,9 +191,9 @@ def main() -> None:
         gt_masks = [np.stack([np.isin(v.instance, ids) for v in views]) for _, _, ids in sents]
         inst = np.stack([v.instance for v in views])
         cls_of = {o.instance: o.cls for o in scene.objects}
-        oracle = oracle_geometry(views, k, poses, pred.classes)
+        oracle = oracle_geometry(views, k, poses, pred.class_table)
         for (text, kind, ids) in sents:
-            ref = resolve_referral(text, oracle, pred.text_encoder, pred.classes)
+            ref = resolve_referral(text, oracle, pred.text_encoder, pred.class_table)
             first = min(o.id for o in oracle.objects if o.class_id == (ref.class_id if ref else -1)) \
                 if ref is not None and ref.class_id is not None else -1
             ok = bool(ref is not None and ref.instance_ids == ids)

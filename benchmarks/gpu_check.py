@@ -395,9 +395,9 @@ def section_infer(device: str, dry: bool, state: dict, tmp: Path) -> dict:
     out = state.pop("out")
     gaussians = out.gaussians(0).to("cpu")
     cams, _ = pred._estimate_cameras(gaussians, prep.K_model, w, h, len(images))
-    lifting = _timed(lambda: lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, pred.classes,
+    lifting = _timed(lambda: lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, pred.class_table,
                                   pred.lifting), device, runs, warm)
-    kept = int(len(lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, pred.classes,
+    kept = int(len(lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, pred.class_table,
                         pred.lifting).kept_queries))
     total = _timed(lambda: pred.predict(images), device, runs, warm)
     peak = _peak_gb(device)

@@ -96,7 +96,7 @@ def test_predict_views_equals_predict_on_files(predictor):
     from siu3r_core.intrinsics import IntrinsicsSpec
 
     room, imgs, K = _room1()
-    by_path = predictor.predict([room / "view1.jpg", room / "view2.jpg"], (), IntrinsicsSpec(file=room /
+    by_path = predictor.predict([room / "view1.jpg", room / "view2.jpg"], IntrinsicsSpec(file=room /
                                                                                             "intrinsics.json"))
     ref_g = by_path.scene.gaussians
     as_float = np.stack(imgs).astype(np.float32) / 255.0
@@ -110,6 +110,42 @@ def test_predict_views_equals_predict_on_files(predictor):
     given = predictor.predict_views(np.stack(imgs), K, poses=by_path.scene.cameras.extrinsics.numpy())
     torch.testing.assert_close(given.scene.cameras.extrinsics, by_path.scene.cameras.extrinsics)
     assert given.scene.provenance["pose_estimation"][1] == "poses given (not estimated)"
+
+
+@pytest.mark.slow
+def test_predict_and_predict_views_share_one_vocabulary(predictor):
+    """Both entry points take (images, K, poses, texts, orbit_views) in that order; predict's K is pixel K or an
+    IntrinsicsSpec; the old predict(images, texts, intrinsics, ...) form and the old names still work, with a
+    DeprecationWarning each, and give the same scene."""
+    import inspect
+
+    import torch
+
+    from siu3r_core.intrinsics import IntrinsicsSpec
+
+    order = ["images", "K", "poses", "texts", "orbit_views"]
+    for fn in (predictor.predict, predictor.predict_views):
+        assert list(inspect.signature(fn).parameters)[:5] == order, fn.__name__
+    room, _, K = _room1()
+    paths = [room / "view1.jpg", room / "view2.jpg"]
+    spec = IntrinsicsSpec(file=room / "intrinsics.json")
+    new = predictor.predict(paths, spec, texts=["the chair"])
+    with pytest.warns(DeprecationWarning, match="second argument") as said:
+        old = predictor.predict(paths, ["the chair"], spec)
+    assert said[0].filename == __file__  # the warning points at the caller's line
+    assert old.scene.text_queries[0].to_json() == new.scene.text_queries[0].to_json()
+    torch.testing.assert_close(old.scene.gaussians.means, new.scene.gaussians.means, rtol=0, atol=0)
+    with pytest.warns(DeprecationWarning, match="known_poses"):
+        posed = predictor.predict(paths, K, known_poses=new.scene.cameras.extrinsics)  # pixel K of the files
+    torch.testing.assert_close(posed.scene.cameras.extrinsics, new.scene.cameras.extrinsics, rtol=0, atol=0)
+    torch.testing.assert_close(posed.scene.gaussians.means, new.scene.gaussians.means, rtol=0, atol=0)
+    assert posed.scene.provenance["intrinsics_source"] == ["intrinsics given (K)"] * 2
+    with pytest.raises(TypeError, match="one parameter"), pytest.warns(DeprecationWarning, match="intrinsics="):
+        predictor.predict(paths, K, intrinsics=spec)
+    with pytest.warns(DeprecationWarning, match="lift_result"):
+        assert new.lift is new.lift_result
+    with pytest.warns(DeprecationWarning, match="class_table"):
+        assert predictor.classes is predictor.class_table is new.scene.class_table
 
 
 def test_prediction_renders_any_cameras_with_labels(predictor):

@@ -99,7 +99,7 @@ def test_infer_renders_context_views_once(monkeypatch, tiny_checkpoint):
     k = [[60.0, 0, 32], [0, 60.0, 32], [0, 0, 1]]
     counter = _PassCounter(monkeypatch)
     p = pred.predict_views(images, k, orbit_views=5)
-    assert len(p.lift.kept_queries) > 0
+    assert len(p.lift_result.kept_queries) > 0
     # aggregation + context colour/depth in one call over the 2 views, the 5-view orbit in one more
     assert (counter.calls, counter.views) == (2, 7)
     assert len(p.orbit) == 5 and p.orbit[0].semantic.shape == (64, 64)
@@ -139,7 +139,7 @@ def test_text_module_mask_rides_in_the_lifting_pass(monkeypatch, tmp_path):
     counter = _PassCounter(monkeypatch)
     p = pred.predict_views(images, [[60.0, 0, 32], [0, 60.0, 32], [0, 0, 1]], texts=["the chair", "a table"])
     assert (counter.calls, counter.views) == (1, 2)  # labels, colour, depth and both text masks: one pass
-    extra = p.lift.context_render.extra
+    extra = p.lift_result.context_render.extra
     assert extra.shape == (2, 64, 64, 2)
     for k, sel in enumerate(p.texts):
         assert sel.method == "text_module"

@@ -177,7 +177,7 @@ def test_masks_line_up_with_the_photo(red_predictor_factory, tmp_path, crop):
     a, b = tmp_path / "a.png", tmp_path / "b.png"
     truth = _photo(a, 0)
     _photo(b, 1)
-    pred = red_predictor_factory(crop).predict([a, b], ["the chair"], None)
+    pred = red_predictor_factory(crop).predict([a, b], texts=["the chair"])
     out = write_bundle(pred.scene, tmp_path / "scene")
     chair = pred.scene.class_table.names.index("chair") + 1
     cams = json.loads((out / "cameras.json").read_text())
@@ -227,7 +227,7 @@ def test_pad_letterbox_gaussians_are_dropped(red_predictor_factory, tmp_path):
     a, b = tmp_path / "a.png", tmp_path / "b.png"
     _photo(a, 0)
     _photo(b, 1)
-    pred = red_predictor_factory("pad").predict([a, b], [], None)
+    pred = red_predictor_factory("pad").predict([a, b])
     band = ~pred.scene.frames[0].image_mask_in_model()
     op = pred.scene.gaussians.opacities.reshape(2, 64, 64)
     assert band.any() and (op[0][torch.from_numpy(band)] == 0).all() and (op[0][torch.from_numpy(~band)] > 0).all()

@@ -128,8 +128,8 @@ def test_predictor_auto_without_bf16_is_exactly_exact_mode(cpu, room1):
     cpu(AVX2_ONLY)
     auto = Predictor(precision="auto")
     assert not auto.precision.fast
-    a = auto.predict(room1, intrinsics=_intrinsics())
-    b = Predictor(precision="exact").predict(room1, intrinsics=_intrinsics())
+    a = auto.predict(room1, _intrinsics())
+    b = Predictor(precision="exact").predict(room1, _intrinsics())
     for name in ("means", "scales", "quats", "opacities", "sh", "semantic_label", "instance_label"):
         assert torch.equal(getattr(a.scene.gaussians, name), getattr(b.scene.gaussians, name)), name
     assert a.scene.provenance["precision"]["used"] == "exact"
@@ -153,10 +153,10 @@ def test_predictor_auto_with_bf16_runs_fast_mode(cpu, room1, monkeypatch):
         return forward(self, *args, **kwargs)
 
     monkeypatch.setattr(type(pred.model), "forward", spy)
-    fast = pred.predict(room1, intrinsics=_intrinsics())
+    fast = pred.predict(room1, _intrinsics())
     assert seen == [True]
     assert fast.scene.provenance["precision"]["used"] == "fast"
-    exact = Predictor(precision="exact").predict(room1, intrinsics=_intrinsics())
+    exact = Predictor(precision="exact").predict(room1, _intrinsics())
     # bf16 decoder and heads: the geometry moves a little, the label path stays float32
     g, e = fast.scene.gaussians.means, exact.scene.gaussians.means
     assert not torch.equal(g, e) and float((g - e).norm() / e.norm()) < 0.05

@@ -344,7 +344,7 @@ def test_predictor_plain_sentences_unchanged_and_relations_recorded(synthetic_da
     p = on.predict_views(images, k, texts=[text])
     q, sel = p.scene.text_queries[0], p.texts[0]
     assert q.method == "text_module+relations" and q.ids == want and q.relation.startswith("all ")
-    assert torch.equal(sel.masks, torch.isin(p.lift.context.instance, torch.tensor(want, dtype=torch.int32)))
+    assert torch.equal(sel.masks, torch.isin(p.lift_result.context.instance, torch.tensor(want, dtype=torch.int32)))
     assert any(n.startswith(f'text "{text}" -> instance') for n in p.scene.notes)
     assert off.predict_views(images, k, texts=[text]).scene.text_queries[0].method == "text_module"
 

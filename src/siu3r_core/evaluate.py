@@ -76,15 +76,15 @@ def predict_pair(predictor: Predictor, scene_dir: Path, context_ids: Sequence[in
     ref = sd.extrinsic(ctx[0])
     ref_inv = np.linalg.inv(ref)
     ctx_poses = torch.tensor(np.stack([ref_inv @ sd.extrinsic(f) for f in ctx])).float()
-    pred = predictor.predict(images, texts, spec, known_poses=ctx_poses)
+    pred = predictor.predict(images, spec, ctx_poses, texts)
     g = pred.scene.gaussians
     h, w = _image_size(sd, ctx[0])
     k_norm = normalised_intrinsics(torch.tensor(k[:3, :3]).float(), w, h)
     tposes = torch.tensor(np.stack([ref_inv @ sd.extrinsic(f) for f in tgt])).float()
     tcams = Cameras(tposes, k_norm.expand(len(tgt), 3, 3).clone(), w, h)
-    res = pred.lift
+    res = pred.lift_result
     # one pass per target view gives colour, depth and labels; the targets include every context view
-    r = render_labelled(g, tcams, scene_channels(res, predictor.classes, predictor.lifting))
+    r = render_labelled(g, tcams, scene_channels(res, predictor.class_table, predictor.lifting))
     if res.method == "aggregation":  # the context views' labels at the dataset resolution: rows of that render
         rows = torch.tensor([tgt.index(c) for c in ctx])
         csem, cins = r.semantic[rows], r.instance[rows]
@@ -248,7 +248,7 @@ def _score_text(predictor: Predictor, scene_dir: Path, job: dict) -> dict:
     ctx = job["context_ids"]
     ref_inv = np.linalg.inv(sd.extrinsic(ctx[0]))
     poses = torch.tensor(np.stack([ref_inv @ sd.extrinsic(f) for f in ctx])).float()
-    pred = predictor.predict([sd.color_path(f) for f in ctx], [job["text"]], spec, known_poses=poses)
+    pred = predictor.predict([sd.color_path(f) for f in ctx], spec, poses, [job["text"]])
     h, w = _image_size(sd, ctx[0])
     masks = _upsample_labels(pred.texts[0].masks.to(torch.uint8), (h, w)).bool()
     gt = torch.stack([torch.from_numpy(sd.panoptic(f)[1] == job["object"]) for f in ctx])
@@ -263,9 +263,9 @@ def _qualitative(path: Path, pred: Sample, gt: Sample, predictor: Predictor) -> 
     for v in range(pred.target.num_views):
         g_rgb = gt.target.rgb[v].numpy()
         p_rgb = pred.target.rgb[v].numpy()
-        g_sem = overlay(g_rgb, semantic_colors(gt.target.semantic[v].numpy(), predictor.classes),
+        g_sem = overlay(g_rgb, semantic_colors(gt.target.semantic[v].numpy(), predictor.class_table),
                         gt.target.semantic[v].numpy() > 0)
-        p_sem = overlay(p_rgb, semantic_colors(pred.target.semantic[v].numpy(), predictor.classes),
+        p_sem = overlay(p_rgb, semantic_colors(pred.target.semantic[v].numpy(), predictor.class_table),
                         pred.target.semantic[v].numpy() > 0)
         rows.append(np.concatenate([float_to_uint8(g_rgb), float_to_uint8(p_rgb), g_sem, p_sem], 1))
     write_png(path, np.concatenate(rows, 0))

@@ -97,9 +97,9 @@ def run_scene(predictor: Predictor, images: Sequence[str | Path], out: str | Pat
         pred = predictor.predict_video(images[0], list(texts), n_frames or 2, frames_at, intrinsics,
                                        orbit_views=orbit)
     else:
-        pred = predictor.predict(list(images), list(texts), intrinsics, orbit_views=orbit)
+        pred = predictor.predict(list(images), intrinsics, texts=list(texts), orbit_views=orbit)
     t = time.perf_counter()
-    extra = orbit_animation(pred, predictor.classes) if orbit else {}
+    extra = orbit_animation(pred, predictor.class_table) if orbit else {}
     pred.scene.views.extend(pred.orbit)
     inputs = [*images, *([intrinsics.file] if intrinsics is not None and intrinsics.file else [])]
     write_bundle(pred.scene, Path(out), overwrite=overwrite, extra_files=extra, inputs=inputs)

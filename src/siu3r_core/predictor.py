@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from .bundled import ASSETS, BUNDLED_MODEL, default_checkpoint  # noqa: F401 - re-exported (their old home)
 from .errors import BadInputError, CheckpointError, ParameterError
@@ -73,11 +75,17 @@ class Prediction:
     per-stage timings (seconds) and the orbit views (when asked)."""
 
     scene: Scene
-    lift: LiftResult
+    lift_result: LiftResult
     texts: list[TextSelection]
     timings: dict[str, float] = field(default_factory=dict)
     orbit: list[ViewMaps] = field(default_factory=list)
-    lifting: LiftingConfig | None = None  # the thresholds the labels were decoded with
+    lifting: LiftingConfig | None = None  # the thresholds the labels were decoded with (``Predictor.lifting``)
+
+    @property
+    def lift(self) -> LiftResult:
+        """Deprecated name of ``lift_result`` (``lifting`` is the configuration, as on ``Predictor``)."""
+        warnings.warn("Prediction.lift is deprecated: use Prediction.lift_result", DeprecationWarning, stacklevel=2)
+        return self.lift_result
 
     def render(self, cameras: Cameras) -> LabelledViews:
         """Colour, depth and labels of the scene in any cameras (novel views; one image size for all), one
@@ -91,7 +99,7 @@ class Prediction:
             [C, H, W] int32 (0 = unlabelled), on the CPU.
         """
         return render_labelled(self.scene.gaussians, cameras,
-                               scene_channels(self.lift, self.scene.class_table, self.lifting))
+                               scene_channels(self.lift_result, self.scene.class_table, self.lifting))
 
     def labels(self, view: int, frame: str = "original") -> tuple[np.ndarray, np.ndarray]:
         """(semantic [H, W] class ids, instance [H, W] ids) of input view ``view``; 0 = unlabelled / unknown.
@@ -167,7 +175,7 @@ class Predictor:
         self.precision: PrecisionChoice = resolve_precision(precision, self.device, self.cfg.name)
         if self.precision.warning:
             warn_once(self.precision.warning)
-        self.classes = self.model.classes
+        self.class_table = self.model.classes  # the semantic head's classes (as ``Scene.class_table``)
         self.lifting = lifting or LiftingConfig()
         self.text_encoder_name = text_encoder
         self._text_encoder = None
@@ -191,6 +199,12 @@ class Predictor:
 
     # ------------------------------------------------------------------------------------------------ helpers
     @property
+    def classes(self):
+        """Deprecated name of ``class_table``."""
+        warnings.warn("Predictor.classes is deprecated: use Predictor.class_table", DeprecationWarning, stacklevel=2)
+        return self.class_table
+
+    @property
     def checkpoint_sha256(self) -> str:
         if self._sha is None:
             self._sha = sha256_file(self.checkpoint)
@@ -204,8 +218,9 @@ class Predictor:
             self._text_encoder = get_text_encoder(self.text_encoder_name)
         return self._text_encoder
 
-    def prepare(self, images: Sequence[str | Path], intrinsics: IntrinsicsSpec | None = None) -> PreparedViews:
-        """Decode image files, pick their intrinsics (flags, file, EXIF or the default), then ``frame_views``."""
+    def prepare(self, images: Sequence[str | Path], K: IntrinsicsSpec | ArrayLike | None = None) -> PreparedViews:
+        """Decode image files, pick their intrinsics (``K``: pixel K, or an ``IntrinsicsSpec``: flags, file, EXIF
+        or the default), then ``frame_views``."""
         if len(images) < 2:
             raise BadInputError(images[0] if images else None, "SIU3R needs at least 2 images of the scene")
         arrays, infos = [], []
@@ -214,7 +229,12 @@ class Predictor:
             arrays.append(a)
             infos.append(info)
         said: list[str] = []
-        ks, notes = resolve_intrinsics(intrinsics or IntrinsicsSpec(), infos, said)
+        if K is None or isinstance(K, IntrinsicsSpec):
+            ks, notes = resolve_intrinsics(K or IntrinsicsSpec(), infos, said)
+        else:  # pixel K of the files, as predict_views takes it
+            ks = as_intrinsics_list(K, len(arrays))
+            check_intrinsics(ks, infos)
+            notes = ["intrinsics given (K)"] * len(arrays)
         prep = self.frame_views(arrays, ks, infos, notes, [str(p) for p in images])
         prep.warnings[:0] = said
         return prep
@@ -257,15 +277,25 @@ class Predictor:
 
     # ------------------------------------------------------------------------------------------------ predict
     @torch.no_grad()
-    def predict(self, images: Sequence[str | Path], texts: Sequence[str] = (),
-                intrinsics: IntrinsicsSpec | None = None, orbit_views: int = 0,
-                known_poses: torch.Tensor | None = None) -> Prediction:
+    def predict(self, images: Sequence[str | Path], K: IntrinsicsSpec | ArrayLike | None = None, poses=None,
+                texts: Sequence[str] = (), orbit_views: int = 0, *, intrinsics: IntrinsicsSpec | None = None,
+                known_poses=None) -> Prediction:
         """One scene from image files: load them, resolve their intrinsics, then the same path as
-        ``predict_views``. ``known_poses`` ([V, 4, 4] camera-to-view-0, OpenCV) replaces the PnP estimate
-        (evaluation with ground-truth poses, as the authors' protocol does)."""
+        ``predict_views`` (the same parameters in the same order).
+
+        Args:
+            images: V >= 2 image paths.
+            K: the files' intrinsics: an ``IntrinsicsSpec`` (flags, a file, EXIF or the default; None = EXIF,
+                else the default) or their pixel K, [3, 3] or [V, 3, 3], as ``predict_views`` takes it.
+            poses: optional [V, 4, 4] camera-to-view-0 (OpenCV), replacing the PnP estimate (evaluation with
+                ground-truth poses, as the authors' protocol does).
+            texts, orbit_views: as ``predict_views``.
+            intrinsics, known_poses: deprecated names of ``K`` and ``poses``.
+        """
+        K, poses, texts, orbit_views = _legacy_predict_args(K, poses, texts, orbit_views, intrinsics, known_poses)
         t = time.perf_counter()
-        prep = self.prepare(images, intrinsics)
-        return self._predict_prepared(prep, texts, orbit_views, known_poses, time.perf_counter() - t)
+        prep = self.prepare(images, K)
+        return self._predict_prepared(prep, texts, orbit_views, poses, time.perf_counter() - t)
 
     def prepare_video(self, path: str | Path, n_frames: int = 2, frames_at: Sequence[float] | None = None,
                       intrinsics: IntrinsicsSpec | None = None) -> tuple[PreparedViews, Keyframes]:
@@ -325,7 +355,7 @@ class Predictor:
         return self._predict_prepared(prep, texts, orbit_views, poses, time.perf_counter() - t)
 
     def _predict_prepared(self, prep: PreparedViews, texts: Sequence[str], orbit_views: int,
-                          known_poses, preprocess_s: float) -> Prediction:
+                          poses, preprocess_s: float) -> Prediction:
         timings: dict[str, float] = {"preprocess": preprocess_s}
         texts = list(texts)
         v = len(prep.names)
@@ -351,14 +381,14 @@ class Predictor:
             gaussians.opacities[~torch.from_numpy(np.asarray(shown)).reshape(-1)] = 0.0
 
         t = time.perf_counter()
-        if known_poses is not None:
-            if isinstance(known_poses, torch.Tensor):
-                known_poses = known_poses.detach().cpu()
-            known_poses = torch.as_tensor(np.asarray(known_poses, dtype=np.float32))
-            if tuple(known_poses.shape) != (v, 4, 4):
+        if poses is not None:
+            if isinstance(poses, torch.Tensor):
+                poses = poses.detach().cpu()
+            poses = torch.as_tensor(np.asarray(poses, dtype=np.float32))
+            if tuple(poses.shape) != (v, 4, 4):
                 raise BadInputError(None, f"poses must be [{v}, 4, 4] camera-to-view-0 matrices for {v} images "
-                                          f"(got shape {list(known_poses.shape)})")
-            cams = Cameras.from_pixel_intrinsics(torch.as_tensor(known_poses).float(), prep.K_model, w, h)
+                                          f"(got shape {list(poses.shape)})")
+            cams = Cameras.from_pixel_intrinsics(torch.as_tensor(poses).float(), prep.K_model, w, h)
             pose_notes = ["poses given (not estimated)"] * v
         else:
             cams, pose_notes = self._estimate_cameras(gaussians, prep.K_model, w, h, v)
@@ -372,7 +402,7 @@ class Predictor:
         if use_module and self.lifting.aggregation:  # aggregated in the lifting's own render pass
             text_masks = torch.stack([query_mask(out.mask_logits[0], referred_query(out.text_logits[0, ti])[0], (h, w))
                                       for ti in range(len(texts))], -1).reshape(-1, len(texts))
-        res = lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, self.classes, self.lifting,
+        res = lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, self.class_table, self.lifting,
                    extra=text_masks)
         gaussians.semantic_label = res.gaussian_semantic.to(torch.int32)
         gaussians.instance_label = res.gaussian_instance.to(torch.int32)
@@ -384,12 +414,12 @@ class Predictor:
                 sel = select_by_text_module(text, out.text_logits[0, ti], out.mask_logits[0], res, gaussians, cams,
                                             self.lifting, lifted=lifted)
             else:
-                sel = select_by_class_name(text, self.text_encoder, res, self.classes)
+                sel = select_by_class_name(text, self.text_encoder, res, self.class_table)
             if self.relations and not parse_referral(text).plain:
                 from .text.referral import pixel_scene_geometry, relational_selection
 
-                geometry = geometry or pixel_scene_geometry(gaussians, cams, self.classes, res)
-                sel = relational_selection(text, sel, res, gaussians, cams, self.text_encoder, self.classes,
+                geometry = geometry or pixel_scene_geometry(gaussians, cams, self.class_table, res)
+                sel = relational_selection(text, sel, res, gaussians, cams, self.text_encoder, self.class_table,
                                            out.text_logits[0, ti] if use_module else None, geometry)
             selections.append(sel)
         timings["lifting"] = time.perf_counter() - t
@@ -436,7 +466,7 @@ class Predictor:
                            seen=[f.image_mask_in_model() for f in prep.frames])
         scores = {s.id: s.score for s in res.segments}
         keep = renderable_mask(gaussians)  # counts are those of scene.ply, everywhere
-        instances = summarize_instances(gaussians.filter(keep), self.classes, scores)
+        instances = summarize_instances(gaussians.filter(keep), self.class_table, scores)
         queries = []
         for k, s in enumerate(selections):
             files = [f"views/{name}_text{k}.png" for name in prep.names]
@@ -464,7 +494,7 @@ class Predictor:
                                  f"(median baseline to view 0: {scale:.3f})"),
             "siu3r_version": package_version(),
         }
-        return Scene(gaussians=gaussians, cameras=cams, class_table=self.classes, instances=instances,
+        return Scene(gaussians=gaussians, cameras=cams, class_table=self.class_table, instances=instances,
                      text_queries=queries, views=views, view_names=list(prep.names), provenance=provenance,
                      notes=notes, frames=list(prep.frames), output_frame=self.output_size, keep=keep)
 
@@ -477,3 +507,29 @@ class Predictor:
         r = render_labelled(g, cams, scene_channels(res, scene.class_table, self.lifting))
         return view_maps(r, [f"orbit{k:03d}" for k in range(n)])
 
+
+def _legacy_predict_args(K, poses, texts, orbit_views, intrinsics, known_poses):
+    """``predict``'s (K, poses, texts, orbit_views) from a call in its old form ``predict(images, texts,
+    intrinsics, orbit_views, known_poses)`` (positional or by the old keywords), with a DeprecationWarning."""
+    def said(old: str, new: str) -> None:
+        # said <- _legacy_predict_args <- predict <- torch.no_grad's wrapper <- the caller
+        warnings.warn(f"Predictor.predict: {old} is deprecated: {new}", DeprecationWarning, stacklevel=5)
+
+    if isinstance(K, (list, tuple)) and all(isinstance(t, str) for t in K):  # the old order: texts second
+        said("texts as the second argument", "predict(images, K, poses, texts, orbit_views), as predict_views")
+        # the old third, fourth and fifth positionals are intrinsics, orbit_views and known_poses
+        old_poses = None if isinstance(orbit_views, int) else orbit_views
+        orbit_views = texts if isinstance(texts, int) else orbit_views if old_poses is None else 0
+        K, poses, texts = poses, old_poses, K
+    if intrinsics is not None:
+        said("intrinsics=", "pass it as K=")
+        if K is not None:
+            raise TypeError("Predictor.predict: K and its deprecated name intrinsics are one parameter: give one")
+        K = intrinsics
+    if known_poses is not None:
+        said("known_poses=", "pass it as poses=")
+        if poses is not None:
+            raise TypeError("Predictor.predict: poses and its deprecated name known_poses are one parameter: "
+                            "give one")
+        poses = known_poses
+    return K, poses, texts, orbit_views
