@@ -56,20 +56,9 @@ SUBMODULES = ("checkpoints", "data", "download", "edit", "evaluation", "export",
 
 
 def _version() -> str:
-    try:
-        from importlib.metadata import PackageNotFoundError, version
+    from siu3r_core.version import package_version
 
-        return version("siu3r")
-    except PackageNotFoundError:  # a source tree on sys.path, not installed: read pyproject.toml
-        import re
-        from pathlib import Path
-
-        pyproject = Path(__file__).resolve().parents[2] / "pyproject.toml"
-        if pyproject.is_file():
-            m = re.search(r'^version\s*=\s*"([^"]+)"', pyproject.read_text(), re.MULTILINE)
-            if m:
-                return m.group(1)
-        return "unknown"
+    return package_version()
 
 
 # __version__ is read on first use: importlib.metadata costs ~35 ms of every CLI start

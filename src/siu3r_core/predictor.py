@@ -7,55 +7,43 @@ resolves text queries, and returns a ``Scene`` ready for ``io.bundle.write_bundl
 """
 from __future__ import annotations
 
-import hashlib
 import json
-import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from .bundled import ASSETS, BUNDLED_MODEL, default_checkpoint  # noqa: F401 - re-exported (their old home)
 from .errors import BadInputError, CheckpointError, ParameterError
 from .framing import CROP_MODES, ImageFrame, fit_image
 from .intrinsics import IntrinsicsSpec, as_intrinsics_list, check_intrinsics, resolve_intrinsics
+from .io.checksum import sha256_file
 from .io.images import as_image_list, float_to_uint8, load_rgb
 from .keyframes import Keyframes, frames_at_times, select_keyframes
-from .lifting import (
-    LiftingConfig,
-    LiftResult,
+from .lifting import LiftingConfig, LiftResult, lift, scene_channels
+from .pose import estimate_pose, near_duplicate_views
+from .precision import PrecisionChoice, check_precision, resolve_precision, warn_once
+from .render.labelled import LabelledViews, render_labelled, view_maps
+from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
+from .text.relations import parse_referral
+from .text.selection import (
     TextSelection,
-    lift,
     query_mask,
     referred_query,
-    scene_channels,
     select_by_class_name,
     select_by_text_module,
 )
-from .pose import estimate_pose, near_duplicate_views
-from .precision import PrecisionChoice, check_precision, resolve_precision, warn_once
-from .render.labelled import LabelledViews, render_labelled
-from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
-from .text.relations import parse_referral
-from .types import Cameras, Gaussians
+from .types import Cameras, Gaussians, normalised_intrinsics
+from .version import package_version
 
 OUTPUT_SIZES = ("original", "model")
 CROP_WARN_FRACTION = 0.10
 """Warn when the centre crop drops more than this share of an image's area."""
-
-
-def sha256_file(path: str | Path, chunk: int = 1 << 22) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while True:
-            b = fh.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
 
 
 @dataclass
@@ -87,11 +75,17 @@ class Prediction:
     per-stage timings (seconds) and the orbit views (when asked)."""
 
     scene: Scene
-    lift: LiftResult
+    lift_result: LiftResult
     texts: list[TextSelection]
     timings: dict[str, float] = field(default_factory=dict)
     orbit: list[ViewMaps] = field(default_factory=list)
-    lifting: LiftingConfig | None = None  # the thresholds the labels were decoded with
+    lifting: LiftingConfig | None = None  # the thresholds the labels were decoded with (``Predictor.lifting``)
+
+    @property
+    def lift(self) -> LiftResult:
+        """Deprecated name of ``lift_result`` (``lifting`` is the configuration, as on ``Predictor``)."""
+        warnings.warn("Prediction.lift is deprecated: use Prediction.lift_result", DeprecationWarning, stacklevel=2)
+        return self.lift_result
 
     def render(self, cameras: Cameras) -> LabelledViews:
         """Colour, depth and labels of the scene in any cameras (novel views; one image size for all), one
@@ -105,7 +99,7 @@ class Prediction:
             [C, H, W] int32 (0 = unlabelled), on the CPU.
         """
         return render_labelled(self.scene.gaussians, cameras,
-                               scene_channels(self.lift, self.scene.class_table, self.lifting))
+                               scene_channels(self.lift_result, self.scene.class_table, self.lifting))
 
     def labels(self, view: int, frame: str = "original") -> tuple[np.ndarray, np.ndarray]:
         """(semantic [H, W] class ids, instance [H, W] ids) of input view ``view``; 0 = unlabelled / unknown.
@@ -181,7 +175,7 @@ class Predictor:
         self.precision: PrecisionChoice = resolve_precision(precision, self.device, self.cfg.name)
         if self.precision.warning:
             warn_once(self.precision.warning)
-        self.classes = self.model.classes
+        self.class_table = self.model.classes  # the semantic head's classes (as ``Scene.class_table``)
         self.lifting = lifting or LiftingConfig()
         self.text_encoder_name = text_encoder
         self._text_encoder = None
@@ -200,11 +194,16 @@ class Predictor:
             self.text_module_trained = bool(provenance.get("text_module_trained", False))
         else:
             self.text_module_trained = True
-        self.model_provenance = provenance
         self._sha = None
         self.load_seconds = time.perf_counter() - t0
 
     # ------------------------------------------------------------------------------------------------ helpers
+    @property
+    def classes(self):
+        """Deprecated name of ``class_table``."""
+        warnings.warn("Predictor.classes is deprecated: use Predictor.class_table", DeprecationWarning, stacklevel=2)
+        return self.class_table
+
     @property
     def checkpoint_sha256(self) -> str:
         if self._sha is None:
@@ -219,8 +218,9 @@ class Predictor:
             self._text_encoder = get_text_encoder(self.text_encoder_name)
         return self._text_encoder
 
-    def prepare(self, images: Sequence[str | Path], intrinsics: IntrinsicsSpec | None = None) -> PreparedViews:
-        """Decode image files, pick their intrinsics (flags, file, EXIF or the default), then ``frame_views``."""
+    def prepare(self, images: Sequence[str | Path], K: IntrinsicsSpec | ArrayLike | None = None) -> PreparedViews:
+        """Decode image files, pick their intrinsics (``K``: pixel K, or an ``IntrinsicsSpec``: flags, file, EXIF
+        or the default), then ``frame_views``."""
         if len(images) < 2:
             raise BadInputError(images[0] if images else None, "SIU3R needs at least 2 images of the scene")
         arrays, infos = [], []
@@ -229,7 +229,12 @@ class Predictor:
             arrays.append(a)
             infos.append(info)
         said: list[str] = []
-        ks, notes = resolve_intrinsics(intrinsics or IntrinsicsSpec(), infos, said)
+        if K is None or isinstance(K, IntrinsicsSpec):
+            ks, notes = resolve_intrinsics(K or IntrinsicsSpec(), infos, said)
+        else:  # pixel K of the files, as predict_views takes it
+            ks = as_intrinsics_list(K, len(arrays))
+            check_intrinsics(ks, infos)
+            notes = ["intrinsics given (K)"] * len(arrays)
         prep = self.frame_views(arrays, ks, infos, notes, [str(p) for p in images])
         prep.warnings[:0] = said
         return prep
@@ -272,15 +277,25 @@ class Predictor:
 
     # ------------------------------------------------------------------------------------------------ predict
     @torch.no_grad()
-    def predict(self, images: Sequence[str | Path], texts: Sequence[str] = (),
-                intrinsics: IntrinsicsSpec | None = None, orbit_views: int = 0,
-                known_poses: torch.Tensor | None = None) -> Prediction:
+    def predict(self, images: Sequence[str | Path], K: IntrinsicsSpec | ArrayLike | None = None, poses=None,
+                texts: Sequence[str] = (), orbit_views: int = 0, *, intrinsics: IntrinsicsSpec | None = None,
+                known_poses=None) -> Prediction:
         """One scene from image files: load them, resolve their intrinsics, then the same path as
-        ``predict_views``. ``known_poses`` ([V, 4, 4] camera-to-view-0, OpenCV) replaces the PnP estimate
-        (evaluation with ground-truth poses, as the authors' protocol does)."""
+        ``predict_views`` (the same parameters in the same order).
+
+        Args:
+            images: V >= 2 image paths.
+            K: the files' intrinsics: an ``IntrinsicsSpec`` (flags, a file, EXIF or the default; None = EXIF,
+                else the default) or their pixel K, [3, 3] or [V, 3, 3], as ``predict_views`` takes it.
+            poses: optional [V, 4, 4] camera-to-view-0 (OpenCV), replacing the PnP estimate (evaluation with
+                ground-truth poses, as the authors' protocol does).
+            texts, orbit_views: as ``predict_views``.
+            intrinsics, known_poses: deprecated names of ``K`` and ``poses``.
+        """
+        K, poses, texts, orbit_views = _legacy_predict_args(K, poses, texts, orbit_views, intrinsics, known_poses)
         t = time.perf_counter()
-        prep = self.prepare(images, intrinsics)
-        return self._predict_prepared(prep, texts, orbit_views, known_poses, time.perf_counter() - t)
+        prep = self.prepare(images, K)
+        return self._predict_prepared(prep, texts, orbit_views, poses, time.perf_counter() - t)
 
     def prepare_video(self, path: str | Path, n_frames: int = 2, frames_at: Sequence[float] | None = None,
                       intrinsics: IntrinsicsSpec | None = None) -> tuple[PreparedViews, Keyframes]:
@@ -319,7 +334,7 @@ class Predictor:
         Args:
             images: [V, H, W, 3] array or tensor (uint8, uint16, or float in [0, 1]), or a list of V [H, W, 3]
                 (or [H, W] grey) images of any sizes; V >= 2. RGB order.
-            K: pixel intrinsics of those images, [3, 3] (shared) or [V, 3, 3] (pixel-centre convention).
+            K: pixel intrinsics of those images, [3, 3] (shared) or [V, 3, 3] (pixel-centre convention, OpenCV).
             poses: optional [V, 4, 4] camera-to-view-0 (OpenCV); None = estimated from the Gaussians (PnP).
             texts: referring sentences to resolve to instances.
             orbit_views: render this many novel views around view 0 (``Prediction.orbit``).
@@ -340,14 +355,12 @@ class Predictor:
         return self._predict_prepared(prep, texts, orbit_views, poses, time.perf_counter() - t)
 
     def _predict_prepared(self, prep: PreparedViews, texts: Sequence[str], orbit_views: int,
-                          known_poses, preprocess_s: float) -> Prediction:
+                          poses, preprocess_s: float) -> Prediction:
         timings: dict[str, float] = {"preprocess": preprocess_s}
         texts = list(texts)
         v = len(prep.names)
         h, w = self.cfg.image_size
-        K_norm = prep.K_model.clone()
-        K_norm[:, 0] /= w
-        K_norm[:, 1] /= h
+        K_norm = normalised_intrinsics(prep.K_model, w, h)
 
         text_emb = None
         use_module = bool(texts) and self.text_module_trained
@@ -368,14 +381,14 @@ class Predictor:
             gaussians.opacities[~torch.from_numpy(np.asarray(shown)).reshape(-1)] = 0.0
 
         t = time.perf_counter()
-        if known_poses is not None:
-            if isinstance(known_poses, torch.Tensor):
-                known_poses = known_poses.detach().cpu()
-            known_poses = torch.as_tensor(np.asarray(known_poses, dtype=np.float32))
-            if tuple(known_poses.shape) != (v, 4, 4):
+        if poses is not None:
+            if isinstance(poses, torch.Tensor):
+                poses = poses.detach().cpu()
+            poses = torch.as_tensor(np.asarray(poses, dtype=np.float32))
+            if tuple(poses.shape) != (v, 4, 4):
                 raise BadInputError(None, f"poses must be [{v}, 4, 4] camera-to-view-0 matrices for {v} images "
-                                          f"(got shape {list(known_poses.shape)})")
-            cams = Cameras.from_pixel_intrinsics(torch.as_tensor(known_poses).float(), prep.K_model, w, h)
+                                          f"(got shape {list(poses.shape)})")
+            cams = Cameras.from_pixel_intrinsics(torch.as_tensor(poses).float(), prep.K_model, w, h)
             pose_notes = ["poses given (not estimated)"] * v
         else:
             cams, pose_notes = self._estimate_cameras(gaussians, prep.K_model, w, h, v)
@@ -389,7 +402,7 @@ class Predictor:
         if use_module and self.lifting.aggregation:  # aggregated in the lifting's own render pass
             text_masks = torch.stack([query_mask(out.mask_logits[0], referred_query(out.text_logits[0, ti])[0], (h, w))
                                       for ti in range(len(texts))], -1).reshape(-1, len(texts))
-        res = lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, self.classes, self.lifting,
+        res = lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, self.class_table, self.lifting,
                    extra=text_masks)
         gaussians.semantic_label = res.gaussian_semantic.to(torch.int32)
         gaussians.instance_label = res.gaussian_instance.to(torch.int32)
@@ -401,12 +414,12 @@ class Predictor:
                 sel = select_by_text_module(text, out.text_logits[0, ti], out.mask_logits[0], res, gaussians, cams,
                                             self.lifting, lifted=lifted)
             else:
-                sel = select_by_class_name(text, self.text_encoder, res, self.classes)
+                sel = select_by_class_name(text, self.text_encoder, res, self.class_table)
             if self.relations and not parse_referral(text).plain:
                 from .text.referral import pixel_scene_geometry, relational_selection
 
-                geometry = geometry or pixel_scene_geometry(gaussians, cams, self.classes, res)
-                sel = relational_selection(text, sel, res, gaussians, cams, self.text_encoder, self.classes,
+                geometry = geometry or pixel_scene_geometry(gaussians, cams, self.class_table, res)
+                sel = relational_selection(text, sel, res, gaussians, cams, self.text_encoder, self.class_table,
                                            out.text_logits[0, ti] if use_module else None, geometry)
             selections.append(sel)
         timings["lifting"] = time.perf_counter() - t
@@ -449,13 +462,11 @@ class Predictor:
         rendered = res.context_render  # the aggregation's pass already drew them
         if rendered is None:  # 2D-only decoding renders nothing while lifting
             rendered = render_labelled(gaussians, cams)
-        for i in range(v):
-            seen = prep.frames[i].image_mask_in_model()
-            views.append(ViewMaps(f"{prep.names[i]}_render", rendered.rgb[i].numpy(),
-                                  np.where(seen, rendered.depth[i].numpy(), 0.0).astype(np.float32)))
+        views += view_maps(rendered, [f"{name}_render" for name in prep.names], labels=False,
+                           seen=[f.image_mask_in_model() for f in prep.frames])
         scores = {s.id: s.score for s in res.segments}
         keep = renderable_mask(gaussians)  # counts are those of scene.ply, everywhere
-        instances = summarize_instances(gaussians.filter(keep), self.classes, scores)
+        instances = summarize_instances(gaussians.filter(keep), self.class_table, scores)
         queries = []
         for k, s in enumerate(selections):
             files = [f"views/{name}_text{k}.png" for name in prep.names]
@@ -481,9 +492,9 @@ class Predictor:
             "pose_estimation": pose_notes,
             "depth_scale_note": (f"units are the model's: metric metres if it was trained on metric data "
                                  f"(median baseline to view 0: {scale:.3f})"),
-            "siu3r_version": _version(),
+            "siu3r_version": package_version(),
         }
-        return Scene(gaussians=gaussians, cameras=cams, class_table=self.classes, instances=instances,
+        return Scene(gaussians=gaussians, cameras=cams, class_table=self.class_table, instances=instances,
                      text_queries=queries, views=views, view_names=list(prep.names), provenance=provenance,
                      notes=notes, frames=list(prep.frames), output_frame=self.output_size, keep=keep)
 
@@ -491,37 +502,34 @@ class Predictor:
         """``n`` novel views on a circle around the reference camera, looking at the scene's median depth point:
         colour, depth and labels of each from one rasterizer pass."""
         g = scene.gaussians
-        ref = scene.cameras[0]
         depth = float(torch.median(g.means[:, 2]).clamp_min(0.1))
-        target = np.array([0.0, 0.0, depth])
-        poses = []
-        for k in range(n):
-            a = 2 * math.pi * k / n
-            eye = np.array([math.cos(a), math.sin(a) * 0.5, 0.0]) * radius_frac * depth
-            poses.append(look_at(eye, target))
-        cams = Cameras(torch.tensor(np.stack(poses)).float(), ref.intrinsics.expand(n, 3, 3).clone(),
-                       ref.widths.expand(n).clone(), ref.heights.expand(n).clone())
+        cams = scene.cameras.orbit(n, depth, radius_frac)
         r = render_labelled(g, cams, scene_channels(res, scene.class_table, self.lifting))
-        return [ViewMaps(f"orbit{k:03d}", r.rgb[k].numpy(), r.depth[k].numpy(), r.semantic[k].numpy(),
-                         r.instance[k].numpy(), {}) for k in range(n)]
+        return view_maps(r, [f"orbit{k:03d}" for k in range(n)])
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, down: np.ndarray = np.array([0.0, 1.0, 0.0])) -> np.ndarray:
-    """Camera-to-world (OpenCV) at ``eye`` looking at ``target`` with image-down roughly along ``down``."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(down, z)
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    c2w = np.eye(4)
-    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = x, y, z, eye
-    return c2w
+def _legacy_predict_args(K, poses, texts, orbit_views, intrinsics, known_poses):
+    """``predict``'s (K, poses, texts, orbit_views) from a call in its old form ``predict(images, texts,
+    intrinsics, orbit_views, known_poses)`` (positional or by the old keywords), with a DeprecationWarning."""
+    def said(old: str, new: str) -> None:
+        # said <- _legacy_predict_args <- predict <- torch.no_grad's wrapper <- the caller
+        warnings.warn(f"Predictor.predict: {old} is deprecated: {new}", DeprecationWarning, stacklevel=5)
 
-
-def _version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("siu3r")
-    except Exception:  # noqa: BLE001
-        return "unknown"
+    if isinstance(K, (list, tuple)) and all(isinstance(t, str) for t in K):  # the old order: texts second
+        said("texts as the second argument", "predict(images, K, poses, texts, orbit_views), as predict_views")
+        # the old third, fourth and fifth positionals are intrinsics, orbit_views and known_poses
+        old_poses = None if isinstance(orbit_views, int) else orbit_views
+        orbit_views = texts if isinstance(texts, int) else orbit_views if old_poses is None else 0
+        K, poses, texts = poses, old_poses, K
+    if intrinsics is not None:
+        said("intrinsics=", "pass it as K=")
+        if K is not None:
+            raise TypeError("Predictor.predict: K and its deprecated name intrinsics are one parameter: give one")
+        K = intrinsics
+    if known_poses is not None:
+        said("known_poses=", "pass it as poses=")
+        if poses is not None:
+            raise TypeError("Predictor.predict: poses and its deprecated name known_poses are one parameter: "
+                            "give one")
+        poses = known_poses
+    return K, poses, texts, orbit_views
