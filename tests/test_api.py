@@ -212,3 +212,18 @@ def test_refill_in_the_core_runs_in_memory(predictor, tmp_path, cli):
                 "-o", str(tmp_path / "cuda"))
         assert r.returncode == 2 and "CUDA is not available" in r.stderr, r.stderr
         assert not (tmp_path / "cuda").exists()
+
+
+def test_job_functions_own_what_the_cli_used_to_do(demo_bundle, tmp_path, monkeypatch):
+    """train.resume reads the run's saved config itself; refill finds (or refuses) its model itself: a Python
+    user needs no copy of the CLI for either."""
+    import siu3r
+
+    with pytest.raises(siu3r.BadInputError, match="nothing to resume"):
+        siu3r.train.resume(tmp_path / "no_run")
+    monkeypatch.delenv("SIU3R_CHECKPOINT", raising=False)
+    scene = siu3r.read_bundle(demo_bundle)  # made by the test factory: no checkpoint recorded
+    with pytest.raises(siu3r.ParameterError) as e:
+        siu3r.edit.refill_checkpoint(scene)
+    assert e.value.params == ("refill", "checkpoint") and "needs the model" in str(e.value)
+    assert siu3r.edit.refill_checkpoint(scene, demo_bundle / "scene.ply") == demo_bundle / "scene.ply"

@@ -113,7 +113,7 @@ def test_export_cameras(demo_bundle, tmp_path):
 
 def test_export_refuses_unknown_and_existing(demo_bundle, tmp_path):
     scene = read_bundle(demo_bundle)
-    with pytest.raises(BadInputError, match="unknown export format"):
+    with pytest.raises(BadInputError, match="unknown format"):
         export_scene(scene, demo_bundle, "obj", tmp_path / "x")
     (tmp_path / "s.ply").write_text("keep me")
     with pytest.raises(BadInputError, match="overwrite"):

@@ -112,3 +112,27 @@ def test_missing_path_and_wrong_format(cli, demo_bundle, tmp_path):
 def test_usage_error_exit_code(cli, demo_bundle):
     r = cli("export", str(demo_bundle))  # --format and --out missing
     assert r.returncode == 2
+
+
+@pytest.mark.parametrize("fmt,args,flag", [("colmap", ["--color-by", "semantic"], "--color-by"),
+                                           ("points", ["--sh-degree", "2"], "--sh-degree"),
+                                           ("ply", ["--views", "4"], "--views"),
+                                           ("nerfstudio", ["--no-labels"], "--no-labels")])
+def test_an_option_the_format_does_not_take_is_refused(cli, demo_bundle, tmp_path, fmt, args, flag):
+    out = tmp_path / ("o.ply" if fmt in ("points", "ply") else "o")
+    r = cli("export", str(demo_bundle), "-f", fmt, "-o", str(out), *args)
+    _one_line_error(r, flag, f"--format {fmt}")
+    assert r.stderr.strip().splitlines()[-1].startswith(f"error: {flag} does not apply to --format {fmt}")
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_the_python_api_refuses_a_foreign_option_too(demo_bundle, tmp_path):
+    import siu3r
+    from siu3r.export import PointsOptions, export_scene
+
+    scene = siu3r.read_bundle(demo_bundle)
+    with pytest.raises(siu3r.ParameterError) as e:
+        export_scene(scene, demo_bundle, "colmap", tmp_path / "c", color_by="semantic")
+    assert e.value.params[:2] == ("color_by", "fmt") and str(e.value).startswith("color_by does not apply to fmt")
+    res = export_scene(scene, demo_bundle, "points", tmp_path / "p.ply", options=PointsOptions(color_by="instance"))
+    assert res.summary["color_by"] == "instance" and not (tmp_path / "c").exists()

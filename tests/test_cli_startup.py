@@ -37,11 +37,23 @@ def test_every_help_path_imports_nothing_heavy():
         assert res["heavy"] == [], f"siu3r {' '.join(path)} --help imported {res['heavy']}"
 
 
-def test_export_formats_listed_by_the_cli_are_the_exporters():
-    from siu3r_cli.export import FORMATS
+def test_export_formats_declared_with_their_options_are_the_exporters():
     from siu3r_core.export import EXPORTERS
+    from siu3r_core.export_options import FORMAT_OPTIONS
 
-    assert tuple(EXPORTERS) == FORMATS
+    assert tuple(EXPORTERS) == tuple(FORMAT_OPTIONS)
+
+
+def test_choice_lists_are_declared_once():
+    """The core's remaining tuples of choices are the option types' Literal choices (predictor.py keeps its own
+    constant until its split lands; this keeps the two equal)."""
+    from typing import get_args
+
+    from siu3r_core.framing import CROP_MODES
+    from siu3r_core.infer_options import CropMode, OutputSize
+    from siu3r_core.predictor import OUTPUT_SIZES
+
+    assert CROP_MODES == get_args(CropMode) and OUTPUT_SIZES == get_args(OutputSize)
 
 
 @pytest.mark.parametrize("args", [

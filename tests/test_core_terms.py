@@ -84,20 +84,10 @@ def _core_parameter_names() -> set[str]:
     return names
 
 
-def test_every_core_parameter_has_a_flag_in_the_cli_table():
-    from siu3r_cli.common import _SHARED_FLAGS, PARAM_FLAGS
-
-    known = set(_SHARED_FLAGS) | {p for table in PARAM_FLAGS.values() for p in table}
-    names = _core_parameter_names()
-    assert {"fx", "fov_deg", "file", "overwrite", "around", "color_by", "scenes", "init"} <= names
-    assert names - known == set(), "add these to siu3r_cli.common.PARAM_FLAGS"
-
-
-def test_cli_flag_table_names_real_options():
-    """Every flag in PARAM_FLAGS is an option of a command of that module (a renamed flag fails here)."""
+def _cli_options() -> dict[str, set[str]]:
+    """{Python parameter name: its flags} over every command of the CLI (the names the core's errors use)."""
     import typer.main
 
-    from siu3r_cli.common import PARAM_FLAGS
     from siu3r_cli.main import app
 
     options: dict[str, set[str]] = {}
@@ -105,14 +95,32 @@ def test_cli_flag_table_names_real_options():
     def walk(cmd):
         for sub in getattr(cmd, "commands", {}).values():
             walk(sub)
-        if cmd.callback is not None:
-            module = getattr(cmd.callback, "__module__", "").rsplit(".", 1)[-1]
-            options.setdefault(module, set()).update(o for p in cmd.params for o in p.opts)
+        for p in getattr(cmd, "params", []):
+            options.setdefault(p.name, set()).update(p.opts)
 
     walk(typer.main.get_command(app))
-    for module, table in PARAM_FLAGS.items():
-        missing = {flag for flag in table.values() if flag not in options.get(module, set())}
-        assert not missing, f"siu3r_cli.{module} has no option {missing}"
+    return options
+
+
+def test_every_core_parameter_is_the_python_name_of_a_cli_option():
+    """The CLI spells a core parameter as the option of the same Python name (one declaration: the option's
+    field or parameter), so each parameter the core names in an error must be one."""
+    names = _core_parameter_names()
+    assert {"fx", "fov_deg", "file", "overwrite", "around", "color_by", "scenes", "init"} <= names
+    missing = names - set(_cli_options())
+    assert missing == set(), f"no CLI option has these Python names (rename the option's parameter): {missing}"
+
+
+def test_flags_come_from_the_commands_own_options():
+    from siu3r_cli.common import flag_for
+    from siu3r_cli.infer import infer
+    from siu3r_cli.options import command_flags
+
+    flags = command_flags(infer)
+    assert (flags["fov_deg"], flags["file"], flags["n_frames"], flags["crop"]) == \
+        ("--fov", "--intrinsics", "--frames", "--crop")
+    assert flag_for(flags, "overwrite") == "--overwrite" and flag_for(flags, "not_an_option") == "--not-an-option"
+    assert _cli_options()["class_name"] == {"--class"} and _cli_options()["source"] == {"--from"}
 
 
 # ------------------------------------------------------------------------------------------ the CLI spells flags
@@ -135,7 +143,7 @@ def test_cli_prints_the_flag_for_a_core_parameter_error(case, demo_bundle, moved
         "around": ([*moved_bundle_args, "--around", "sideways", "-o", str(tmp_path / "o")],
                    "error: --around must be centroid or origin, got 'sideways'"),
         "color_by": (["export", str(demo_bundle), "--format", "points", "--color-by", "hue", "-o",
-                      str(tmp_path / "p.ply")], "error: --color-by must be rgb, semantic or instance, not 'hue'"),
+                      str(tmp_path / "p.ply")], "error: --color-by must be rgb, semantic or instance (got 'hue')"),
     }[case]
     r = run_cli(*args, "--quiet")
     assert r.returncode == 2, r.stderr

@@ -232,7 +232,7 @@ def test_cli_precision(cli, room1, tmp_path):
 def test_cli_eval_precision_is_checked_first(cli, tmp_path):
     r = cli("eval", "--precision", "half", "--data", str(tmp_path / "missing"))
     assert r.returncode == 2
-    assert r.stderr.strip().splitlines() == ["error: --precision must be auto, exact or fast, got 'half'"]
+    assert r.stderr.strip().splitlines() == ["error: --precision must be auto, exact or fast (got 'half')"]
 
 
 def test_eval_cache_fingerprint_only_changes_in_fast_mode(cpu, tmp_path):

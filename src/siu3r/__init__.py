@@ -58,7 +58,7 @@ _EXPORTS = {
 }
 
 # public submodules (each a thin lazy re-export, see its docstring)
-SUBMODULES = ("checkpoints", "data", "download", "evaluation", "export", "infer", "io", "train", "viewer")
+SUBMODULES = ("checkpoints", "data", "download", "evaluation", "export", "infer", "io", "options", "train", "viewer")
 
 __all__ = ["__version__", *_EXPORTS]
 

@@ -5,6 +5,7 @@ _EXPORTS = {
     "evaluate": ("siu3r_core.evaluate", "evaluate"),
     "EvalOptions": ("siu3r_core.evaluate", "EvalOptions"),
     "shard_info": ("siu3r_core.evaluate", "shard_info"),
+    "join_ranks": ("siu3r_core.evaluate", "join_ranks"),
     "score_prediction_dir": ("siu3r_core.prediction_dirs", "score_prediction_dir"),
     "authors_results": ("siu3r_core.metrics.report", "authors_results"),
     "render_table1": ("siu3r_core.metrics.report", "render_table1"),

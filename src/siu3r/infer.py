@@ -4,6 +4,12 @@ from ._lazy import lazy_exports
 
 _EXPORTS = {
     "run_scene": ("siu3r_core.infer_job", "run_scene"),
+    "run_batch": ("siu3r_core.batch", "run_batch"),
+    "SceneJob": ("siu3r_core.batch", "SceneJob"),
+    "SceneResult": ("siu3r_core.batch", "SceneResult"),
+    "SceneFailure": ("siu3r_core.batch", "SceneFailure"),
+    "BatchReport": ("siu3r_core.batch", "BatchReport"),
+    "BatchHooks": ("siu3r_core.batch", "BatchHooks"),
     "check_image_path": ("siu3r_core.infer_job", "check_image_path"),
     "check_scene_inputs": ("siu3r_core.infer_job", "check_scene_inputs"),
     "completed_bundle": ("siu3r_core.infer_job", "completed_bundle"),

@@ -6,6 +6,7 @@ _EXPORTS = {
     "TrainConfig": ("siu3r_core.train.config", "TrainConfig"),
     "load_train_config": ("siu3r_core.train.config", "load_train_config"),
     "train": ("siu3r_core.train.loop", "train"),
+    "resume": ("siu3r_core.train.loop", "resume"),
 }
 __all__ = list(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -2,23 +2,13 @@
 from __future__ import annotations
 
 import shlex
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 from siu3r import BadInputError
 
-
-@dataclass
-class SceneJob:
-    """One scene to infer: its images (or one video), its output bundle and its referring sentences; for a
-    video, how many keyframes to choose or the times (seconds) to take them at."""
-
-    images: list[Path]
-    out: Path
-    texts: list[str]
-    frames: Optional[int] = None
-    frames_at: Optional[list[float]] = None
+if TYPE_CHECKING:
+    from siu3r.infer import SceneJob
 
 
 def parse_times(value: str, where: str) -> list[float]:
@@ -30,7 +20,7 @@ def parse_times(value: str, where: str) -> list[float]:
 
 
 def parse_batch_file(path: Path, default_texts: list[str], out_root: Path, default_frames: Optional[int] = None,
-                     default_frames_at: Optional[list[float]] = None) -> list[SceneJob]:
+                     default_frames_at: Optional[list[float]] = None) -> "list[SceneJob]":
     """One scene per line: image paths (or one video), then optionally ``--text "..."`` (repeatable),
     ``--out DIR`` and, for a video, ``--frames N`` or ``--frames-at T1,T2,...``.
 
@@ -38,7 +28,7 @@ def parse_batch_file(path: Path, default_texts: list[str], out_root: Path, defau
     ``--out`` writes to ``out_root/sceneNNN_<first image>``; one without ``--text`` uses ``default_texts``; a video
     line without ``--frames`` / ``--frames-at`` uses the defaults.
     """
-    from siu3r.infer import is_video_path  # here, not at the top: the CLI's start stays light
+    from siu3r.infer import SceneJob, is_video_path  # here, not at the top: the CLI's start stays light
 
     if not path.is_file():
         raise BadInputError(path, "no such batch file")

@@ -3,7 +3,7 @@
 - errors: a ``Siu3rError`` (``BadInputError`` and friends) becomes one line on stderr and its exit code
   (2 for bad input or usage); anything unexpected becomes one line and exit code 1 (``SIU3R_DEBUG=1``
   shows the traceback). The core names parameters in its own terms (``ParameterError.params``: ``fov_deg``,
-  ``overwrite``); ``PARAM_FLAGS`` turns each into the flag that sets it (``--fov``, ``--overwrite``);
+  ``overwrite``); each is spelled as the command's option of that Python name (``--fov``), else with dashes;
 - output: rich progress and tables on a TTY, plain lines otherwise; ``--json`` prints one JSON object on stdout;
   ``--quiet`` silences progress;
 - never a prompt.
@@ -25,6 +25,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from siu3r import Siu3rError
+
+from .options import command_flags
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -48,38 +50,16 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     raise typer.Exit(code)
 
 
-# The core's parameter names -> the flags that set them, per command module; a name not listed is spelled
-# "--name-with-dashes" (the common case: same word). tests/test_core_terms.py checks every parameter the core
-# names in an error is known here.
-_SHARED_FLAGS = {
-    "overwrite": "--overwrite", "checkpoint": "--checkpoint", "config": "--config", "data": "--data",
-    "init": "--init", "out": "--out", "device": "--device",
-}
-PARAM_FLAGS: dict[str, dict[str, str]] = {
-    "infer": {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "fov_deg": "--fov", "file": "--intrinsics",
-              "crop": "--crop", "output_size": "--output-size", "precision": "--precision",
-              "n_frames": "--frames", "frames_at": "--frames-at", "resume": "--resume"},
-    "edit": {"ids": "--id", "class_name": "--class", "text": "--text", "color": "--color", "hue_shift": "--hue-shift",
-             "around": "--around", "snap_to_floor": "--snap-to-floor", "refill": "--refill",
-             "translate": "--translate", "rotate_deg": "--rotate-deg"},
-    "export": {"color_by": "--color-by", "views": "--views", "voxel_size": "--voxel-size", "trunc": "--trunc",
-               "min_component": "--min-component"},
-    "train": {"resume": "--resume"},
-    "eval": {"allow_missing": "--allow-missing", "limit": "--limit", "split": "--split", "precision": "--precision"},
-    "download": {"split": "--split", "limit": "--limit", "scenes": "--scene", "source": "--from"},
-    "prepare": {"labels": "--labels", "scenes": "--scenes", "split": "--split"},
-}
+def flag_for(flags: dict[str, str], param: str) -> str:
+    """The flag that sets the core's parameter ``param``: the command's own option of that Python name (``flags``,
+    from ``options.command_flags``: ``fov_deg`` -> ``--fov``), else the name with dashes (``--overwrite``)."""
+    return flags.get(param) or "--" + param.replace("_", "-")
 
 
-def flag_for(command: str, param: str) -> str:
-    """The flag of ``command`` (a module of siu3r_cli: infer, edit, ...) that sets the core's ``param``."""
-    return PARAM_FLAGS.get(command, {}).get(param) or _SHARED_FLAGS.get(param) or "--" + param.replace("_", "-")
-
-
-def error_message(exc: BaseException, command: str) -> str:
-    """A core error as ``command`` reports it: parameters named by their flags."""
+def error_message(exc: BaseException, flags: dict[str, str]) -> str:
+    """A core error as a command reports it: parameters named by the command's flags (``flags``)."""
     if isinstance(exc, Siu3rError):
-        return exc.spelled(lambda p: flag_for(command, p))
+        return exc.spelled(lambda p: flag_for(flags, p))
     return str(exc)
 
 
@@ -91,12 +71,13 @@ def _non_finite(value: Any) -> bool:
     return False
 
 
-def check_finite_options(kwargs: dict[str, Any]) -> None:
+def check_finite_options(kwargs: dict[str, Any], flags: dict[str, str]) -> None:
     """Refuse NaN / inf in any numeric option or argument (typer parses 'nan' and 'inf' as floats)."""
     for name, value in kwargs.items():
-        if _non_finite(value):
-            flag = "--" + name.rstrip("_").replace("_", "-")
-            fail(f"{flag}: numbers must be finite, got {value!r}")
+        if isinstance(value, dict):  # the options a command received as a group (options.given_fields_of)
+            check_finite_options(value, flags)
+        elif _non_finite(value):
+            fail(f"{flag_for(flags, name.rstrip('_'))}: numbers must be finite, got {value!r}")
 
 
 class Terminated(BaseException):
@@ -128,7 +109,6 @@ def outputs_complete() -> None:
 def handle_errors(fn: Callable) -> Callable:
     """Decorator for command functions: non-finite numbers refused; exceptions mapped to one line + exit code."""
 
-    command = fn.__module__.rsplit(".", 1)[-1]  # siu3r_cli.infer -> infer (the PARAM_FLAGS key)
     writes = fn.__name__ not in _READ_ONLY_COMMANDS
 
     @functools.wraps(fn)
@@ -137,12 +117,12 @@ def handle_errors(fn: Callable) -> Callable:
         _outputs_pending[0] = True
         _exit_cleanly_on_sigterm()
         try:
-            check_finite_options(kwargs)
+            check_finite_options(kwargs, command_flags(fn))
             return fn(*args, **kwargs)
         except (typer.Exit, typer.Abort, SystemExit):
             raise
         except Siu3rError as exc:
-            fail(error_message(exc, command), exc.exit_code)
+            fail(error_message(exc, command_flags(fn)), exc.exit_code)
         except KeyboardInterrupt:
             fail("interrupted", 130)
         except Terminated:

@@ -92,7 +92,7 @@ def download(
     force: bool = typer.Option(False, "--force", help="Download and convert again even if present (drops any "
                                "partial download of the name)."),
     split: str = typer.Option("val", "--split", help="scannet: val | train."),
-    scene: Optional[List[str]] = typer.Option(None, "--scene", help="scannet: only this scene (repeatable)."),
+    scenes: Optional[List[str]] = typer.Option(None, "--scene", help="scannet: only this scene (repeatable)."),
     limit: Optional[int] = typer.Option(None, "--limit", help="scannet: only the first N scenes (val: in "
                                         "val_pair.json order)."),
     source: Optional[Path] = typer.Option(None, "--from", help="A checkpoint file fetched by hand: checked "
@@ -112,7 +112,7 @@ def download(
         fail(f"--split must be val or train, got {split!r}")
     if limit is not None and limit <= 0:
         fail("--limit must be positive")
-    if (scene or limit) and not any(e.kind == "dataset" for e in entries):
+    if (scenes or limit) and not any(e.kind == "dataset" for e in entries):
         fail("--scene and --limit apply to scannet only")
     if source is not None and len(entries) != 1:
         fail("--from registers one file: give exactly one NAME")
@@ -126,7 +126,7 @@ def download(
     try:
         for e in entries:
             rep.info(f"{e.name}: {e.source_url()} ({e.licence})")
-            res = fetch_one(e.name, dest=dest, force=force, split=split, scenes=list(scene or []) or None,
+            res = fetch_one(e.name, dest=dest, force=force, split=split, scenes=list(scenes or []) or None,
                             limit=limit, progress_factory=new_bar, info=rep.info, source=source, wait=not no_wait)
             results.append(res)
             if res.get("status") == "present":

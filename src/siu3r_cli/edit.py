@@ -79,22 +79,11 @@ def remove_cmd(scene_dir: Path = SceneArg, ids: Optional[List[int]] = IdOpt, cla
         _report(rep, res, "remove")
         return
     with rep.stage("refilling"):
-        res = edit.refill(scene, sel, scene_dir, target, checkpoint=_refill_checkpoint(scene, checkpoint),
+        res = edit.refill(scene, sel, scene_dir, target, checkpoint=checkpoint,
                           device=resolve_device(device), method=inpaint, overwrite=overwrite)
     for h in res.holes:
         rep.info(f"hole in {h['view']}: {h['hole_pixels']} px ({100 * h['hole_fraction']:.1f}%)")
     _report(rep, res, "remove")
-
-
-def _refill_checkpoint(scene, checkpoint: Optional[Path]):
-    """--checkpoint, else the model that made the bundle, else $SIU3R_CHECKPOINT."""
-    from siu3r.download import resolve_checkpoint
-
-    ckpt = resolve_checkpoint(checkpoint, use_env=False) or scene.provenance.get("checkpoint") \
-        or resolve_checkpoint(None)
-    if not ckpt or not Path(ckpt).is_file():
-        fail(f"--refill needs the model: pass --checkpoint (the bundle's {ckpt!r} is not available)")
-    return ckpt
 
 
 @app.command("recolor")

@@ -18,6 +18,7 @@ from typing import Optional
 import typer
 
 from siu3r import BadInputError
+from siu3r.options import ReportOptions, check_precision
 
 from .common import (
     DeviceOption,
@@ -30,9 +31,11 @@ from .common import (
     report_precision,
     resolve_device,
 )
+from .options import expand_options, fields_of
 
 
 @handle_errors
+@expand_options
 def eval_cmd(
     data: Optional[Path] = typer.Option(None, "--data", help="Processed dataset (default $SIU3R_DATA or "
                                         "./data/scannet)."),
@@ -40,9 +43,7 @@ def eval_cmd(
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", "-c", help="Model file or name "
                                               "(`siu3r models`; default $SIU3R_CHECKPOINT, else the bundled tiny)."),
     config: Optional[str] = typer.Option(None, "--config", help="Model config for checkpoints without one."),
-    protocol: str = typer.Option("corrected", "--protocol", help="corrected | official (both are computed; "
-                                 "this picks the one printed)."),
-    views: str = typer.Option("all", "--views", help="context | novel | all."),
+    report: ReportOptions = fields_of(ReportOptions),
     pairs: Optional[Path] = typer.Option(None, "--pairs", help="Pairs file (default DATA/val_pair.json)."),
     no_aggregation: bool = typer.Option(False, "--no-aggregation", help="2D-only decoding (the paper's "
                                         "w/o R->U ablation)."),
@@ -66,15 +67,10 @@ def eval_cmd(
     from siu3r.evaluation import authors_results, render_table1, select_views
 
     rep = Reporter(json_out, quiet)
-    if protocol not in ("corrected", "official"):
-        fail(f"--protocol must be corrected or official, got {protocol!r}")
-    if views not in ("context", "novel", "all"):
-        fail(f"--views must be context, novel or all, got {views!r}")
-    if precision not in ("auto", "exact", "fast"):
-        fail(f"--precision must be auto, exact or fast, got {precision!r}")
+    check_precision(precision)
     if limit is not None and limit <= 0:
         fail("--limit must be positive")
-    protocols = (protocol,) + tuple(p for p in ("corrected", "official") if p != protocol)
+    protocol, views, protocols = report.protocol, report.views, report.protocols
 
     if predictions is not None:
         from siu3r.evaluation import score_prediction_dir
@@ -97,12 +93,7 @@ def eval_cmd(
     data = data or Path(os.environ.get("SIU3R_DATA", "data/scannet"))
     if not data.is_dir():
         fail(f"{data}: no such dataset directory (give --data or set SIU3R_DATA)")
-    rank, world = shard_info()
-    if world > 1:
-        import torch.distributed as dist
-
-        if not dist.is_initialized():
-            dist.init_process_group("gloo")
+    rank, _ = shard_info()  # for the progress lines; evaluate joins the ranks itself
     out = out or Path("siu3r_eval") / datetime.now().strftime("%Y%m%d-%H%M%S")
     dev = resolve_device(device)
     with rep.stage("loading model"):
@@ -118,7 +109,7 @@ def eval_cmd(
             rep.info(f"[rank {rank}] {i + 1}/{n} {key}")
         seen["n"] = n
 
-    doc = evaluate(predictor, data, out, split, pairs, opts, progress, rank, world)
+    doc = evaluate(predictor, data, out, split, pairs, opts, progress)
     if rank != 0:
         return
     results = doc[protocol]

@@ -6,47 +6,37 @@ from pathlib import Path
 
 import typer
 
-from .common import JsonOption, OverwriteOption, QuietOption, Reporter, fail, handle_errors
+from siu3r.options import FORMAT_OPTIONS, FORMATS, option_fields
 
-# the names of siu3r.export.EXPORTERS, spelled out so that `--help` needs no torch (a test keeps them equal)
-FORMATS = ("ply", "ply-dc", "instances", "points", "colmap", "nerfstudio", "mesh", "instance-meshes")
+from .common import JsonOption, OverwriteOption, QuietOption, Reporter, handle_errors
+from .options import expand_options, given_fields_of
+
+
+def _formats_taking(name: str) -> str:
+    """The formats that take the option ``name`` (its help says which)."""
+    return ", ".join(fmt for fmt, cls in FORMAT_OPTIONS.items() if any(f.name == name for f, _ in option_fields(cls)))
 
 
 @handle_errors
+@expand_options(where=_formats_taking)
 def export(
     scene_dir: Path = typer.Argument(..., help="Scene bundle directory (contains scene.json)."),
     fmt: str = typer.Option(..., "--format", "-f", help=f"One of: {', '.join(FORMATS)}."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output file (ply, ply-dc, points; mesh: .ply, .glb or .obj) or directory."),
-    sh_degree: int = typer.Option(3, "--sh-degree", help="Highest SH degree written (ply, instances)."),
-    color_by: str = typer.Option("rgb", "--color-by", help="points: rgb | semantic | instance."),
-    no_labels: bool = typer.Option(False, "--no-labels", help="Leave out the int32 semantic_label / "
-                                   "instance_label columns (ply, ply-dc, instances, points .ply), for readers "
-                                   "that expect the plain INRIA layout."),
-    views: int = typer.Option(None, "--views", help="mesh, instance-meshes: virtual cameras fused besides the "
-                              "input ones (default 12)."),
-    voxel_size: float = typer.Option(None, "--voxel-size", help="mesh, instance-meshes: TSDF voxel edge in scene "
-                                     "units (default: the scene's longest side / 256)."),
-    trunc: float = typer.Option(None, "--trunc", help="mesh, instance-meshes: TSDF truncation distance "
-                                "(default: 4 voxels)."),
-    min_component: float = typer.Option(None, "--min-component", help="mesh, instance-meshes: drop connected "
-                                        "components with fewer than this fraction of the faces (default 0.01)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output file (ply, ply-dc, points; mesh: .ply, .glb or .obj) "
+                             "or directory."),
+    options: dict = given_fields_of(*FORMAT_OPTIONS.values()),
     overwrite: bool = OverwriteOption,
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
     from siu3r import read_bundle
-    from siu3r.export import check_export_output, export_scene
+    from siu3r.export import check_export_output, export_scene, format_options
 
     rep = Reporter(json_out, quiet)
-    if fmt not in FORMATS:
-        fail(f"--format: unknown format {fmt!r} (choose from {', '.join(FORMATS)})")
-    if not 0 <= sh_degree <= 4:
-        fail(f"--sh-degree must be 0..4, got {sh_degree}")
+    opts = format_options(fmt, **options)  # an option the format does not take: exit 2 naming both
     check_export_output(scene_dir, fmt, out, overwrite)  # before the bundle is read
     with rep.stage("reading bundle"):
         scene = read_bundle(scene_dir)
     with rep.stage(f"exporting {fmt}"):
-        res = export_scene(scene, scene_dir, fmt, out, overwrite=overwrite, sh_degree=sh_degree, color_by=color_by,
-                           labels=not no_labels, views=views, voxel_size=voxel_size, trunc=trunc,
-                           min_component=min_component)
+        res = export_scene(scene, scene_dir, fmt, out, overwrite=overwrite, options=opts)
     rep.result(res.to_json(), f"wrote {fmt} to {res.out}")

@@ -47,13 +47,36 @@ def train(
 ) -> None:
     import os
 
-    from siu3r.train import train as run_train
+    from siu3r import train as jobs
 
     rep = Reporter(json_out, quiet)
     if resume is None and (config is None or data is None or out is None):
         fail("give --config, --data and --out (or --resume RUN_DIR)")
+    overrides = _overrides(set_ or [], steps, batch_size, init)
+    is_main = int(os.environ.get("RANK", "0")) == 0
+    log = _EventLog(rep, is_main and not quiet)
+    try:
+        if resume is not None:
+            res = jobs.resume(resume, overrides, data_dir=data, overwrite=overwrite, device=resolve_device(device),
+                              log=log)
+        else:
+            res = jobs.train(load_train_config(config, overrides), data, out, overwrite=overwrite, device=resolve_device(device), log=log)
+    finally:
+        log.stop()
+    if is_main:
+        last = res.losses[-1] if res.losses else {}
+        rep.result({"run_dir": str(res.run_dir), "steps": res.steps_done,
+                    "checkpoint": str(res.final_checkpoint) if res.final_checkpoint else None,
+                    "model": str(res.run_dir / "model.safetensors"), "skipped_steps": res.skipped_steps,
+                    "last": last},
+                   f"trained {res.steps_done} steps; model: {res.run_dir / 'model.safetensors'}")
+
+
+def _overrides(items: List[str], steps: Optional[int], batch_size: Optional[int],
+               init: Optional[List[Path]]) -> dict:
+    """--set KEY=JSON_VALUE (a plain string when not JSON), --steps, --batch-size and --init as config keys."""
     overrides: dict = {}
-    for item in set_ or []:
+    for item in items:
         if "=" not in item:
             fail(f"--set expects KEY=VALUE, got {item!r}")
         k, v = item.split("=", 1)
@@ -73,42 +96,41 @@ def train(
         for p in init:  # before the run directory is created, so a bad file leaves nothing behind
             check_checkpoint_file(p)
         overrides["init"] = [str(p) for p in init]
-    if resume is not None:
-        from siu3r.train import TrainConfig
+    return overrides
 
-        run_dir = resume
-        saved = run_dir / "config.json"
-        if not saved.is_file():
-            fail(f"{run_dir}: nothing to resume (no config.json)")
-        meta = json.loads(saved.read_text())
-        cfg = TrainConfig.from_dict({**meta["train"], **overrides}, str(saved))
-        data_dir = Path(meta["data"]) if data is None else data
-    else:
-        cfg = load_train_config(config, overrides)
-        run_dir, data_dir = out, data
-    dev = resolve_device(device)
-    is_main = int(os.environ.get("RANK", "0")) == 0
-    bar = None
-    if is_main and not quiet and rep.is_tty:  # a live bar on a terminal, plain lines in logs
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-        bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                       TimeRemainingColumn(), TextColumn("{task.fields[terms]}"), transient=False)
-        task = bar.add_task("training", total=cfg.steps, terms="")
-        bar.start()
+class _EventLog:
+    """The training loop's events as progress: a live bar on a terminal (from the first step), lines in logs."""
 
-    def log(d: dict) -> None:
-        if not is_main or quiet:
+    def __init__(self, rep: Reporter, show: bool):
+        self.rep, self.show, self.bar = rep, show, None
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+    def _progress(self, d: dict, terms: str) -> None:
+        if self.bar is None and self.rep.is_tty:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.bar = Progress(TextColumn("{task.description}"), BarColumn(),
+                                TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
+                                TextColumn("{task.fields[terms]}"), transient=False)
+            self.task = self.bar.add_task("training", total=d["total_steps"], terms="")
+            self.bar.start()
+        if self.bar is not None:
+            self.bar.update(self.task, completed=d["step"], terms=terms)
+        else:
+            self.rep.info(f"step {d['step']}/{d['total_steps']} {terms}")
+
+    def __call__(self, d: dict) -> None:
+        if not self.show:
             return
-        ev = d.get("event")
+        rep, ev = self.rep, d.get("event")
         if ev == "log":
             terms = " ".join(f"{k}={d[k]:.4g}" for k in ("total", "photometric", "mask", "continuity", "text",
                                                           "pointmap", "lpips") if k in d)
-            speed = f"{d['step_s']:.2f}s/step, {d['samples_per_s']:.2f} samples/s"
-            if bar is not None:
-                bar.update(task, completed=d["step"], terms=f"{terms} ({speed})")
-            else:
-                rep.info(f"step {d['step']}/{cfg.steps} {terms} ({speed})")
+            self._progress(d, f"{terms} ({d['step_s']:.2f}s/step, {d['samples_per_s']:.2f} samples/s)")
         elif ev == "validation":
             rep.info(f"validation at step {d['step']}: PSNR {d['val_psnr']:.2f}, AbsRel {d['val_absrel']:.3f}, "
                      f"pixel accuracy {d['val_pixel_acc']:.3f}")
@@ -122,16 +144,3 @@ def train(
             rep.warn(d["message"])
         elif ev == "init":
             rep.info(f"initialised from {d['path']}: {d['report']}")
-
-    try:
-        res = run_train(cfg, data_dir, run_dir, resume=resume is not None, overwrite=overwrite, device=dev, log=log)
-    finally:
-        if bar is not None:
-            bar.stop()
-    if is_main:
-        last = res.losses[-1] if res.losses else {}
-        rep.result({"run_dir": str(res.run_dir), "steps": res.steps_done,
-                    "checkpoint": str(res.final_checkpoint) if res.final_checkpoint else None,
-                    "model": str(res.run_dir / "model.safetensors"), "skipped_steps": res.skipped_steps,
-                    "last": last},
-                   f"trained {res.steps_done} steps; model: {res.run_dir / 'model.safetensors'}")

@@ -344,6 +344,20 @@ def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, m
 INPAINT_METHODS = ("telea", "ns")
 
 
+def refill_checkpoint(scene: Scene, checkpoint: str | Path | None = None) -> Path:
+    """The model ``refill`` loads: ``checkpoint`` (a file or a ``siu3r models`` name), else the one that made the
+    bundle (``scene.provenance["checkpoint"]``), else ``$SIU3R_CHECKPOINT``; a ``ParameterError`` if it is not
+    a file here."""
+    from .download import resolve_checkpoint
+
+    ckpt = resolve_checkpoint(checkpoint, use_env=False) or scene.provenance.get("checkpoint") \
+        or resolve_checkpoint(None)
+    if not ckpt or not Path(ckpt).is_file():
+        raise ParameterError(["refill", "checkpoint"], f"{{refill}} needs the model: pass {{checkpoint}} (the "
+                                                       f"bundle's {ckpt!r} is not available)")
+    return Path(ckpt)
+
+
 def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None, *, checkpoint: str | Path | None = None,
            device: str = "cpu", method: str = "telea", overwrite: bool = False) -> EditResult:
     """Remove the selection and rebuild the scene from its inpainted input views (the paper's appendix recipe).
@@ -353,8 +367,7 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
     written to ``out`` with the history of ``scene`` plus this edit, and ``refill/<view>_filled.png``.
 
     Args:
-        predictor: a loaded ``Predictor``; None = load ``checkpoint`` (default: the one that made the bundle,
-            ``scene.provenance["checkpoint"]``) on ``device``.
+        predictor: a loaded ``Predictor``; None = load ``refill_checkpoint(scene, checkpoint)`` on ``device``.
         method: OpenCV inpainting, "telea" or "ns".
     """
     from .io.images import encode_png
@@ -362,12 +375,9 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
 
     if method not in INPAINT_METHODS:
         raise BadInputError(None, f"unknown inpainting method {method!r} ({', '.join(INPAINT_METHODS)})")
+    ckpt = refill_checkpoint(scene, checkpoint) if predictor is None else None  # before any work
     filled, holes = refill_images(scene, sel, bundle, method=method)
     if predictor is None:
-        ckpt = checkpoint or scene.provenance.get("checkpoint")
-        if not ckpt or not Path(ckpt).is_file():
-            raise BadInputError(None, f"refill needs the model: give a checkpoint (the bundle's {ckpt!r} is not "
-                                      "available)")
         predictor = Predictor(ckpt, device)
     framed = len(scene.frames) == len(scene.view_names) > 0
     # the views are the model's (bands of an earlier crop="pad" run included): bands stay empty, and the rebuilt

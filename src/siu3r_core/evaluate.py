@@ -107,8 +107,13 @@ def _image_size(sd: layout.SceneDir, fid: int) -> tuple[int, int]:
 
 def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split: str = "val",
              pairs_file: str | Path | None = None, options: EvalOptions | None = None,
-             progress: ProgressFn | None = None, rank: int = 0, world: int = 1) -> dict:
-    """Evaluate ``predictor`` on ``data``'s ``split``; writes results.json, table.md, per_scene.csv, qualitative/."""
+             progress: ProgressFn | None = None, rank: int | None = None, world: int | None = None) -> dict:
+    """Evaluate ``predictor`` on ``data``'s ``split``; writes results.json, table.md, per_scene.csv, qualitative/.
+
+    Under torchrun each rank scores its share of the pairs (``rank``, ``world``: by default this process's,
+    having joined the ranks' process group, ``join_ranks``); rank 0 merges and writes the results."""
+    if rank is None or world is None:
+        rank, world = join_ranks()
     options = options or EvalOptions()
     data, out_dir = Path(data), Path(out_dir)
     split_dir = data / split
@@ -271,6 +276,17 @@ def _qualitative(path: Path, pred: Sample, gt: Sample, predictor: Predictor) -> 
                         pred.target.semantic[v].numpy() > 0)
         rows.append(np.concatenate([float_to_uint8(g_rgb), float_to_uint8(p_rgb), g_sem, p_sem], 1))
     write_png(path, np.concatenate(rows, 0))
+
+
+def join_ranks() -> tuple[int, int]:
+    """(rank, world size) of this process, having joined the gloo process group of the torchrun ranks (the
+    results are merged through files after a barrier, so gloo serves CPU and CUDA runs alike); alone: (0, 1)."""
+    import torch.distributed as dist
+
+    rank, world = shard_info()
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo")
+    return rank, world
 
 
 def shard_info() -> tuple[int, int]:

@@ -1,6 +1,7 @@
 """Exporters from a scene bundle to standard formats. Every exporter has the same signature:
 
-``exporter(scene, bundle_dir, out, **options) -> ExportResult``
+``exporter(scene, bundle_dir, out, options) -> ExportResult``, ``options`` the format's dataclass
+(``export_options.py``, where each format's options are declared).
 """
 from __future__ import annotations
 
@@ -15,6 +16,18 @@ import numpy as np
 import torch
 
 from .errors import BadInputError, ParameterError
+from .export_options import (
+    FORMAT_OPTIONS,
+    ColmapOptions,
+    InstanceMeshesOptions,
+    InstancesOptions,
+    MeshOptions,
+    NerfstudioOptions,
+    PlyDcOptions,
+    PlyOptions,
+    PointsOptions,
+    format_options,
+)
 from .io.atomic import atomic_directory, atomic_path, write_text_atomic
 from .io.colmap import point_observations, write_colmap_text
 from .io.nerfstudio import write_transforms_json
@@ -24,7 +37,6 @@ from .scene import Scene, instance_colors, semantic_colors
 
 MAX_POINTS3D = 200_000
 SPARSE_MIN_OPACITY = 0.5  # COLMAP / nerfstudio points: only confident surfaces (docs/FORMAT.md)
-POINTS_MIN_OPACITY = 0.1  # `points` export (docs/FORMAT.md)
 
 
 @dataclass
@@ -44,16 +56,15 @@ def opencv_to_gltf(points: np.ndarray) -> np.ndarray:
     return np.asarray(points) * np.array([1.0, -1.0, -1.0], dtype=np.asarray(points).dtype)
 
 
-def _export_ply(scene: Scene, bundle: Path, out: Path, sh_degree: int = 3, labels: bool = True,
-                **_) -> ExportResult:
-    info = write_ply(out, scene.gaussians, max_sh_degree=sh_degree, include_labels=labels)
+def _export_ply(scene: Scene, bundle: Path, out: Path, opts: PlyOptions) -> ExportResult:
+    info = write_ply(out, scene.gaussians, max_sh_degree=opts.sh_degree, include_labels=opts.labels)
     return ExportResult("ply", out, [out], {"gaussians": info.written, "sh_degree": info.sh_degree,
                                              "dropped_nonfinite": info.dropped_nonfinite,
                                              "dropped_transparent": info.dropped_transparent})
 
 
-def _export_ply_dc(scene: Scene, bundle: Path, out: Path, labels: bool = True, **_) -> ExportResult:
-    res = _export_ply(scene, bundle, out, sh_degree=0, labels=labels)
+def _export_ply_dc(scene: Scene, bundle: Path, out: Path, opts: PlyDcOptions) -> ExportResult:
+    res = _export_ply(scene, bundle, out, PlyOptions(sh_degree=0, labels=opts.labels))
     res.format = "ply-dc"
     return res
 
@@ -62,8 +73,7 @@ def _slug(name: str) -> str:
     return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") or "unnamed"
 
 
-def _export_instances(scene: Scene, bundle: Path, out: Path, sh_degree: int = 3, labels: bool = True,
-                      **_) -> ExportResult:
+def _export_instances(scene: Scene, bundle: Path, out: Path, opts: InstancesOptions) -> ExportResult:
     g = scene.gaussians
     if g.instance_label is None:
         raise BadInputError(bundle, "the scene has no instance labels; nothing to split")
@@ -81,8 +91,8 @@ def _export_instances(scene: Scene, bundle: Path, out: Path, sh_degree: int = 3,
                 cls = inst.class_name if inst else "unknown"
                 kind = ("thing" if inst.is_thing else "stuff") if inst else "thing"
                 fname = (f"stuff_{_slug(cls)}.ply" if kind == "stuff" else f"instance_{int(iid):03d}_{_slug(cls)}.ply")
-            info = write_ply(tmp / fname, g.filter(torch.from_numpy(sel)), max_sh_degree=sh_degree,
-                             include_labels=labels)
+            info = write_ply(tmp / fname, g.filter(torch.from_numpy(sel)), max_sh_degree=opts.sh_degree,
+                             include_labels=opts.labels)
             index.append({"file": fname, "instance_id": int(iid), "class_name": cls, "type": kind,
                           "gaussians": info.written})
             files.append(out / fname)
@@ -106,8 +116,8 @@ def _point_colors(scene: Scene, color_by: str) -> np.ndarray:
     raise ParameterError("color_by", f"{{color_by}} must be rgb, semantic or instance, not {color_by!r}")
 
 
-def _export_points(scene: Scene, bundle: Path, out: Path, color_by: str = "rgb",
-                   min_opacity: float = POINTS_MIN_OPACITY, labels: bool = True, **_) -> ExportResult:
+def _export_points(scene: Scene, bundle: Path, out: Path, opts: PointsOptions) -> ExportResult:
+    color_by, min_opacity, labels = opts.color_by, opts.min_opacity, opts.labels
     g = scene.gaussians
     colors = _point_colors(scene, color_by)
     keep = (g.opacities.detach().cpu().numpy() >= min_opacity)
@@ -160,7 +170,7 @@ def _sparse_points(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return g.means.detach().cpu().numpy()[idx], np.clip(g.colors_dc.detach().cpu().numpy()[idx], 0, 1)
 
 
-def _export_colmap(scene: Scene, bundle: Path, out: Path, **_) -> ExportResult:
+def _export_colmap(scene: Scene, bundle: Path, out: Path, opts: ColmapOptions) -> ExportResult:
     with atomic_directory(out, overwrite=True, kind=COLMAP_EXPORT, inputs=[bundle]) as tmp:
         rel = _camera_images(scene, bundle, tmp)
         pts, cols = _sparse_points(scene)
@@ -182,7 +192,7 @@ def _export_colmap(scene: Scene, bundle: Path, out: Path, **_) -> ExportResult:
                                                "dropped_unobserved": int(unobserved)})
 
 
-def _export_nerfstudio(scene: Scene, bundle: Path, out: Path, **_) -> ExportResult:
+def _export_nerfstudio(scene: Scene, bundle: Path, out: Path, opts: NerfstudioOptions) -> ExportResult:
     with atomic_directory(out, overwrite=True, kind=NERFSTUDIO_EXPORT, inputs=[bundle]) as tmp:
         rel = _camera_images(scene, bundle, tmp)
         pts, cols = _sparse_points(scene)
@@ -265,29 +275,26 @@ def _fused_summary(fused) -> dict:
             "removed_components": fused.removed_components}
 
 
-def _export_mesh(scene: Scene, bundle: Path, out: Path, views: int | None = None, voxel_size: float | None = None,
-                 trunc: float | None = None, min_component: float | None = None, **_) -> ExportResult:
+def _export_mesh(scene: Scene, bundle: Path, out: Path, opts: MeshOptions) -> ExportResult:
     from .io.mesh_files import MESH_SUFFIXES, write_mesh
     from .meshing import scene_mesh
 
     if out.suffix.lower() not in MESH_SUFFIXES:
         raise BadInputError(out, f"a mesh is written as {', '.join(MESH_SUFFIXES)}; choose one of those extensions")
-    fused = scene_mesh(scene, _mesh_options(views, voxel_size, trunc, min_component))
+    fused = scene_mesh(scene, _mesh_options(opts.views, opts.voxel_size, opts.trunc, opts.min_component))
     write_mesh(out, fused.vertices, fused.faces, fused.colors, fused.semantic, fused.instance, scene.class_table)
     return ExportResult("mesh", out, [out], {"vertices": int(len(fused.vertices)), "faces": int(len(fused.faces)),
                                              **_fused_summary(fused), "notes": fused.notes})
 
 
-def _export_instance_meshes(scene: Scene, bundle: Path, out: Path, views: int | None = None,
-                            voxel_size: float | None = None, trunc: float | None = None,
-                            min_component: float | None = None, **_) -> ExportResult:
+def _export_instance_meshes(scene: Scene, bundle: Path, out: Path, opts: InstanceMeshesOptions) -> ExportResult:
     from .io.mesh_files import write_mesh_ply
 
     if out.suffix.lower() in (".ply", ".glb", ".obj"):
         raise BadInputError(out, "instance-meshes writes a directory (one PLY per segment and index.json), "
                                  "not a mesh file")
-    parts, skipped = instance_meshes(scene, views=views, voxel_size=voxel_size, trunc=trunc,
-                                     min_component=min_component)
+    parts, skipped = instance_meshes(scene, views=opts.views, voxel_size=opts.voxel_size, trunc=opts.trunc,
+                                     min_component=opts.min_component)
     files: list[Path] = []
     index = []
     with atomic_directory(out, overwrite=True) as tmp:
@@ -310,7 +317,7 @@ def entry_key(entry: dict) -> str:
     return f"instance_{entry['id']:03d}_{slug}" if entry["type"] == "thing" else f"stuff_{slug}"
 
 
-EXPORTERS: dict[str, Callable[..., ExportResult]] = {
+EXPORTERS: dict[str, Callable[..., ExportResult]] = {  # the keys: export_options.FORMAT_OPTIONS
     "ply": _export_ply,
     "ply-dc": _export_ply_dc,
     "instances": _export_instances,
@@ -331,11 +338,16 @@ def check_export_output(bundle: str | Path, fmt: str, out: str | Path, overwrite
 
 
 def export_scene(scene: Scene, bundle: str | Path, fmt: str, out: str | Path, overwrite: bool = False,
-                 **options) -> ExportResult:
+                 options=None, **given) -> ExportResult:
     """Export a loaded bundle ``scene`` (read from ``bundle``) as ``fmt`` to ``out``. ``overwrite`` replaces only
-    a previous export of the same format, never the bundle or a path holding it."""
-    if fmt not in EXPORTERS:
-        raise BadInputError(None, f"unknown export format {fmt!r} (choose from {', '.join(EXPORTERS)})")
+    a previous export of the same format, never the bundle or a path holding it.
+
+    ``options``: the format's options (``FORMAT_OPTIONS[fmt]``, e.g. ``PointsOptions(color_by="semantic")``);
+    or give them by name (``color_by="semantic"``): an option the format does not take is a ``ParameterError``."""
+    if options is None:
+        options = format_options(fmt, **given)
+    elif given or not isinstance(options, FORMAT_OPTIONS[fmt]):
+        raise TypeError(f"export_scene: give options as one {FORMAT_OPTIONS[fmt].__name__} or as keywords, not both")
     out = Path(out)
     check_export_output(bundle, fmt, out, overwrite)
-    return EXPORTERS[fmt](scene, Path(bundle), out, **options)
+    return EXPORTERS[fmt](scene, Path(bundle), out, options)

@@ -18,7 +18,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-CROP_MODES = ("center", "pad")
+from .infer_options import CropMode
+from .options import get_args
+
+CROP_MODES = get_args(CropMode)
 PAD_VALUE = 0.5
 """Letterbox bands are mid-grey: 0 after the model's (x - 0.5) / 0.5 input normalisation."""
 

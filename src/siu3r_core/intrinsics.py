@@ -14,36 +14,8 @@ from typing import Sequence
 import numpy as np
 
 from .errors import BadInputError, ParameterError
+from .infer_options import IntrinsicsSpec, _ref
 from .io.images import DEFAULT_NORMALIZED_FOCAL
-
-
-@dataclass
-class IntrinsicsSpec:
-    """User-provided intrinsics; each list has one value (shared) or one per view."""
-
-    fx: Sequence[float] | None = None
-    fy: Sequence[float] | None = None
-    cx: Sequence[float] | None = None
-    cy: Sequence[float] | None = None
-    fov_deg: float | None = None  # horizontal field of view
-    file: str | Path | None = None
-
-    def __post_init__(self) -> None:
-        """Refuse sources that contradict each other instead of silently ignoring one of them."""
-        given = [n for n in ("fx", "fy", "cx", "cy") if getattr(self, n)]
-        if self.file is not None and (given or self.fov_deg is not None):
-            others = given + (["fov_deg"] if self.fov_deg is not None else [])
-            raise ParameterError(["file", *others], "{file} conflicts with " + ", ".join(_ref(o) for o in others)
-                                 + ": give one source of intrinsics")
-        focal = [g for g in given if g in ("fx", "fy")]
-        if self.fov_deg is not None and focal:
-            raise ParameterError(["fov_deg", *focal], "{fov_deg} conflicts with " + " and ".join(map(_ref, focal))
-                                 + ": both set the focal length")
-
-
-def _ref(param: str) -> str:
-    """How a ParameterError message template names a parameter."""
-    return "{" + param + "}"
 
 
 def _per_view(values: Sequence[float] | None, n: int, name: str) -> list[float] | None:

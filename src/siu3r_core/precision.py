@@ -17,7 +17,10 @@ import platform
 import warnings
 from dataclasses import dataclass
 
-PRECISIONS = ("auto", "exact", "fast")
+from .options import Literal, get_args, or_list
+
+Precision = Literal["auto", "exact", "fast"]
+PRECISIONS = get_args(Precision)
 
 #: oneDNN ISA caps (``ONEDNN_MAX_CPU_ISA``) that still include native bf16 kernels; any other cap disables them
 _BF16_ISAS = ("ALL", "DEFAULT", "AVX512_CORE_BF16", "AVX512_CORE_FP16", "AVX512_CORE_AMX", "AVX512_CORE_AMX_FP16",
@@ -174,8 +177,7 @@ def check_precision(requested: str) -> None:
     from .errors import ParameterError
 
     if requested not in PRECISIONS:
-        raise ParameterError("precision", f"{{precision}} must be one of {', '.join(PRECISIONS)} "
-                                          f"(got {requested!r})")
+        raise ParameterError("precision", f"{{precision}} must be {or_list(PRECISIONS)} (got {requested!r})")
 
 
 def resolve_precision(requested: str, device, model: str | None = None) -> PrecisionChoice:

@@ -404,6 +404,21 @@ def train(cfg: TrainConfig, data_dir: str | Path, run_dir: str | Path, *, resume
         shutdown(info)
 
 
+def resume(run_dir: str | Path, overrides: dict[str, Any] | None = None, *, data_dir: str | Path | None = None,
+           overwrite: bool = False, device: str = "cpu", log: LogFn | None = None,
+           stop_after: int | None = None) -> TrainResult:
+    """Continue the run in ``run_dir`` exactly: the config it saved (``config.json``) with ``overrides`` on top
+    (e.g. ``{"steps": 2000}``), on the data it was started with unless ``data_dir`` is given."""
+    run_dir = Path(run_dir)
+    saved = run_dir / "config.json"
+    if not saved.is_file():
+        raise BadInputError(run_dir, "nothing to resume (no config.json)")
+    meta = json.loads(saved.read_text())
+    cfg = TrainConfig.from_dict({**meta["train"], **(overrides or {})}, str(saved))
+    return train(cfg, Path(meta["data"]) if data_dir is None else data_dir, run_dir, resume=True,
+                 overwrite=overwrite, device=device, log=log, stop_after=stop_after)
+
+
 def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_after) -> TrainResult:
     rules = PairRules(num_extra_targets=cfg.num_extra_targets)
     train_ds = ProcessedScanNet(data_dir, "train", rules=rules, refer=cfg.use_text, seed=cfg.seed)
@@ -538,8 +553,9 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
             if step % cfg.log_every == 0 or step == cfg.steps:
                 dt = time.perf_counter() - t_last
                 t_last = time.perf_counter()
-                log({"event": "log", **rec, "samples_per_s": round(cfg.batch_size * info.world_size *
-                                                                   min(cfg.log_every, step) / max(dt, 1e-9), 3)})
+                log({"event": "log", **rec, "total_steps": cfg.steps,
+                     "samples_per_s": round(cfg.batch_size * info.world_size * min(cfg.log_every, step)
+                                            / max(dt, 1e-9), 3)})
             if info.is_main and val_ds is not None and cfg.val_every > 0 and step % cfg.val_every == 0:
                 vres = validate(core, val_ds, cfg, device, run_dir / "previews" / f"step-{step:07d}.png")
                 vrec = {"step": step, **vres}
