@@ -167,7 +167,7 @@ def test_infer_text_no_match_is_reported(tiny_checkpoint, tmp_path):
 def test_batch_internal_error_does_not_stop_the_rest(tiny_checkpoint, tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
-    import siu3r.infer as infer_mod  # the CLI imports run_scene from here when the command runs
+    import siu3r_core.infer_job as infer_mod  # run_batch (the batch policy) imports run_scene from here when it runs
     from siu3r_cli.main import app
 
     real = infer_mod.run_scene
