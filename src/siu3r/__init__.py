@@ -35,6 +35,7 @@ _EXPORTS = {
     "ViewMaps": ("siu3r_core.scene", "ViewMaps"),
     "Gaussians": ("siu3r_core.types", "Gaussians"),
     "Cameras": ("siu3r_core.types", "Cameras"),
+    "Provenance": ("siu3r_core.provenance", "Provenance"),
     "read_bundle": ("siu3r_core.io.bundle", "read_bundle"),
     "write_bundle": ("siu3r_core.io.bundle", "write_bundle"),
     # rendering and evaluation

@@ -5,6 +5,7 @@ _EXPORTS = {
     "read_bundle": ("siu3r_core.io.bundle", "read_bundle"),
     "write_bundle": ("siu3r_core.io.bundle", "write_bundle"),
     "scene_json": ("siu3r_core.io.bundle", "scene_json"),
+    "ImageInfo": ("siu3r_core.io.images", "ImageInfo"),
     "check_output_free": ("siu3r_core.io.atomic", "check_output_free"),
     "check_output_writable": ("siu3r_core.io.atomic", "check_output_writable"),
     "check_output": ("siu3r_core.io.ownership", "check_output"),

@@ -129,17 +129,7 @@ def download(
             res = fetch_one(e.name, dest=dest, force=force, split=split, scenes=list(scenes or []) or None,
                             limit=limit, progress_factory=new_bar, info=rep.info, source=source, wait=not no_wait)
             results.append(res)
-            if res.get("status") == "present":
-                rep.info(f"{e.name}: already present at {res['path']} (--force to fetch again)")
-            elif res.get("status") == "registered":
-                how = f"verified ({res['sha256_source']})" if res.get("verified") else "not verified (no known hash)"
-                rep.info(f"{e.name}: {source} {how}, converted to {res['path']}")
-            elif e.kind == "dataset":
-                rep.info(f"{e.name}: {len(res['scenes'])} {split} scenes, {res['frames']} frames in {res['path']} "
-                         f"({_human(res['bytes'])} fetched; {res['check']})")
-            elif res.get("status") == "downloaded":
-                rep.info(f"{e.name}: {_human(res['size'])} verified (sha256 {res['sha256'][:12]}...), converted to "
-                         f"{res['path']}")
+            _say_done(rep, e, res, split, source)
     except KeyboardInterrupt:
         for bar in bars:
             bar.finish()
@@ -149,6 +139,21 @@ def download(
             bar.finish()
     human = "\n".join(f"{r['name']}\t{r.get('status')}\t{r.get('path')}" for r in results)
     rep.result({"downloads": results}, human)
+
+
+def _say_done(rep: Reporter, e, res: dict, split: str, source: Optional[Path]) -> None:
+    """One line on what became of one download."""
+    if res.get("status") == "present":
+        rep.info(f"{e.name}: already present at {res['path']} (--force to fetch again)")
+    elif res.get("status") == "registered":
+        how = f"verified ({res['sha256_source']})" if res.get("verified") else "not verified (no known hash)"
+        rep.info(f"{e.name}: {source} {how}, converted to {res['path']}")
+    elif e.kind == "dataset":
+        rep.info(f"{e.name}: {len(res['scenes'])} {split} scenes, {res['frames']} frames in {res['path']} "
+                 f"({_human(res['bytes'])} fetched; {res['check']})")
+    elif res.get("status") == "downloaded":
+        rep.info(f"{e.name}: {_human(res['size'])} verified (sha256 {res['sha256'][:12]}...), converted to "
+                 f"{res['path']}")
 
 
 @handle_errors

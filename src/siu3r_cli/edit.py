@@ -37,12 +37,9 @@ def _load(scene_dir: Path, ids, class_name, text):
 
 
 def _report(rep: Reporter, res, op: str) -> None:
-    data = {"op": op, "out": str(res.out), "selected_ids": res.selected, "gaussians_before": res.gaussians_before,
-            "gaussians_after": res.gaussians_after, "instances": [i.to_json() for i in res.scene.instances],
-            "notes": res.notes, "holes": res.holes}
     for n in res.notes:
         rep.info(f"note: {n}")
-    rep.result(data, f"{op}: instances {res.selected}; {res.gaussians_before} -> {res.gaussians_after} Gaussians; "
+    rep.result(res.to_json(op), f"{op}: instances {res.selected}; {res.gaussians_before} -> {res.gaussians_after} Gaussians; "
                      f"wrote {res.out}")
 
 

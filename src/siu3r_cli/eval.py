@@ -64,27 +64,14 @@ def eval_cmd(
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    from siu3r.evaluation import authors_results, render_table1, select_views
+    from siu3r.evaluation import render_table1
 
     rep = Reporter(json_out, quiet)
     check_precision(precision)
     if limit is not None and limit <= 0:
         fail("--limit must be positive")
-    protocol, views, protocols = report.protocol, report.views, report.protocols
-
     if predictions is not None:
-        from siu3r.evaluation import score_prediction_dir
-
-        if not predictions.is_dir():
-            raise BadInputError(predictions, "no such predictions directory")
-        with rep.stage("scoring predictions"):
-            res = score_prediction_dir(predictions, protocols, pairs, allow_missing, limit)
-        results = res["results"][protocol]
-        printed = authors_results(results) if protocol == "official" else select_views(results, views)
-        rep.info(render_table1(results, protocol=protocol))
-        rep.result({**printed, "coverage": res.get("coverage")} if protocol != "official" else printed,
-                   json.dumps(printed, indent=1, default=str))
-        return
+        return _score_predictions(rep, predictions, report, pairs, allow_missing, limit)
 
     from siu3r import LiftingConfig, Predictor
     from siu3r.download import resolve_checkpoint
@@ -101,18 +88,33 @@ def eval_cmd(
                                                               LiftingConfig(aggregation=not no_aggregation),
                                                               precision=precision, relations=not no_relations))
     report_precision(rep, predictor.precision)
-    opts = EvalOptions(protocols=protocols, limit=limit, text=not no_text, allow_missing=allow_missing)
-    seen = {"n": 0}
+    opts = EvalOptions(protocols=report.protocols, limit=limit, text=not no_text, allow_missing=allow_missing)
 
     def progress(i: int, n: int, key: str) -> None:
         if not quiet and (i == 0 or (i + 1) % max(1, n // 10) == 0 or i + 1 == n):
             rep.info(f"[rank {rank}] {i + 1}/{n} {key}")
-        seen["n"] = n
 
     doc = evaluate(predictor, data, out, split, pairs, opts, progress)
     if rank != 0:
         return
-    results = doc[protocol]
-    printed = authors_results(results) if protocol == "official" else select_views(results, views)
-    rep.result({**printed, "out": str(out)} if protocol != "official" else printed,
-               render_table1(results, protocol=protocol) + f"\nwrote {out}/results.json, table.md, per_scene.csv")
+    results = doc[report.protocol]
+    printed = report.reported(results)
+    rep.result({**printed, "out": str(out)} if report.protocol != "official" else printed,
+               render_table1(results, protocol=report.protocol) + f"\nwrote {out}/results.json, table.md, "
+                                                                   "per_scene.csv")
+
+
+def _score_predictions(rep: Reporter, predictions: Path, report: ReportOptions, pairs: Optional[Path],
+                       allow_missing: bool, limit: Optional[int]) -> None:
+    """--predictions DIR: score predictions already written in the authors' layout (no model)."""
+    from siu3r.evaluation import render_table1, score_prediction_dir
+
+    if not predictions.is_dir():
+        raise BadInputError(predictions, "no such predictions directory")
+    with rep.stage("scoring predictions"):
+        res = score_prediction_dir(predictions, report.protocols, pairs, allow_missing, limit)
+    results = res["results"][report.protocol]
+    printed = report.reported(results)
+    rep.info(render_table1(results, protocol=report.protocol))
+    rep.result({**printed, "coverage": res.get("coverage")} if report.protocol != "official" else printed,
+               json.dumps(printed, indent=1, default=str))

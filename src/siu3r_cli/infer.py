@@ -163,7 +163,7 @@ class _Hooks:
 
     def scene_written(self, result) -> None:
         rep, s, out = self.rep, result.prediction.scene, result.job.out
-        for w in s.provenance.get("warnings", []):
+        for w in s.provenance.warnings or []:
             rep.warn(f"{out}: {w}" if self.batch else w)
         if self.terse:
             return
@@ -176,6 +176,6 @@ class _Hooks:
                  "pixel; the others are transparent or invalid)")
         for n in s.notes:
             rep.info(f"note: {n}")
-        if len(set(s.provenance["intrinsics_source"])) == 1:
-            rep.info(s.provenance["intrinsics_source"][0])
+        if len(set(s.provenance.intrinsics_source)) == 1:
+            rep.info(s.provenance.intrinsics_source[0])
         rep.info("timing: " + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items()))

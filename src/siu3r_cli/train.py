@@ -64,12 +64,7 @@ def train(
     finally:
         log.stop()
     if is_main:
-        last = res.losses[-1] if res.losses else {}
-        rep.result({"run_dir": str(res.run_dir), "steps": res.steps_done,
-                    "checkpoint": str(res.final_checkpoint) if res.final_checkpoint else None,
-                    "model": str(res.run_dir / "model.safetensors"), "skipped_steps": res.skipped_steps,
-                    "last": last},
-                   f"trained {res.steps_done} steps; model: {res.run_dir / 'model.safetensors'}")
+        rep.result(res.to_json(), f"trained {res.steps_done} steps; model: {res.run_dir / 'model.safetensors'}")
 
 
 def _overrides(items: List[str], steps: Optional[int], batch_size: Optional[int],

@@ -46,11 +46,11 @@ class SceneResult:
             "gaussians_predicted": s.num_predicted,
             "instances": [i.to_json() for i in s.instances],
             "text_queries": [q.to_json() for q in s.text_queries],
-            "segmentation": prov["segmentation"], "pose_estimation": prov["pose_estimation"],
-            "intrinsics_source": prov["intrinsics_source"], "notes": s.notes,
-            "warnings": prov.get("warnings", []), "timings_s": self.timings,
-            "output_frame": s.output_frame, "crop": prov["crop"], "precision": prov["precision"],
-            **({"video": prov["video"]} if "video" in prov else {}),
+            "segmentation": prov.segmentation, "pose_estimation": prov.pose_estimation,
+            "intrinsics_source": prov.intrinsics_source, "notes": s.notes,
+            "warnings": prov.warnings or [], "timings_s": self.timings,
+            "output_frame": s.output_frame, "crop": prov.crop, "precision": prov.precision,
+            **({"video": prov.video} if "video" in prov else {}),
         }
 
 

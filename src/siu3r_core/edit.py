@@ -252,6 +252,12 @@ class EditResult:
     notes: list[str] = field(default_factory=list)
     holes: list[dict] = field(default_factory=list)
 
+    def to_json(self, op: str) -> dict:
+        """The edit's summary as ``siu3r edit OP --json`` prints it."""
+        return {"op": op, "out": str(self.out), "selected_ids": self.selected,
+                "gaussians_before": self.gaussians_before, "gaussians_after": self.gaussians_after,
+                "instances": [i.to_json() for i in self.scene.instances], "notes": self.notes, "holes": self.holes}
+
 
 def render_views(scene: Scene) -> list[ViewMaps]:
     """Re-render the bundle's input views (colour, depth, labels: one pass per view) from the Gaussians."""
@@ -285,7 +291,7 @@ def finish(scene: Scene, new_g: Gaussians, op: str, params: dict, sel: Selection
         gaussians=new_g, cameras=scene.cameras, class_table=scene.class_table,
         instances=summarize_instances(new_g.filter(renderable_mask(new_g)), scene.class_table, scores),
         text_queries=[],
-        view_names=list(scene.view_names), provenance=dict(scene.provenance),
+        view_names=list(scene.view_names), provenance=scene.provenance.copy(),
         edit_history=list(scene.edit_history) + [history_entry(op, sel, params)],
         notes=list(scene.notes) + list(notes or []), frames=list(scene.frames), output_frame=scene.output_frame,
     )
@@ -350,7 +356,7 @@ def refill_checkpoint(scene: Scene, checkpoint: str | Path | None = None) -> Pat
     a file here."""
     from .download import resolve_checkpoint
 
-    ckpt = resolve_checkpoint(checkpoint, use_env=False) or scene.provenance.get("checkpoint") \
+    ckpt = resolve_checkpoint(checkpoint, use_env=False) or scene.provenance.checkpoint \
         or resolve_checkpoint(None)
     if not ckpt or not Path(ckpt).is_file():
         raise ParameterError(["refill", "checkpoint"], f"{{refill}} needs the model: pass {{checkpoint}} (the "
@@ -390,10 +396,10 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
         rebuilt.frames, rebuilt.output_frame = list(scene.frames), scene.output_frame
         for key in ("crop", "input_sizes"):
             if key in scene.provenance:
-                rebuilt.provenance[key] = scene.provenance[key]
+                setattr(rebuilt.provenance, key, getattr(scene.provenance, key))
     params = {"refill": True, "inpaint": method}
     rebuilt.edit_history = list(scene.edit_history) + [history_entry("remove", sel, params, holes=holes)]
-    rebuilt.provenance = {**rebuilt.provenance, "refilled_from": str(bundle)}
+    rebuilt.provenance.refilled_from = str(bundle)
     extra = {f"refill/{name}_filled.png": encode_png(img) for name, img in zip(scene.view_names, filled)}
     write_bundle(rebuilt, out, overwrite=overwrite, extra_files=extra)
     return EditResult(rebuilt, out, sel.ids, scene.num_gaussians, rebuilt.num_gaussians,

@@ -26,3 +26,10 @@ class ReportOptions:
     def protocols(self) -> tuple[str, ...]:
         """Every protocol, the reported one first (the order ``EvalOptions.protocols`` takes)."""
         return (self.protocol,) + tuple(p for p in ("corrected", "official") if p != self.protocol)
+
+    def reported(self, results: dict) -> dict:
+        """What the report shows of one protocol's ``results``: the authors' table for the official protocol,
+        else the chosen views' metrics."""
+        from .metrics.report import authors_results, select_views
+
+        return authors_results(results) if self.protocol == "official" else select_views(results, self.views)

@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import BadInputError, ParameterError
 from .infer_options import IntrinsicsSpec, _ref
-from .io.images import DEFAULT_NORMALIZED_FOCAL
+from .io.images import DEFAULT_NORMALIZED_FOCAL, ImageInfo
 
 
 def _per_view(values: Sequence[float] | None, n: int, name: str) -> list[float] | None:
@@ -180,13 +180,13 @@ def _fit_to_image(path: Path, cam: FileCamera, w: int, h: int, notes: list[str])
     return k
 
 
-def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[dict],
+def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[ImageInfo],
                        warnings: list[str] | None = None) -> tuple[list[np.ndarray], list[str]]:
     """Pixel K per view for the original images, and a note per view saying where it came from. What the user
     should know (a camera rescaled to the photo's size, lens distortion that is ignored) is appended to
     ``warnings`` when given."""
     n = len(image_infos)
-    sizes = [(int(i["width"]), int(i["height"])) for i in image_infos]
+    sizes = [(int(i.width), int(i.height)) for i in image_infos]
     said: list[str] = []
     if spec.file is not None:
         cams = read_intrinsics_file(Path(spec.file), n)
@@ -209,9 +209,9 @@ def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[dict],
                                                     f"got {spec.fov_deg}")
                 f_x = f_y = 0.5 * w / math.tan(math.radians(spec.fov_deg) / 2)
                 note = f"intrinsics from --fov {spec.fov_deg:g}"
-            elif image_infos[v].get("focal_35mm"):
-                f_x = f_y = float(image_infos[v]["focal_35mm"]) * max(w, h) / 36.0
-                note = f"intrinsics from EXIF ({image_infos[v]['focal_35mm']:g} mm 35mm-equivalent)"
+            elif image_infos[v].focal_35mm:
+                f_x = f_y = float(image_infos[v].focal_35mm) * max(w, h) / 36.0
+                note = f"intrinsics from EXIF ({image_infos[v].focal_35mm:g} mm 35mm-equivalent)"
             else:
                 f_x = f_y = DEFAULT_NORMALIZED_FOCAL * min(w, h)
                 note = "intrinsics: default field of view (no --fx/--fov/EXIF given)"
@@ -225,12 +225,12 @@ def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[dict],
     return ks, notes
 
 
-def check_intrinsics(ks: Sequence[np.ndarray], image_infos: Sequence[dict],
+def check_intrinsics(ks: Sequence[np.ndarray], image_infos: Sequence[ImageInfo],
                      sources: Sequence[str] | None = None) -> None:
     """Refuse a K (pixel units of the image ``image_infos[v]`` describes: path, width, height) that no camera has:
     non-positive or non-finite focal, an absurd field of view or aspect, a principal point far off the image.
     ``sources`` (one note per view, as ``resolve_intrinsics`` gives) say in the message where K came from."""
-    sizes = [(int(i["width"]), int(i["height"])) for i in image_infos]
+    sizes = [(int(i.width), int(i.height)) for i in image_infos]
     for v, (k, (w, h)) in enumerate(zip(ks, sizes)):
         f_x, f_y, c_x, c_y = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
         src, params = "", ()
@@ -241,7 +241,7 @@ def check_intrinsics(ks: Sequence[np.ndarray], image_infos: Sequence[dict],
                        "as no focal length was given: pass the real {fx} or {fov_deg})")
                 params = ("fx", "fov_deg")
 
-        path = image_infos[v]["path"]
+        path = image_infos[v].path
         if not (np.isfinite(k).all() and f_x > 0 and f_y > 0):
             raise _refusal(path, f"focal length must be positive and finite (fx={f_x}, fy={f_y})", src, params)
         hfov = 2 * math.degrees(math.atan(w / (2 * f_x)))

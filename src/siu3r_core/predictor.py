@@ -22,7 +22,7 @@ from .bundled import ASSETS, BUNDLED_MODEL, default_checkpoint  # noqa: F401 - r
 from .errors import BadInputError, CheckpointError, ParameterError
 from .framing import CROP_MODES, ImageFrame, fit_image
 from .intrinsics import IntrinsicsSpec, as_intrinsics_list, check_intrinsics, resolve_intrinsics
-from .io.images import as_image_list, float_to_uint8, load_rgb
+from .io.images import ImageInfo, as_image_list, float_to_uint8, load_rgb
 from .keyframes import Keyframes, frames_at_times, select_keyframes
 from .lifting import (
     LiftingConfig,
@@ -37,6 +37,7 @@ from .lifting import (
 )
 from .pose import estimate_pose, near_duplicate_views
 from .precision import PrecisionChoice, check_precision, resolve_precision, warn_once
+from .provenance import Provenance
 from .render.labelled import LabelledViews, render_labelled
 from .scene import Scene, TextQuery, ViewMaps, renderable_mask, summarize_instances
 from .text.relations import parse_referral
@@ -71,7 +72,7 @@ class PreparedViews:
     images: torch.Tensor
     K_model: torch.Tensor
     K_original: list[np.ndarray]
-    infos: list[dict]
+    infos: list[ImageInfo]
     notes: list[str]
     names: list[str]
     frames: list[ImageFrame] = field(default_factory=list)
@@ -240,21 +241,21 @@ class Predictor:
         if len(arrays) < 2:
             raise BadInputError(None, "images: SIU3R needs at least 2 images of the scene")
         labels = [f"image {i}" for i in range(len(arrays))]
-        infos = [{"path": labels[i], "width": a.shape[1], "height": a.shape[0], "dtype": "array"}
+        infos = [ImageInfo(labels[i], a.shape[1], a.shape[0], "array")
                  for i, a in enumerate(arrays)]
         ks = as_intrinsics_list(K, len(arrays))
         check_intrinsics(ks, infos)
         return self.frame_views(arrays, ks, infos, ["intrinsics given (K)"] * len(arrays), labels)
 
-    def frame_views(self, arrays: list[np.ndarray], ks: list[np.ndarray], infos: list[dict], notes: list[str],
+    def frame_views(self, arrays: list[np.ndarray], ks: list[np.ndarray], infos: list[ImageInfo], notes: list[str],
                     labels: list[str], names: list[str] | None = None) -> PreparedViews:
         """Resize + centre-crop or letterbox (``self.crop``) each [H, W, 3] float image in [0, 1] to the model
         resolution (its [3, 3] pixel K carried through exactly; each view's ``ImageFrame`` records how)."""
         h, w = self.cfg.image_size
         crops, kms, frames, photos, warnings = [], [], [], [], []
         for i, (a, k) in enumerate(zip(arrays, ks)):
-            if infos[i].get("warning"):  # e.g. an animated GIF: which frame is used
-                warnings.append(f"{labels[i]}: {infos[i]['warning']}")
+            if infos[i].warning:  # e.g. an animated GIF: which frame is used
+                warnings.append(f"{labels[i]}: {infos[i].warning}")
             crop, frame = fit_image(a, k, (w, h), self.crop)
             crops.append(torch.from_numpy(crop).permute(2, 0, 1))
             kms.append(torch.from_numpy(frame.K_model).float())
@@ -289,7 +290,7 @@ class Predictor:
         ``frame_views``; the view names carry each frame's index and timestamp."""
         kf = frames_at_times(path, frames_at) if frames_at is not None else select_keyframes(path, n_frames)
         labels = [f"{path}@frame{f.index}" for f in kf.frames]
-        infos = [{"path": lab, "width": f.pixels.shape[1], "height": f.pixels.shape[0], "dtype": "uint8"}
+        infos = [ImageInfo(lab, f.pixels.shape[1], f.pixels.shape[0], "uint8")
                  for lab, f in zip(labels, kf.frames)]
         ks, notes = resolve_intrinsics(intrinsics or IntrinsicsSpec(), infos)
         notes = [n + "; videos carry no EXIF" if n.startswith("intrinsics: default") else n for n in notes]
@@ -308,7 +309,7 @@ class Predictor:
         select_s = time.perf_counter() - t
         pred = self._predict_prepared(prep, texts, orbit_views, None, select_s)
         pred.timings["keyframes"] = pred.timings.pop("preprocess")
-        pred.scene.provenance["video"] = kf.provenance()
+        pred.scene.provenance.video = kf.provenance()
         return pred
 
     @torch.no_grad()
@@ -413,7 +414,7 @@ class Predictor:
 
         t = time.perf_counter()
         scene = self._scene(prep, gaussians, cams, res, selections, pose_notes, prep.sources)
-        scene.provenance["warnings"] = list(prep.warnings) + warnings
+        scene.provenance.warnings = list(prep.warnings) + warnings
         orbit = self.render_orbit(scene, res, orbit_views) if orbit_views > 0 else []
         timings["render"] = time.perf_counter() - t
         return Prediction(scene, res, selections, timings, orbit, self.lifting)
@@ -463,26 +464,26 @@ class Predictor:
                                      list(getattr(s, "instance_ids", [])), getattr(s, "relation", "")))
         notes = list(res.notes) + [s.note for s in selections if s.note]
         scale = float(np.median(np.linalg.norm(cams.extrinsics[1:, :3, 3].numpy(), axis=1))) if v > 1 else 0.0
-        provenance = {
-            "model": self.cfg.name,
-            "checkpoint": str(self.checkpoint),
-            "checkpoint_format": self.report.format,
-            "checkpoint_sha256": self.checkpoint_sha256,
-            "inputs": [str(p) for p in images],
-            "input_sizes": [[i["width"], i["height"]] for i in prep.infos],
-            "intrinsics_source": prep.notes,
-            "model_resolution": [w, h],
-            "crop": self.crop,
-            "precision": self.precision.to_json(),
-            "output_frame": self.output_size,
-            "segmentation": "multi-view mask aggregation" if res.method == "aggregation" else "2D-only decoding",
-            "text_method": ("text_module" if self.text_module_trained else "class_name_fallback") if selections
+        provenance = Provenance(
+            model=self.cfg.name,
+            checkpoint=str(self.checkpoint),
+            checkpoint_format=self.report.format,
+            checkpoint_sha256=self.checkpoint_sha256,
+            inputs=[str(p) for p in images],
+            input_sizes=[[i.width, i.height] for i in prep.infos],
+            intrinsics_source=prep.notes,
+            model_resolution=[w, h],
+            crop=self.crop,
+            precision=self.precision.to_json(),
+            output_frame=self.output_size,
+            segmentation="multi-view mask aggregation" if res.method == "aggregation" else "2D-only decoding",
+            text_method=("text_module" if self.text_module_trained else "class_name_fallback") if selections
             else None,
-            "pose_estimation": pose_notes,
-            "depth_scale_note": (f"units are the model's: metric metres if it was trained on metric data "
-                                 f"(median baseline to view 0: {scale:.3f})"),
-            "siu3r_version": _version(),
-        }
+            pose_estimation=pose_notes,
+            depth_scale_note=(f"units are the model's: metric metres if it was trained on metric data "
+                              f"(median baseline to view 0: {scale:.3f})"),
+            siu3r_version=_version(),
+        )
         return Scene(gaussians=gaussians, cameras=cams, class_table=self.classes, instances=instances,
                      text_queries=queries, views=views, view_names=list(prep.names), provenance=provenance,
                      notes=notes, frames=list(prep.frames), output_frame=self.output_size, keep=keep)

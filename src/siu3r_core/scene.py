@@ -13,6 +13,7 @@ import torch
 
 from .classes import SCANNET20, ClassTable
 from .framing import ImageFrame
+from .provenance import Provenance
 from .types import Cameras, Gaussians
 
 
@@ -120,7 +121,7 @@ class Scene:
     text_queries: list[TextQuery] = field(default_factory=list)
     views: list[ViewMaps] = field(default_factory=list)
     view_names: list[str] = field(default_factory=list)
-    provenance: dict[str, Any] = field(default_factory=dict)
+    provenance: Provenance = field(default_factory=Provenance)  # a dict (scene.json's object) is converted
     edit_history: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     frames: list[ImageFrame] = field(default_factory=list)
@@ -128,6 +129,10 @@ class Scene:
     # [N] bool: the Gaussians written to scene.ply (None = those :func:`renderable_mask` keeps). ``infer`` sets it
     # once, because its Gaussians stay pixel-aligned in memory (evaluation and orbits index them per pixel).
     keep: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.provenance, Provenance):
+            self.provenance = Provenance.from_json(self.provenance)
 
     @property
     def keep_mask(self) -> torch.Tensor:

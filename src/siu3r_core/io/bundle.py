@@ -62,7 +62,7 @@ def scene_json(scene: Scene) -> dict:
         "instances": [i.to_json() for i in scene.instances],
         "text_queries": [t.to_json() for t in scene.text_queries],
         "views": scene.view_names or [v.name for v in scene.views],
-        "provenance": scene.provenance,
+        "provenance": scene.provenance.to_json(),
         "edit_history": scene.edit_history,
         "notes": scene.notes,
     }
@@ -200,7 +200,7 @@ def write_bundle(scene: Scene, out_dir: str | Path, overwrite: bool = False,
             write_ply(tmp / "scene_full.ply", g, max_sh_degree=None, drop_nonfinite=False, min_opacity=None)
         names = scene.view_names or [v.name for v in scene.views] or [f"view{i}" for i in range(len(scene.cameras))]
         cam_json = _cameras_json(scene, names)
-        pose_notes = scene.provenance.get("pose_estimation") or []
+        pose_notes = scene.provenance.pose_estimation or []
         if len(pose_notes) == len(cam_json["views"]):  # the same words as scene.json, next to the poses
             for view, note in zip(cam_json["views"], pose_notes):
                 view["pose_estimation"] = note

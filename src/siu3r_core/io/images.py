@@ -17,6 +17,7 @@ Formats:
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -209,6 +210,21 @@ DEFAULT_NORMALIZED_FOCAL = 318.0 / 256.0
 """The authors' demo default: fx = fy = 318 px for the 256x256 crop, i.e. a horizontal field of view of ~43.8 deg."""
 
 
+@dataclass
+class ImageInfo:
+    """What is known of one input image before the model sees it (``load_rgb``, ``probe_image``; the predictor
+    makes one for in-memory arrays and video frames): the size after the EXIF orientation, and EXIF focal data."""
+
+    path: str  # the file, or a label for an array ("image 0") or a video frame
+    width: int = 0
+    height: int = 0
+    dtype: str | None = None  # the decoded pixel type (uint8, uint16, float32; "array"); None from a header probe
+    exif_orientation: int | None = None
+    focal_35mm: float | None = None  # EXIF 35mm-equivalent focal length
+    focal_mm: float | None = None  # EXIF focal length
+    warning: str | None = None  # what the user should hear (an animated file: only its first frame is used)
+
+
 def _bomb_message(pillow_message: str, max_pixels: int | None) -> str:
     """One line for an image whose header claims more pixels than Pillow will decode (its wording varies)."""
     m = re.search(r"(\d[\d,_]*) pixels", pillow_message)
@@ -217,10 +233,10 @@ def _bomb_message(pillow_message: str, max_pixels: int | None) -> str:
     return f"the image claims {claimed}{limit}: refused as a possible decompression bomb"
 
 
-def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
+def load_rgb(path: str | Path) -> tuple[np.ndarray, ImageInfo]:
     """Read an image for the model: EXIF orientation applied, any bit depth / channel count -> float32 RGB [H,W,3].
 
-    Returns the image in [0, 1] and an info dict (original size, bit depth, EXIF focal data when present).
+    Returns the image in [0, 1] and its ``ImageInfo`` (original size, pixel type, EXIF focal data when present).
     """
     from PIL import Image, UnidentifiedImageError
 
@@ -228,23 +244,23 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
     reason = not_a_file_reason(path)
     if reason is not None:
         raise BadInputError(path, reason)
-    info: dict = {"path": str(path)}
+    info = ImageInfo(str(path))
     orientation = 1  # EXIF is read with Pillow; pixels are decoded by OpenCV (16-bit and more formats)
     try:
         with Image.open(path) as pil:
             exif = pil.getexif()
             orientation = int(exif.get(0x0112, 1)) if exif else 1
-            info.update(_exif_focal(exif))
+            info.focal_35mm, info.focal_mm = _exif_focal(exif)
             frames = int(getattr(pil, "n_frames", 1) or 1)
             if frames > 1:  # OpenCV decodes the first frame / page only: say so
-                info["warning"] = (f"{pil.format or 'this'} file holds {frames} frames; only frame 0 (the first) "
+                info.warning = (f"{pil.format or 'this'} file holds {frames} frames; only frame 0 (the first) "
                                    "is used")
     except Image.DecompressionBombError as exc:
         raise BadInputError(path, _bomb_message(str(exc), Image.MAX_IMAGE_PIXELS)) from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
         pass
     img = read_image_raw(path)
-    info["dtype"] = str(img.dtype)
+    info.dtype = str(img.dtype)
     if img.dtype == np.uint16:
         arr = img.astype(np.float32) / 65535.0
     elif img.dtype == np.uint8:
@@ -264,14 +280,14 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, dict]:
     elif arr.shape[2] != 3:
         raise BadInputError(path, f"unsupported channel count {arr.shape[2]}")
     arr = _apply_orientation(arr, orientation)
-    info["exif_orientation"] = orientation
-    info["height"], info["width"] = arr.shape[:2]
+    info.exif_orientation = orientation
+    info.height, info.width = arr.shape[:2]
     if min(arr.shape[:2]) < 16:
         raise BadInputError(path, f"image too small ({arr.shape[1]}x{arr.shape[0]})")
     return np.ascontiguousarray(arr), info
 
 
-def probe_image(path: str | Path) -> dict | None:
+def probe_image(path: str | Path) -> ImageInfo | None:
     """The header facts ``load_rgb`` reports (path, width and height after the EXIF orientation, EXIF focal), read
     without decoding the pixels; None when Pillow does not know the format (OpenCV may still decode it)."""
     from PIL import Image, UnidentifiedImageError
@@ -281,14 +297,14 @@ def probe_image(path: str | Path) -> dict | None:
             w, h = pil.size
             exif = pil.getexif()
             orientation = int(exif.get(0x0112, 1)) if exif else 1
-            info = {"path": str(path), **_exif_focal(exif)}
+            info = ImageInfo(str(path), 0, 0, None, orientation, *_exif_focal(exif))
     except Image.DecompressionBombError as exc:
         raise BadInputError(path, _bomb_message(str(exc), Image.MAX_IMAGE_PIXELS)) from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
         return None
     if orientation in (5, 6, 7, 8):  # a quarter turn swaps the sides
         w, h = h, w
-    info["width"], info["height"] = w, h
+    info.width, info.height = w, h
     return info
 
 
@@ -359,10 +375,11 @@ def _apply_orientation(arr: np.ndarray, orientation: int) -> np.ndarray:
     return ops[orientation](arr) if orientation in ops else arr
 
 
-def _exif_focal(exif) -> dict:
-    out: dict = {}
+def _exif_focal(exif) -> tuple[float | None, float | None]:
+    """(35mm-equivalent focal, focal) in mm from EXIF, each None when absent."""
+    f35_mm = f_mm = None
     if not exif:
-        return out
+        return f35_mm, f_mm
     try:
         sub = exif.get_ifd(0x8769)  # Exif IFD holds the focal-length tags
     except Exception:  # noqa: BLE001 - malformed EXIF is simply ignored
@@ -370,13 +387,13 @@ def _exif_focal(exif) -> dict:
     f35 = sub.get(0xA405) or exif.get(0xA405)
     f = sub.get(0x920A) or exif.get(0x920A)
     if f35:
-        out["focal_35mm"] = float(f35)
+        f35_mm = float(f35)
     if f:
         try:
-            out["focal_mm"] = float(f)
+            f_mm = float(f)
         except (TypeError, ValueError):
             pass
-    return out
+    return f35_mm, f_mm
 
 
 def resize_center_crop(image: np.ndarray, K: np.ndarray, size: int | tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:

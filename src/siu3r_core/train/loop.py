@@ -370,6 +370,13 @@ class TrainResult:
     losses: list[dict[str, float]]
     skipped_steps: int = 0
 
+    def to_json(self) -> dict:
+        """The run's summary as ``siu3r train --json`` prints it."""
+        return {"run_dir": str(self.run_dir), "steps": self.steps_done,
+                "checkpoint": str(self.final_checkpoint) if self.final_checkpoint else None,
+                "model": str(self.run_dir / "model.safetensors"), "skipped_steps": self.skipped_steps,
+                "last": self.losses[-1] if self.losses else {}}
+
 
 def prepare_run(cfg: TrainConfig, data_dir: Path, run_dir: Path, resume: bool, overwrite: bool) -> TrainConfig:
     """Validate inputs before any work (a resumed run must have its config.json; ``cfg`` is used as given)."""
