@@ -39,6 +39,7 @@ EXPORTS = {
     # the scene and its bundle on disk
     "siu3r_core.scene": ("Scene", "ViewMaps"),
     "siu3r_core.types": ("Gaussians", "Cameras"),
+    "siu3r_core.provenance": ("Provenance",),
     "siu3r_core.io.bundle": ("read_bundle", "write_bundle"),
     # rendering and evaluation
     "siu3r_core.render": ("render",),
@@ -51,8 +52,8 @@ EXPORTS = {
 }
 
 # public submodules (each a lazy re-export, see its docstring); infer: the old name of infer_job
-SUBMODULES = ("checkpoints", "data", "download", "edit", "evaluation", "export", "infer", "infer_job", "io", "train",
-              "viewer")
+SUBMODULES = ("checkpoints", "data", "download", "edit", "evaluation", "export", "infer", "infer_job", "io", "options",
+              "train", "viewer")
 
 
 def _version() -> str:

@@ -49,6 +49,7 @@ from siu3r_core.precision import PrecisionWarning as PrecisionWarning
 from siu3r_core.precision import cpu_info as cpu_info
 from siu3r_core.predictor import Prediction as Prediction
 from siu3r_core.predictor import Predictor as Predictor
+from siu3r_core.provenance import Provenance as Provenance
 from siu3r_core.render import render as render
 from siu3r_core.render.labelled import LabelledViews as LabelledViews
 from siu3r_core.scene import Scene as Scene
@@ -65,6 +66,7 @@ from . import export as export
 from . import infer as infer
 from . import infer_job as infer_job
 from . import io as io
+from . import options as options
 from . import train as train
 from . import viewer as viewer
 
@@ -86,6 +88,7 @@ __all__ = [
     "ViewMaps",
     "Gaussians",
     "Cameras",
+    "Provenance",
     "read_bundle",
     "write_bundle",
     "render",

@@ -3,6 +3,7 @@
 from siu3r._lazy import Exports
 from siu3r_core.evaluate import EvalOptions as EvalOptions
 from siu3r_core.evaluate import evaluate as evaluate
+from siu3r_core.evaluate import join_ranks as join_ranks
 from siu3r_core.evaluate import shard_info as shard_info
 from siu3r_core.metrics.report import authors_results as authors_results
 from siu3r_core.metrics.report import render_table1 as render_table1
@@ -15,6 +16,7 @@ __all__ = [
     "evaluate",
     "EvalOptions",
     "shard_info",
+    "join_ranks",
     "score_prediction_dir",
     "authors_results",
     "render_table1",

@@ -7,12 +7,32 @@ from siu3r_core.export import check_export_output as check_export_output
 from siu3r_core.export import export_scene as export_scene
 from siu3r_core.export import instance_meshes as instance_meshes
 from siu3r_core.export import mesh as mesh
-from siu3r_core.export_formats import FORMATS as FORMATS
+from siu3r_core.export_options import FORMATS as FORMATS
+from siu3r_core.export_options import FORMAT_OPTIONS as FORMAT_OPTIONS
+from siu3r_core.export_options import ColmapOptions as ColmapOptions
+from siu3r_core.export_options import InstanceMeshesOptions as InstanceMeshesOptions
+from siu3r_core.export_options import InstancesOptions as InstancesOptions
+from siu3r_core.export_options import MeshOptions as MeshOptions
+from siu3r_core.export_options import NerfstudioOptions as NerfstudioOptions
+from siu3r_core.export_options import PlyDcOptions as PlyDcOptions
+from siu3r_core.export_options import PlyOptions as PlyOptions
+from siu3r_core.export_options import PointsOptions as PointsOptions
+from siu3r_core.export_options import format_options as format_options
 
 EXPORTS: Exports
 
 __all__ = [
     "FORMATS",
+    "FORMAT_OPTIONS",
+    "format_options",
+    "PlyOptions",
+    "PlyDcOptions",
+    "InstancesOptions",
+    "PointsOptions",
+    "ColmapOptions",
+    "NerfstudioOptions",
+    "MeshOptions",
+    "InstanceMeshesOptions",
     "export_scene",
     "EXPORTERS",
     "check_export_output",

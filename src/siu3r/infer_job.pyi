@@ -2,6 +2,12 @@
 """One scene in, one bundle out: what ``siu3r infer`` runs for each scene (see ``siu3r.Predictor`` for arrays);
 keyframes of a video; a scene list sharded over torchrun ranks."""
 from siu3r._lazy import Exports
+from siu3r_core.batch import BatchHooks as BatchHooks
+from siu3r_core.batch import BatchReport as BatchReport
+from siu3r_core.batch import SceneFailure as SceneFailure
+from siu3r_core.batch import SceneJob as SceneJob
+from siu3r_core.batch import SceneResult as SceneResult
+from siu3r_core.batch import run_batch as run_batch
 from siu3r_core.distributed import all_gather_objects as all_gather_objects
 from siu3r_core.distributed import env_info as env_info
 from siu3r_core.distributed import init_distributed as init_distributed
@@ -26,6 +32,12 @@ __all__ = [
     "check_scene_inputs",
     "completed_bundle",
     "orbit_animation",
+    "run_batch",
+    "SceneJob",
+    "SceneResult",
+    "SceneFailure",
+    "BatchReport",
+    "BatchHooks",
     "select_keyframes",
     "frames_at_times",
     "is_video_path",

@@ -6,6 +6,7 @@ from siu3r_core.io.atomic import check_output_writable as check_output_writable
 from siu3r_core.io.bundle import read_bundle as read_bundle
 from siu3r_core.io.bundle import scene_json as scene_json
 from siu3r_core.io.bundle import write_bundle as write_bundle
+from siu3r_core.io.images import ImageInfo as ImageInfo
 from siu3r_core.io.ownership import check_not_input as check_not_input
 from siu3r_core.io.ownership import check_output as check_output
 
@@ -15,6 +16,7 @@ __all__ = [
     "read_bundle",
     "write_bundle",
     "scene_json",
+    "ImageInfo",
     "check_output_free",
     "check_output_writable",
     "check_output",

@@ -3,6 +3,6 @@ from ._lazy import lazy_module
 
 EXPORTS = {
     "siu3r_core.train.config": ("RECIPES", "TrainConfig", "load_train_config"),
-    "siu3r_core.train.loop": ("train",),
+    "siu3r_core.train.loop": ("train", "resume"),
 }
 lazy_module(__name__, EXPORTS, globals())

@@ -4,6 +4,7 @@ from siu3r._lazy import Exports
 from siu3r_core.train.config import RECIPES as RECIPES
 from siu3r_core.train.config import TrainConfig as TrainConfig
 from siu3r_core.train.config import load_train_config as load_train_config
+from siu3r_core.train.loop import resume as resume
 from siu3r_core.train.loop import train as train
 
 EXPORTS: Exports
@@ -13,4 +14,5 @@ __all__ = [
     "TrainConfig",
     "load_train_config",
     "train",
+    "resume",
 ]

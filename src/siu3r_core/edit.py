@@ -252,6 +252,12 @@ class EditResult:
     notes: list[str] = field(default_factory=list)
     holes: list[dict] = field(default_factory=list)
 
+    def to_json(self, op: str) -> dict:
+        """The edit's summary as ``siu3r edit OP --json`` prints it."""
+        return {"op": op, "out": str(self.out), "selected_ids": self.selected,
+                "gaussians_before": self.gaussians_before, "gaussians_after": self.gaussians_after,
+                "instances": [i.to_json() for i in self.scene.instances], "notes": self.notes, "holes": self.holes}
+
 
 def history_entry(op: str, sel: Selection, params: dict, **extra) -> dict:
     """One ``scene.json`` ``edit_history`` record: the operation, what it selected, its parameters, when."""
@@ -269,7 +275,7 @@ def finish(scene: Scene, new_g: Gaussians, op: str, params: dict, sel: Selection
         gaussians=new_g, cameras=scene.cameras, class_table=scene.class_table,
         instances=summarize_instances(new_g.filter(renderable_mask(new_g)), scene.class_table, scores),
         text_queries=[],
-        view_names=list(scene.view_names), provenance=dict(scene.provenance),
+        view_names=list(scene.view_names), provenance=scene.provenance.copy(),
         edit_history=list(scene.edit_history) + [history_entry(op, sel, params)],
         notes=list(scene.notes) + list(notes or []), frames=list(scene.frames), output_frame=scene.output_frame,
     )
@@ -330,6 +336,20 @@ def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, m
 INPAINT_METHODS = ("telea", "ns")
 
 
+def refill_checkpoint(scene: Scene, checkpoint: str | Path | None = None) -> Path:
+    """The model ``refill`` loads: ``checkpoint`` (a file or a ``siu3r models`` name), else the one that made the
+    bundle (``scene.provenance["checkpoint"]``), else ``$SIU3R_CHECKPOINT``; a ``ParameterError`` if it is not
+    a file here."""
+    from .download import resolve_checkpoint
+
+    ckpt = resolve_checkpoint(checkpoint, use_env=False) or scene.provenance.checkpoint \
+        or resolve_checkpoint(None)
+    if not ckpt or not Path(ckpt).is_file():
+        raise ParameterError(["refill", "checkpoint"], f"{{refill}} needs the model: pass {{checkpoint}} (the "
+                                                       f"bundle's {ckpt!r} is not available)")
+    return Path(ckpt)
+
+
 def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None, *, checkpoint: str | Path | None = None,
            device: str = "cpu", method: str = "telea", overwrite: bool = False) -> EditResult:
     """Remove the selection and rebuild the scene from its inpainted input views (the paper's appendix recipe).
@@ -339,8 +359,7 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
     written to ``out`` with the history of ``scene`` plus this edit, and ``refill/<view>_filled.png``.
 
     Args:
-        predictor: a loaded ``Predictor``; None = load ``checkpoint`` (default: the one that made the bundle,
-            ``scene.provenance["checkpoint"]``) on ``device``.
+        predictor: a loaded ``Predictor``; None = load ``refill_checkpoint(scene, checkpoint)`` on ``device``.
         method: OpenCV inpainting, "telea" or "ns".
     """
     from .io.images import encode_png
@@ -348,12 +367,9 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
 
     if method not in INPAINT_METHODS:
         raise BadInputError(None, f"unknown inpainting method {method!r} ({', '.join(INPAINT_METHODS)})")
+    ckpt = refill_checkpoint(scene, checkpoint) if predictor is None else None  # before any work
     filled, holes = refill_images(scene, sel, bundle, method=method)
     if predictor is None:
-        ckpt = checkpoint or scene.provenance.get("checkpoint")
-        if not ckpt or not Path(ckpt).is_file():
-            raise BadInputError(None, f"refill needs the model: give a checkpoint (the bundle's {ckpt!r} is not "
-                                      "available)")
         predictor = Predictor(ckpt, device)
     framed = len(scene.frames) == len(scene.view_names) > 0
     # the views are the model's (bands of an earlier crop="pad" run included): bands stay empty, and the rebuilt
@@ -366,10 +382,10 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
         rebuilt.frames, rebuilt.output_frame = list(scene.frames), scene.output_frame
         for key in ("crop", "input_sizes"):
             if key in scene.provenance:
-                rebuilt.provenance[key] = scene.provenance[key]
+                setattr(rebuilt.provenance, key, getattr(scene.provenance, key))
     params = {"refill": True, "inpaint": method}
     rebuilt.edit_history = list(scene.edit_history) + [history_entry("remove", sel, params, holes=holes)]
-    rebuilt.provenance = {**rebuilt.provenance, "refilled_from": str(bundle)}
+    rebuilt.provenance.refilled_from = str(bundle)
     extra = {f"refill/{name}_filled.png": encode_png(img) for name, img in zip(scene.view_names, filled)}
     write_bundle(rebuilt, out, overwrite=overwrite, extra_files=extra)
     return EditResult(rebuilt, out, sel.ids, scene.num_gaussians, rebuilt.num_gaussians,

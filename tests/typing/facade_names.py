@@ -11,6 +11,7 @@ import siu3r.export
 import siu3r.infer
 import siu3r.infer_job
 import siu3r.io
+import siu3r.options
 import siu3r.train
 import siu3r.viewer
 
@@ -28,6 +29,7 @@ TOP_LEVEL = (
     siu3r.ViewMaps,
     siu3r.Gaussians,
     siu3r.Cameras,
+    siu3r.Provenance,
     siu3r.read_bundle,
     siu3r.write_bundle,
     siu3r.render,
@@ -107,6 +109,7 @@ EVALUATION = (
     siu3r.evaluation.evaluate,
     siu3r.evaluation.EvalOptions,
     siu3r.evaluation.shard_info,
+    siu3r.evaluation.join_ranks,
     siu3r.evaluation.score_prediction_dir,
     siu3r.evaluation.authors_results,
     siu3r.evaluation.render_table1,
@@ -116,6 +119,16 @@ EVALUATION = (
 EXPORT = (
     siu3r.export,
     siu3r.export.FORMATS,
+    siu3r.export.FORMAT_OPTIONS,
+    siu3r.export.format_options,
+    siu3r.export.PlyOptions,
+    siu3r.export.PlyDcOptions,
+    siu3r.export.InstancesOptions,
+    siu3r.export.PointsOptions,
+    siu3r.export.ColmapOptions,
+    siu3r.export.NerfstudioOptions,
+    siu3r.export.MeshOptions,
+    siu3r.export.InstanceMeshesOptions,
     siu3r.export.export_scene,
     siu3r.export.EXPORTERS,
     siu3r.export.check_export_output,
@@ -130,6 +143,12 @@ INFER = (
     siu3r.infer.check_scene_inputs,
     siu3r.infer.completed_bundle,
     siu3r.infer.orbit_animation,
+    siu3r.infer.run_batch,
+    siu3r.infer.SceneJob,
+    siu3r.infer.SceneResult,
+    siu3r.infer.SceneFailure,
+    siu3r.infer.BatchReport,
+    siu3r.infer.BatchHooks,
     siu3r.infer.select_keyframes,
     siu3r.infer.frames_at_times,
     siu3r.infer.is_video_path,
@@ -149,6 +168,12 @@ INFER_JOB = (
     siu3r.infer_job.check_scene_inputs,
     siu3r.infer_job.completed_bundle,
     siu3r.infer_job.orbit_animation,
+    siu3r.infer_job.run_batch,
+    siu3r.infer_job.SceneJob,
+    siu3r.infer_job.SceneResult,
+    siu3r.infer_job.SceneFailure,
+    siu3r.infer_job.BatchReport,
+    siu3r.infer_job.BatchHooks,
     siu3r.infer_job.select_keyframes,
     siu3r.infer_job.frames_at_times,
     siu3r.infer_job.is_video_path,
@@ -166,10 +191,37 @@ IO = (
     siu3r.io.read_bundle,
     siu3r.io.write_bundle,
     siu3r.io.scene_json,
+    siu3r.io.ImageInfo,
     siu3r.io.check_output_free,
     siu3r.io.check_output_writable,
     siu3r.io.check_output,
     siu3r.io.check_not_input,
+)
+
+OPTIONS = (
+    siu3r.options,
+    siu3r.options.FORMAT_OPTIONS,
+    siu3r.options.FORMATS,
+    siu3r.options.ColmapOptions,
+    siu3r.options.InstanceMeshesOptions,
+    siu3r.options.InstancesOptions,
+    siu3r.options.MeshOptions,
+    siu3r.options.NerfstudioOptions,
+    siu3r.options.PlyDcOptions,
+    siu3r.options.PlyOptions,
+    siu3r.options.PointsOptions,
+    siu3r.options.format_options,
+    siu3r.options.check_choices,
+    siu3r.options.choices,
+    siu3r.options.choices_text,
+    siu3r.options.option_fields,
+    siu3r.options.options_from,
+    siu3r.options.FramingOptions,
+    siu3r.options.IntrinsicsSpec,
+    siu3r.options.PRECISIONS,
+    siu3r.options.Precision,
+    siu3r.options.check_precision,
+    siu3r.options.ReportOptions,
 )
 
 TRAIN = (
@@ -178,6 +230,7 @@ TRAIN = (
     siu3r.train.TrainConfig,
     siu3r.train.load_train_config,
     siu3r.train.train,
+    siu3r.train.resume,
 )
 
 VIEWER = (

@@ -370,6 +370,13 @@ class TrainResult:
     losses: list[dict[str, float]]
     skipped_steps: int = 0
 
+    def to_json(self) -> dict:
+        """The run's summary as ``siu3r train --json`` prints it."""
+        return {"run_dir": str(self.run_dir), "steps": self.steps_done,
+                "checkpoint": str(self.final_checkpoint) if self.final_checkpoint else None,
+                "model": str(self.run_dir / "model.safetensors"), "skipped_steps": self.skipped_steps,
+                "last": self.losses[-1] if self.losses else {}}
+
 
 def prepare_run(cfg: TrainConfig, data_dir: Path, run_dir: Path, resume: bool, overwrite: bool) -> TrainConfig:
     """Validate inputs before any work (a resumed run must have its config.json; ``cfg`` is used as given)."""
@@ -402,6 +409,21 @@ def train(cfg: TrainConfig, data_dir: str | Path, run_dir: str | Path, *, resume
         return _train(cfg, data_dir, run_dir, resume, device, info, log, stop_after)
     finally:
         shutdown(info)
+
+
+def resume(run_dir: str | Path, overrides: dict[str, Any] | None = None, *, data_dir: str | Path | None = None,
+           overwrite: bool = False, device: str = "cpu", log: LogFn | None = None,
+           stop_after: int | None = None) -> TrainResult:
+    """Continue the run in ``run_dir`` exactly: the config it saved (``config.json``) with ``overrides`` on top
+    (e.g. ``{"steps": 2000}``), on the data it was started with unless ``data_dir`` is given."""
+    run_dir = Path(run_dir)
+    saved = run_dir / "config.json"
+    if not saved.is_file():
+        raise BadInputError(run_dir, "nothing to resume (no config.json)")
+    meta = json.loads(saved.read_text())
+    cfg = TrainConfig.from_dict({**meta["train"], **(overrides or {})}, str(saved))
+    return train(cfg, Path(meta["data"]) if data_dir is None else data_dir, run_dir, resume=True,
+                 overwrite=overwrite, device=device, log=log, stop_after=stop_after)
 
 
 def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_after) -> TrainResult:
@@ -538,8 +560,9 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
             if step % cfg.log_every == 0 or step == cfg.steps:
                 dt = time.perf_counter() - t_last
                 t_last = time.perf_counter()
-                log({"event": "log", **rec, "samples_per_s": round(cfg.batch_size * info.world_size *
-                                                                   min(cfg.log_every, step) / max(dt, 1e-9), 3)})
+                log({"event": "log", **rec, "total_steps": cfg.steps,
+                     "samples_per_s": round(cfg.batch_size * info.world_size * min(cfg.log_every, step)
+                                            / max(dt, 1e-9), 3)})
             if info.is_main and val_ds is not None and cfg.val_every > 0 and step % cfg.val_every == 0:
                 vres = validate(core, val_ds, cfg, device, run_dir / "previews" / f"step-{step:07d}.png")
                 vrec = {"step": step, **vres}
