@@ -4,7 +4,7 @@ from ._lazy import lazy_module
 
 EXPORTS = {
     "siu3r_core.edit": ("Selection", "EditResult", "select", "remove", "recolor", "move", "extract", "duplicate",
-                        "refill", "refill_images", "finish", "default_out", "parse_hex_color", "floor_plane",
+                        "refill", "refill_images", "refill_checkpoint", "finish", "default_out", "parse_hex_color", "floor_plane",
                         "INPAINT_METHODS"),
 }
 lazy_module(__name__, EXPORTS, globals())

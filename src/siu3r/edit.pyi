@@ -14,6 +14,7 @@ from siu3r_core.edit import move as move
 from siu3r_core.edit import parse_hex_color as parse_hex_color
 from siu3r_core.edit import recolor as recolor
 from siu3r_core.edit import refill as refill
+from siu3r_core.edit import refill_checkpoint as refill_checkpoint
 from siu3r_core.edit import refill_images as refill_images
 from siu3r_core.edit import remove as remove
 from siu3r_core.edit import select as select
@@ -31,6 +32,7 @@ __all__ = [
     "duplicate",
     "refill",
     "refill_images",
+    "refill_checkpoint",
     "finish",
     "default_out",
     "parse_hex_color",

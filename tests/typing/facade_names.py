@@ -97,6 +97,7 @@ EDIT = (
     siu3r.edit.duplicate,
     siu3r.edit.refill,
     siu3r.edit.refill_images,
+    siu3r.edit.refill_checkpoint,
     siu3r.edit.finish,
     siu3r.edit.default_out,
     siu3r.edit.parse_hex_color,
