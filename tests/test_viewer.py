@@ -265,8 +265,10 @@ def _scene_area(img: np.ndarray) -> np.ndarray:
     return img[int(0.25 * h):, : int(0.6 * w)]
 
 
-def _wait_for_render(browser: Chromium, path: Path, timeout: float = 60) -> np.ndarray:
-    """Screenshots until the splats cover the view and two consecutive frames agree (fade-in finished)."""
+def _wait_for_render(browser: Chromium, path: Path, timeout: float = 240) -> np.ndarray:
+    """Screenshots until the splats cover the view and two consecutive frames agree (fade-in finished). The
+    timeout is only an upper bound: software WebGL on a 2-core machine that runs another test worker beside the
+    browser (pytest-xdist) took more than 60 s for the first frame."""
     deadline, prev = time.time() + timeout, None
     while time.time() < deadline:
         img = browser.screenshot(path)
@@ -335,7 +337,7 @@ def test_view_in_headless_chromium(tmp_path):
         browser.click(browser.wait_for(_INPUT_BY_LABEL.format(label="Sentence")))
         browser.call("Input.insertText", text="a wooden seat")
         browser.click(browser.wait_for(_BUTTON.format(text="Run query")))
-        deadline = time.time() + 60
+        deadline = time.time() + 240
         while time.time() < deadline and 'text "a wooden seat"' not in (tmp_path / "server.log").read_text():
             time.sleep(0.25)
         assert "text \"a wooden seat\" -> #4 (matched the class name 'chair'" in (tmp_path / "server.log").read_text()
