@@ -29,6 +29,8 @@ MIN_SEGMENT_GAUSSIANS = 50  # a segment with fewer Gaussians has no surface to f
 MIN_COMPONENT_FRACTION = 0.01  # connected components with fewer faces than this fraction of all are floaters
 OFF_SURFACE_VOXELS = 1.5  # a vertex this many voxels from every rendered surface point is no seen surface
 EDGE_DEPTH_FRACTION = 0.03
+FLAT_RATIO = 0.3  # a Gaussian whose shortest axis is under this fraction of the middle one is a surface splat
+MAX_PLANE_SLOPE_COS = 0.1  # a splat's plane depth is extrapolated at most as for a plane this far from grazing
 MIN_ALPHA = 0.5  # rendered pixels below this opacity see no surface
 MAX_RENDER_SIDE = 512  # virtual views are rendered at most this many pixels wide / high
 BYTES_PER_VOXEL = 24  # dense grid arrays (tsdf, weight, masks) plus marching cubes' working copies
@@ -215,8 +217,24 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
     n = len(gaussians)
     sem = gaussians.semantic_label if gaussians.semantic_label is not None else torch.zeros(n, dtype=torch.int32)
     ins = gaussians.instance_label if gaussians.instance_label is not None else torch.zeros(n, dtype=torch.int32)
-    r = render_labelled(gaussians, cameras, id_channels(sem.cpu(), ins.cpu(), MIN_ALPHA))
-    depth = r.depth.numpy().astype(np.float32)
+    labels = id_channels(sem.cpu(), ins.cpu(), MIN_ALPHA)
+    flat = _flat_normals(gaussians)
+    k_pix = cameras.pixel_intrinsics().double()
+    parts = []
+    for c in range(len(cameras)):  # the plane-depth channels are per camera
+        extra = _plane_depth_channels(gaussians.means.double(), flat, cameras.extrinsics[c].double(), k_pix[c])
+        parts.append(render_labelled(gaussians, cameras[c], labels, extra=extra.float()))
+    r_rgb = torch.cat([p.rgb for p in parts])
+    alpha = torch.cat([p.alpha for p in parts]).numpy()
+    h, w = alpha.shape[1:]
+    plane = torch.cat([p.extra for p in parts]).double().numpy()  # [C, H, W, 3], alpha-weighted sums
+    ys, xs = np.mgrid[0:h, 0:w]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = ((plane[..., 0] + (xs + 0.5) * plane[..., 1] + (ys + 0.5) * plane[..., 2])
+                 / alpha).astype(np.float32)
+    depth = np.where(alpha > 1e-6, depth, np.float32(0))
+    r = type(parts[0])(r_rgb, torch.from_numpy(depth), torch.from_numpy(alpha),
+                       torch.cat([p.semantic for p in parts]), torch.cat([p.instance for p in parts]), None)
     valid = (r.alpha.numpy() >= MIN_ALPHA) & (depth > 0) & np.isfinite(depth)
     big = np.where(valid, depth, np.float32(np.inf))
     small = np.where(valid, depth, np.float32(0))
@@ -226,6 +244,46 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
     valid &= spread <= np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth)
     return _Views(cameras.extrinsics.double().cpu().numpy(), cameras.pixel_intrinsics().double().cpu().numpy(),
                   r.rgb.numpy().astype(np.float32), depth, valid, r.semantic.numpy(), r.instance.numpy())
+
+
+def _flat_normals(gaussians: Gaussians) -> torch.Tensor:
+    """[N, 3] world normal of each flat Gaussian (its shortest axis, where that is under ``FLAT_RATIO`` of the
+    middle one), zero for the others."""
+    from .types import quat_to_rotmat
+
+    scales = gaussians.scales.detach().double()
+    rot = quat_to_rotmat(gaussians.quats.detach().double())  # [N, 3, 3], columns = axes
+    order = torch.argsort(scales, dim=1)
+    shortest = order[:, 0]
+    normal = rot.gather(2, shortest[:, None, None].expand(-1, 3, 1))[..., 0]
+    s_sorted = scales.gather(1, order)
+    flat = s_sorted[:, 0] < FLAT_RATIO * s_sorted[:, 1]
+    return normal * flat[:, None]
+
+
+def _plane_depth_channels(means: torch.Tensor, normals: torch.Tensor, c2w: torch.Tensor, k: torch.Tensor):
+    """[N, 3] per-Gaussian channels (z0 - a u0 - b v0, a, b) whose alpha-blend gives a pixel's depth on the
+    Gaussians' own planes, z(u, v) = z0 + a (u - u0) + b (v - v0), linearised about the projected centre (u0, v0).
+
+    The rasterizer's expected depth gives every pixel a splat covers the splat centre's depth; on a slanted
+    surface blended front to back with opacity ~1, the nearer neighbours dominate and the depth comes out short
+    by a good part of a pixel's depth step (about 1 % of the depth on a floor seen at a grazing angle). Flat
+    Gaussians carry their plane; others (zero normal) keep their centre depth (a = b = 0)."""
+    w2c = torch.linalg.inv(c2w)
+    mc = means @ w2c[:3, :3].T + w2c[:3, 3]
+    nc = normals @ w2c[:3, :3].T
+    z0 = mc[:, 2].clamp_min(1e-6)
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    u0, v0 = fx * mc[:, 0] / z0 + cx, fy * mc[:, 1] / z0 + cy
+    r0 = mc / z0[:, None]  # the ray through the centre, unit camera z
+    ndr = (nc * r0).sum(1)
+    # grazing planes (|n . r| small against |r|) have unbounded slopes: clamp them to MAX_PLANE_SLOPE
+    lim = MAX_PLANE_SLOPE_COS * r0.norm(dim=1)
+    ndr = torch.where(ndr.abs() < lim, torch.where(ndr < 0, -lim, lim), ndr)
+    has = normals.abs().sum(1) > 0
+    a = torch.where(has, -z0 * nc[:, 0] / (fx * ndr), torch.zeros_like(z0))
+    b = torch.where(has, -z0 * nc[:, 1] / (fy * ndr), torch.zeros_like(z0))
+    return torch.stack([z0 - a * u0 - b * v0, a, b], 1)
 
 
 def _columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
