@@ -207,6 +207,35 @@ def chamfer_f(mesh_pts: np.ndarray, gt_pts: np.ndarray, tau: float = F_TAU) -> d
             "recall": round(r, 4), "fscore": round(2 * p * r / max(p + r, 1e-12), 4)}
 
 
+DIST_BINS = (0.0, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, math.inf)
+
+
+def error_breakdown(mesh_pts: np.ndarray, gt_pts: np.ndarray, gt_ins: np.ndarray, names: dict,
+                    tau: float = F_TAU) -> dict:
+    """Where the scene mesh's errors are: histograms of both directions' distances (bins ``DIST_BINS``, m) and,
+    per ground-truth segment (a mesh sample counts for the segment of its nearest ground-truth point), the
+    points, the misses (ground truth farther than ``tau`` from the mesh), the mesh samples and the bad ones
+    (farther than ``tau`` from the ground truth), worst first."""
+    from scipy.spatial import cKDTree
+
+    from siu3r_core.data.synthetic.room import FLOOR_INSTANCE, WALL_INSTANCE
+
+    if len(mesh_pts) == 0 or len(gt_pts) == 0:
+        return {}
+    d_m, near = cKDTree(gt_pts).query(mesh_pts)
+    d_g, _ = cKDTree(mesh_pts).query(gt_pts)
+    rows = []
+    for iid in np.unique(gt_ins):
+        on_gt, on_mesh = gt_ins == iid, gt_ins[near] == iid
+        name = names.get(int(iid)) or {WALL_INSTANCE: "wall", FLOOR_INSTANCE: "floor"}.get(int(iid), "ceiling/unlabelled")
+        rows.append({"id": int(iid), "class": name, "gt": int(on_gt.sum()), "missed": int((d_g[on_gt] >= tau).sum()),
+                     "mesh": int(on_mesh.sum()), "bad": int((d_m[on_mesh] >= tau).sum())})
+    rows.sort(key=lambda r: -(r["missed"] + r["bad"]))
+    return {"bins_m": list(DIST_BINS[:-1]), "mesh_to_gt_hist": np.histogram(d_m, DIST_BINS)[0].tolist(),
+            "gt_to_mesh_hist": np.histogram(d_g, DIST_BINS)[0].tolist(),
+            "mesh_to_gt_median": round(float(np.median(d_m)), 4), "per_segment": rows}
+
+
 def surface_points(mesh, n: int = 200_000, seed: int = 0) -> np.ndarray:
     import trimesh
 
@@ -240,7 +269,9 @@ def evaluate_scene(scene, gt_pts, gt_sem, gt_ins, scale: float, predicted: bool,
     mesh = siu3r.export.mesh(scene)
     t_scene = time.perf_counter() - t0
     mesh.vertices = np.asarray(mesh.vertices) * scale
-    res = {"scene": chamfer_f(surface_points(mesh), gt_pts), "vertices": len(mesh.vertices),
+    samples = surface_points(mesh)
+    res = {"scene": chamfer_f(samples, gt_pts), "errors": error_breakdown(samples, gt_pts, gt_ins, cls_names),
+           "vertices": len(mesh.vertices),
            "voxel_size": mesh.metadata["siu3r"]["voxel_size"] * scale, "mesh_s": round(t_scene, 2),
            **label_accuracy(mesh, gt_pts, gt_sem, gt_ins, predicted)}
     t0 = time.perf_counter()

@@ -222,3 +222,31 @@ def test_overwrite_replaces_our_mesh_export_only(cli, demo_bundle, tmp_path, fmt
     assert r.returncode == 2 and str(foreign) in r.stderr and "Traceback" not in r.stderr
     after = sorted((p.name, p.read_bytes()) for p in ([foreign] if foreign.is_file() else foreign.iterdir()))
     assert after == before
+
+
+def test_mesh_of_a_floor_seen_at_a_grazing_angle_lies_on_it():
+    """A floor of flat splats seen from 1 m above (depth 2-6 m): the fused surface lies on the plane. Regression:
+    the rasterizer's expected depth (every covered pixel gets the splat centre's depth) came out ~1 % of the depth
+    short on such slanted surfaces, and the mesh floated 2-3 cm above the floor."""
+    import torch
+
+    from siu3r_core.meshing import MeshOptions, fuse_mesh
+    from siu3r_core.sh import rgb_to_sh0
+    from siu3r_core.types import Cameras, Gaussians
+
+    xs, zs = np.meshgrid(np.arange(-2.0, 2.0, 0.02), np.arange(2.0, 6.0, 0.02), indexing="ij")
+    means = np.stack([xs.ravel(), np.ones(xs.size), zs.ravel()], 1)  # the plane y = 1 (OpenCV: 1 m below)
+    n = len(means)
+    half = float(np.sqrt(0.5))
+    g = Gaussians(means=torch.from_numpy(means).float(),
+                  quats=torch.tensor([[half, half, 0.0, 0.0]]).expand(n, 4).clone(),  # disc normal along y
+                  scales=torch.tensor([[0.015, 0.015, 1e-4]]).expand(n, 3).clone(),
+                  opacities=torch.full((n,), 0.99), sh=rgb_to_sh0(torch.full((n, 3), 0.5))[:, None],
+                  semantic_label=torch.full((n,), 2, dtype=torch.int32),
+                  instance_label=torch.full((n,), 1, dtype=torch.int32))
+    cams = Cameras.from_pixel_intrinsics(torch.eye(4)[None], torch.tensor([[150.0, 0, 64], [0, 150.0, 64],
+                                                                             [0, 0, 1]]), 128, 128)
+    mesh = fuse_mesh(g, cams, MeshOptions(views=0, voxel_size=0.02))
+    err = np.abs(mesh.vertices[:, 1] - 1.0)
+    assert len(mesh.faces) > 1000
+    assert np.median(err) < 0.005 and np.percentile(err, 90) < 0.01, (np.median(err), np.percentile(err, 90))

@@ -208,9 +208,8 @@ class _Views:
 
 def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> _Views:
     """Colour, depth and labels of ``gaussians`` in ``cameras`` (one size). Pixels blended across a depth jump
-    larger than ``depth_edge`` (their expected depth lies between two surfaces) and faint pixels are invalid."""
-    from scipy.ndimage import maximum_filter, minimum_filter
-
+    larger than ``depth_edge`` (their depth lies between two surfaces) and faint pixels are invalid. Depth is
+    each flat splat's plane depth, blended (``_plane_depth_channels``)."""
     from .lifting import id_channels
     from .render.labelled import render_labelled
 
@@ -224,7 +223,6 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
     for c in range(len(cameras)):  # the plane-depth channels are per camera
         extra = _plane_depth_channels(gaussians.means.double(), flat, cameras.extrinsics[c].double(), k_pix[c])
         parts.append(render_labelled(gaussians, cameras[c], labels, extra=extra.float()))
-    r_rgb = torch.cat([p.rgb for p in parts])
     alpha = torch.cat([p.alpha for p in parts]).numpy()
     h, w = alpha.shape[1:]
     plane = torch.cat([p.extra for p in parts]).double().numpy()  # [C, H, W, 3], alpha-weighted sums
@@ -232,18 +230,14 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = ((plane[..., 0] + (xs + 0.5) * plane[..., 1] + (ys + 0.5) * plane[..., 2])
                  / alpha).astype(np.float32)
-    depth = np.where(alpha > 1e-6, depth, np.float32(0))
-    r = type(parts[0])(r_rgb, torch.from_numpy(depth), torch.from_numpy(alpha),
-                       torch.cat([p.semantic for p in parts]), torch.cat([p.instance for p in parts]), None)
-    valid = (r.alpha.numpy() >= MIN_ALPHA) & (depth > 0) & np.isfinite(depth)
-    big = np.where(valid, depth, np.float32(np.inf))
-    small = np.where(valid, depth, np.float32(0))
-    spread = maximum_filter(small, size=(1, 3, 3)) - minimum_filter(big, size=(1, 3, 3))
-    # a pixel whose 3x3 neighbourhood spans more than depth_edge (or 3 % of the depth, for surfaces seen at a
-    # grazing angle) straddles a depth jump: its expected depth lies between two surfaces, on neither
-    valid &= spread <= np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth)
+    valid = (alpha >= MIN_ALPHA) & np.isfinite(depth) & (depth > 0)
+    depth = np.where(valid, depth, np.float32(0))
+    # a pixel next to a depth jump larger than depth_edge (or 3 % of the depth) blends two surfaces: its depth
+    # lies on neither. The test is the depth's bend, not its spread: a plane seen at a grazing angle is kept
+    valid &= _depth_bend(depth, valid) <= np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth)
     return _Views(cameras.extrinsics.double().cpu().numpy(), cameras.pixel_intrinsics().double().cpu().numpy(),
-                  r.rgb.numpy().astype(np.float32), depth, valid, r.semantic.numpy(), r.instance.numpy())
+                  torch.cat([p.rgb for p in parts]).numpy().astype(np.float32), depth, valid,
+                  torch.cat([p.semantic for p in parts]).numpy(), torch.cat([p.instance for p in parts]).numpy())
 
 
 def _flat_normals(gaussians: Gaussians) -> torch.Tensor:
@@ -284,6 +278,22 @@ def _plane_depth_channels(means: torch.Tensor, normals: torch.Tensor, c2w: torch
     a = torch.where(has, -z0 * nc[:, 0] / (fx * ndr), torch.zeros_like(z0))
     b = torch.where(has, -z0 * nc[:, 1] / (fy * ndr), torch.zeros_like(z0))
     return torch.stack([z0 - a * u0 - b * v0, a, b], 1)
+
+
+def _depth_bend(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """[C, H, W] largest |d(p - e) + d(p + e) - 2 d(p)| over the 8 neighbour pairs e of each pixel whose both
+    neighbours are valid: zero on any plane however slanted (the depth is each splat's plane depth), the jump's
+    size next to a depth discontinuity. Pixels at the image border take 0 along the directions they lack."""
+    out = np.zeros_like(depth)
+    d = np.pad(depth, ((0, 0), (1, 1), (1, 1)))
+    v = np.pad(valid, ((0, 0), (1, 1), (1, 1)))
+    h, w = depth.shape[1:]
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = d[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+        b = d[:, 1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
+        ok = v[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w] & v[:, 1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
+        out = np.maximum(out, np.where(ok, np.abs(a + b - 2 * depth), 0))
+    return out
 
 
 def _columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
