@@ -234,7 +234,7 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
     depth = np.where(valid, depth, np.float32(0))
     # a pixel next to a depth jump larger than depth_edge (or 3 % of the depth) blends two surfaces: its depth
     # lies on neither. The test is the depth's bend, not its spread: a plane seen at a grazing angle is kept
-    valid &= _depth_bend(depth, valid) <= np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth)
+    valid &= ~_edge_pixels(depth, valid, np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth))
     return _Views(cameras.extrinsics.double().cpu().numpy(), cameras.pixel_intrinsics().double().cpu().numpy(),
                   torch.cat([p.rgb for p in parts]).numpy().astype(np.float32), depth, valid,
                   torch.cat([p.semantic for p in parts]).numpy(), torch.cat([p.instance for p in parts]).numpy())
@@ -294,6 +294,23 @@ def _depth_bend(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
         ok = v[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w] & v[:, 1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
         out = np.maximum(out, np.where(ok, np.abs(a + b - 2 * depth), 0))
     return out
+
+
+def _edge_pixels(depth: np.ndarray, valid: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """[C, H, W] bool: pixels whose depth bends by more than ``limit`` (``_depth_bend``), and pixels that step by
+    more than ``limit`` to such a neighbour: a blended pixel halfway down a jump does not bend itself, but both its
+    neighbours do and it is on neither's surface (a pixel on a bent neighbour's own surface is kept)."""
+    bent = valid & (_depth_bend(depth, valid) > limit)
+    out = bent.copy()
+    d = np.pad(depth, ((0, 0), (1, 1), (1, 1)))
+    b = np.pad(bent, ((0, 0), (1, 1), (1, 1)))
+    h, w = depth.shape[1:]
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy or dx:
+                nb = d[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+                out |= b[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w] & (np.abs(nb - depth) > limit)
+    return out & valid
 
 
 def _columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
