@@ -121,7 +121,8 @@ def test_instance_meshes(cli, demo_bundle, tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="known defect (docs/MESH.md): at 3 cm voxels the cabinet's instance mesh is "
-                   "0.71 m wide in x, not 0.6 (surface beside its sides); not fixed yet")
+                   "0.67 m wide in x, not 0.6: its front face's splats (sigma 3.5 cm) render opaque ~2 sigma past "
+                   "the edges and hide the side faces just behind the front, a lip one truncation deep")
 def test_instance_mesh_extent_matches_the_box(cli, demo_bundle, tmp_path):
     out = tmp_path / "parts"
     r = cli("export", str(demo_bundle), "-f", "instance-meshes", "-o", str(out), *FAST)
