@@ -29,6 +29,8 @@ MIN_SEGMENT_GAUSSIANS = 50  # a segment with fewer Gaussians has no surface to f
 MIN_COMPONENT_FRACTION = 0.01  # connected components with fewer faces than this fraction of all are floaters
 OFF_SURFACE_VOXELS = 1.5  # a vertex this many voxels from every rendered surface point is no seen surface
 EDGE_DEPTH_FRACTION = 0.03
+FLAT_RATIO = 0.3  # a Gaussian whose shortest axis is under this fraction of the middle one is a surface splat
+MAX_PLANE_SLOPE_COS = 0.1  # a splat's plane depth is extrapolated at most as for a plane this far from grazing
 MIN_ALPHA = 0.5  # rendered pixels below this opacity see no surface
 MAX_RENDER_SIDE = 512  # virtual views are rendered at most this many pixels wide / high
 BYTES_PER_VOXEL = 24  # dense grid arrays (tsdf, weight, masks) plus marching cubes' working copies
@@ -193,25 +195,108 @@ class _Views:
 
 def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> _Views:
     """Colour, depth and labels of ``gaussians`` in ``cameras`` (one size). Pixels blended across a depth jump
-    larger than ``depth_edge`` (their expected depth lies between two surfaces) and faint pixels are invalid."""
-    from scipy.ndimage import maximum_filter, minimum_filter
-
+    larger than ``depth_edge`` (their depth lies between two surfaces) and faint pixels are invalid. Depth is
+    each flat splat's plane depth, blended (``_plane_depth_channels``)."""
     from .render.labelled import id_channels, render_labelled
 
     n = len(gaussians)
     sem = gaussians.semantic_label if gaussians.semantic_label is not None else torch.zeros(n, dtype=torch.int32)
     ins = gaussians.instance_label if gaussians.instance_label is not None else torch.zeros(n, dtype=torch.int32)
-    r = render_labelled(gaussians, cameras, id_channels(sem.cpu(), ins.cpu(), MIN_ALPHA))
-    depth = r.depth.numpy().astype(np.float32)
-    valid = (r.alpha.numpy() >= MIN_ALPHA) & (depth > 0) & np.isfinite(depth)
-    big = np.where(valid, depth, np.float32(np.inf))
-    small = np.where(valid, depth, np.float32(0))
-    spread = maximum_filter(small, size=(1, 3, 3)) - minimum_filter(big, size=(1, 3, 3))
-    # a pixel whose 3x3 neighbourhood spans more than depth_edge (or 3 % of the depth, for surfaces seen at a
-    # grazing angle) straddles a depth jump: its expected depth lies between two surfaces, on neither
-    valid &= spread <= np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth)
+    labels = id_channels(sem.cpu(), ins.cpu(), MIN_ALPHA)
+    flat = _flat_normals(gaussians)
+    k_pix = cameras.pixel_intrinsics().double()
+    parts = []
+    for c in range(len(cameras)):  # the plane-depth channels are per camera
+        extra = _plane_depth_channels(gaussians.means.double(), flat, cameras.extrinsics[c].double(), k_pix[c])
+        parts.append(render_labelled(gaussians, cameras[c], labels, extra=extra.float()))
+    alpha = torch.cat([p.alpha for p in parts]).numpy()
+    h, w = alpha.shape[1:]
+    plane = torch.cat([p.extra for p in parts]).double().numpy()  # [C, H, W, 3], alpha-weighted sums
+    ys, xs = np.mgrid[0:h, 0:w]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = ((plane[..., 0] + (xs + 0.5) * plane[..., 1] + (ys + 0.5) * plane[..., 2])
+                 / alpha).astype(np.float32)
+    valid = (alpha >= MIN_ALPHA) & np.isfinite(depth) & (depth > 0)
+    depth = np.where(valid, depth, np.float32(0))
+    # a pixel next to a depth jump larger than depth_edge (or 3 % of the depth) blends two surfaces: its depth
+    # lies on neither. The test is the depth's bend, not its spread: a plane seen at a grazing angle is kept
+    valid &= ~_edge_pixels(depth, valid, np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth))
     return _Views(cameras.extrinsics.double().cpu().numpy(), cameras.pixel_intrinsics().double().cpu().numpy(),
-                  r.rgb.numpy().astype(np.float32), depth, valid, r.semantic.numpy(), r.instance.numpy())
+                  torch.cat([p.rgb for p in parts]).numpy().astype(np.float32), depth, valid,
+                  torch.cat([p.semantic for p in parts]).numpy(), torch.cat([p.instance for p in parts]).numpy())
+
+
+def _flat_normals(gaussians: Gaussians) -> torch.Tensor:
+    """[N, 3] world normal of each flat Gaussian (its shortest axis, where that is under ``FLAT_RATIO`` of the
+    middle one), zero for the others."""
+    from .types import quat_to_rotmat
+
+    scales = gaussians.scales.detach().double()
+    rot = quat_to_rotmat(gaussians.quats.detach().double())  # [N, 3, 3], columns = axes
+    order = torch.argsort(scales, dim=1)
+    shortest = order[:, 0]
+    normal = rot.gather(2, shortest[:, None, None].expand(-1, 3, 1))[..., 0]
+    s_sorted = scales.gather(1, order)
+    flat = s_sorted[:, 0] < FLAT_RATIO * s_sorted[:, 1]
+    return normal * flat[:, None]
+
+
+def _plane_depth_channels(means: torch.Tensor, normals: torch.Tensor, c2w: torch.Tensor, k: torch.Tensor):
+    """[N, 3] per-Gaussian channels (z0 - a u0 - b v0, a, b) whose alpha-blend gives a pixel's depth on the
+    Gaussians' own planes, z(u, v) = z0 + a (u - u0) + b (v - v0), linearised about the projected centre (u0, v0).
+
+    The rasterizer's expected depth gives every pixel a splat covers the splat centre's depth; on a slanted
+    surface blended front to back with opacity ~1, the nearer neighbours dominate and the depth comes out short
+    by a good part of a pixel's depth step (about 1 % of the depth on a floor seen at a grazing angle). Flat
+    Gaussians carry their plane; others (zero normal) keep their centre depth (a = b = 0)."""
+    w2c = torch.linalg.inv(c2w)
+    mc = means @ w2c[:3, :3].T + w2c[:3, 3]
+    nc = normals @ w2c[:3, :3].T
+    z0 = mc[:, 2].clamp_min(1e-6)
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    u0, v0 = fx * mc[:, 0] / z0 + cx, fy * mc[:, 1] / z0 + cy
+    r0 = mc / z0[:, None]  # the ray through the centre, unit camera z
+    ndr = (nc * r0).sum(1)
+    # grazing planes (|n . r| small against |r|) have unbounded slopes: clamp them to MAX_PLANE_SLOPE
+    lim = MAX_PLANE_SLOPE_COS * r0.norm(dim=1)
+    ndr = torch.where(ndr.abs() < lim, torch.where(ndr < 0, -lim, lim), ndr)
+    has = normals.abs().sum(1) > 0
+    a = torch.where(has, -z0 * nc[:, 0] / (fx * ndr), torch.zeros_like(z0))
+    b = torch.where(has, -z0 * nc[:, 1] / (fy * ndr), torch.zeros_like(z0))
+    return torch.stack([z0 - a * u0 - b * v0, a, b], 1)
+
+
+def _depth_bend(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """[C, H, W] largest |d(p - e) + d(p + e) - 2 d(p)| over the 8 neighbour pairs e of each pixel whose both
+    neighbours are valid: zero on any plane however slanted (the depth is each splat's plane depth), the jump's
+    size next to a depth discontinuity. Pixels at the image border take 0 along the directions they lack."""
+    out = np.zeros_like(depth)
+    d = np.pad(depth, ((0, 0), (1, 1), (1, 1)))
+    v = np.pad(valid, ((0, 0), (1, 1), (1, 1)))
+    h, w = depth.shape[1:]
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = d[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+        b = d[:, 1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
+        ok = v[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w] & v[:, 1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
+        out = np.maximum(out, np.where(ok, np.abs(a + b - 2 * depth), 0))
+    return out
+
+
+def _edge_pixels(depth: np.ndarray, valid: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """[C, H, W] bool: pixels whose depth bends by more than ``limit`` (``_depth_bend``), and pixels that step by
+    more than ``limit`` to such a neighbour: a blended pixel halfway down a jump does not bend itself, but both its
+    neighbours do and it is on neither's surface (a pixel on a bent neighbour's own surface is kept)."""
+    bent = valid & (_depth_bend(depth, valid) > limit)
+    out = bent.copy()
+    d = np.pad(depth, ((0, 0), (1, 1), (1, 1)))
+    b = np.pad(bent, ((0, 0), (1, 1), (1, 1)))
+    h, w = depth.shape[1:]
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy or dx:
+                nb = d[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+                out |= b[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w] & (np.abs(nb - depth) > limit)
+    return out & valid
 
 
 def _columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
