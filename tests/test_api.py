@@ -241,8 +241,8 @@ def test_refill_in_the_core_runs_in_memory(predictor, tmp_path, cli):
     assert res.scene.provenance["refilled_from"] == str(bundle)
     torch.testing.assert_close(res.scene.cameras.extrinsics, scene.cameras.extrinsics)  # the bundle's poses kept
     assert (tmp_path / "refilled" / "refill" / "view0_filled.png").is_file()
-    with pytest.raises(siu3r.BadInputError, match="inpainting method"):
-        siu3r.refill(scene, sel, bundle, tmp_path / "x", predictor=predictor, method="bogus")
+    with pytest.raises(siu3r.BadInputError, match="inpaint must be telea or ns"):
+        siu3r.refill(scene, sel, bundle, tmp_path / "x", predictor=predictor, inpaint="bogus")
     if not torch.cuda.is_available():  # the option exists and is checked (it was hard-coded to "cpu")
         r = cli("edit", "remove", str(bundle), "--id", str(target.id), "--refill", "--device", "cuda",
                 "-o", str(tmp_path / "cuda"))

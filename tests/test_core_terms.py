@@ -77,6 +77,9 @@ def _core_parameter_names() -> set[str]:
                 first = node.args[0]
                 items = first.elts if isinstance(first, (ast.List, ast.Tuple)) else [first]
                 names |= {i.value for i in items if isinstance(i, ast.Constant) and isinstance(i.value, str)}
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "check_choice" and node.args \
+                    and isinstance(node.args[0], ast.Constant):
+                names.add(node.args[0].value)  # a choice checked by name
             if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "_per_view" and len(node.args) == 3:
                 names.add(node.args[2].value)  # intrinsics: the ParameterError names the list it checks
             if isinstance(node, ast.Constant) and isinstance(node.value, str):
@@ -141,7 +144,7 @@ def test_cli_prints_the_flag_for_a_core_parameter_error(case, demo_bundle, moved
         "existing_out": (["infer", *images, "-o", str(existing)],
                          f"error: {existing}: already exists (pass --overwrite to replace it)"),
         "around": ([*moved_bundle_args, "--around", "sideways", "-o", str(tmp_path / "o")],
-                   "error: --around must be centroid or origin, got 'sideways'"),
+                   "error: --around must be centroid or origin (got 'sideways')"),
         "color_by": (["export", str(demo_bundle), "--format", "points", "--color-by", "hue", "-o",
                       str(tmp_path / "p.ply")], "error: --color-by must be rgb, semantic or instance (got 'hue')"),
     }[case]
@@ -176,7 +179,7 @@ def test_python_api_errors_name_the_parameter(demo_bundle, tmp_path):
     sel = siu3r.select(scene, demo_bundle, ids=[scene.instances[-1].id])
     with pytest.raises(siu3r.ParameterError) as e:
         siu3r.move(scene, sel, around="sideways")
-    assert e.value.param == "around" and str(e.value) == "around must be centroid or origin, got 'sideways'"
+    assert e.value.param == "around" and str(e.value) == "around must be centroid or origin (got 'sideways')"
 
     with pytest.raises(siu3r.ParameterError) as e:
         check_output_free(demo_bundle, overwrite=False)

@@ -114,6 +114,33 @@ def test_duplicate_adds_fresh_instance(cli, bundle, tmp_path):
     assert ids1 - ids0 == {7} and len(res.gaussians) == len(src.gaussians) + int((src.gaussians.instance_label == 6).sum())
 
 
+def test_run_from_python_is_the_cli_edit(cli, bundle, tmp_path):
+    """``siu3r.edit.run`` is the whole ``siu3r edit`` job: the same Gaussians and instances as the command; its
+    options are checked before anything is read or written."""
+    import siu3r
+
+    r = cli("edit", "move", str(bundle), "--id", "3", "--translate", "0.1", "-0.2", "0.3", "--around", "origin",
+            "-o", str(tmp_path / "cli"))
+    assert r.returncode == 0, r.stderr
+    res = siu3r.edit.run("move", bundle, siu3r.edit.SelectionOptions(ids=[3]),
+                         siu3r.edit.MoveOptions(translate=(0.1, -0.2, 0.3), around="origin"), out=tmp_path / "py")
+    a, b = read_bundle(tmp_path / "cli"), read_bundle(tmp_path / "py")
+    assert torch.equal(a.gaussians.means, b.gaussians.means) and torch.equal(a.gaussians.sh, b.gaussians.sh)
+    assert [i.to_json() for i in a.instances] == [i.to_json() for i in res.scene.instances]
+    assert json.loads((tmp_path / "py" / "scene.json").read_text())["edit_history"][-1]["params"] == \
+        {"translate": [0.1, -0.2, 0.3], "rotate_deg": [0.0, 0.0, 0.0], "around": "origin", "snap_to_floor": False}
+    with pytest.raises(siu3r.ParameterError, match="exactly one of color or hue_shift"):
+        siu3r.edit.RecolorOptions()
+    with pytest.raises(siu3r.ParameterError, match="around must be centroid or origin"):
+        siu3r.edit.MoveOptions(around="sideways")
+    with pytest.raises(TypeError, match="takes RecolorOptions"):
+        siu3r.edit.run("recolor", bundle, siu3r.edit.SelectionOptions(ids=[3]), siu3r.edit.MoveOptions())
+    before = tree_hash(bundle)
+    with pytest.raises(siu3r.BadInputError):  # never over the input bundle, overwrite or not
+        siu3r.edit.run("extract", bundle, siu3r.edit.SelectionOptions(ids=[3]), out=bundle, overwrite=True)
+    assert tree_hash(bundle) == before
+
+
 @pytest.mark.parametrize("args,needle", [
     (["remove", "--id", "42"], "valid ids: 1 (floor)"), (["remove", "--class", "toilet"], "no toilet"),
     (["remove", "--class", "spaceship"], "unknown class"), (["remove"], "exactly one of"),

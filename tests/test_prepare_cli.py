@@ -81,3 +81,11 @@ def test_bad_input_gives_one_line_and_exit_code_2(tmp_path):
     assert r.returncode == 2 and "inside the input" in r.stderr and not (tmp_path / "raw" / "o").exists()
     r = run("scanrefer", str(tmp_path / "nope.json"), "--data", str(tmp_path))
     assert r.returncode == 2 and "nope.json" in r.stderr
+    # the options are checked (declared once in siu3r.options.ScannetPrepareOptions) before anything is read
+    for flag, value, message in (("--split", "test", "error: --split must be train or val (got 'test')"),
+                                 ("--frame-skip", "0", "error: --frame-skip must be at least 1 (got 0)"),
+                                 ("--workers", "0", "error: --workers must be at least 1 (got 0)")):
+        r = run("scannet", str(tmp_path / "raw"), "--out", str(tmp_path / "o2"), flag, value)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2 and lines == [message], r.stderr
+        assert not (tmp_path / "o2").exists()

@@ -3,6 +3,7 @@
 from siu3r._lazy import Exports
 from siu3r_core.data.prepare_scannet import discover_scenes as discover_scenes
 from siu3r_core.data.prepare_scannet import find_label_table as find_label_table
+from siu3r_core.data.prepare_scannet import prepare_scannet as prepare_scannet
 from siu3r_core.data.prepare_scannet import prepare_scene as prepare_scene
 from siu3r_core.data.prepare_scannet import write_val_pairs as write_val_pairs
 from siu3r_core.data.scannet_raw import read_label_table as read_label_table
@@ -11,14 +12,17 @@ from siu3r_core.data.scanrefer import write_refer_files as write_refer_files
 from siu3r_core.data.synthetic.generate import SyntheticConfig as SyntheticConfig
 from siu3r_core.data.synthetic.generate import generate_dataset as generate_dataset
 from siu3r_core.data.synthetic.generate import generate_raw_dataset as generate_raw_dataset
+from siu3r_core.prepare_options import ScannetPrepareOptions as ScannetPrepareOptions
 
 EXPORTS: Exports
 
 __all__ = [
+    "prepare_scannet",
     "prepare_scene",
     "discover_scenes",
     "find_label_table",
     "write_val_pairs",
+    "ScannetPrepareOptions",
     "read_label_table",
     "read_scanrefer",
     "write_refer_files",

@@ -2,6 +2,13 @@
 """Options declared once (``siu3r_core.options``): the option dataclasses of the export formats and of the jobs,
 and the helpers a front end builds its controls with. Light: its modules import neither numpy nor torch."""
 from siu3r._lazy import Exports
+from siu3r_core.edit_options import OPERATION_OPTIONS as OPERATION_OPTIONS
+from siu3r_core.edit_options import DuplicateOptions as DuplicateOptions
+from siu3r_core.edit_options import ExtractOptions as ExtractOptions
+from siu3r_core.edit_options import MoveOptions as MoveOptions
+from siu3r_core.edit_options import RecolorOptions as RecolorOptions
+from siu3r_core.edit_options import RemoveOptions as RemoveOptions
+from siu3r_core.edit_options import SelectionOptions as SelectionOptions
 from siu3r_core.eval_options import ReportOptions as ReportOptions
 from siu3r_core.export_options import FORMATS as FORMATS
 from siu3r_core.export_options import FORMAT_OPTIONS as FORMAT_OPTIONS
@@ -16,6 +23,7 @@ from siu3r_core.export_options import PointsOptions as PointsOptions
 from siu3r_core.export_options import format_options as format_options
 from siu3r_core.infer_options import FramingOptions as FramingOptions
 from siu3r_core.infer_options import IntrinsicsSpec as IntrinsicsSpec
+from siu3r_core.options import check_choice as check_choice
 from siu3r_core.options import check_choices as check_choices
 from siu3r_core.options import choices as choices
 from siu3r_core.options import choices_text as choices_text
@@ -24,6 +32,7 @@ from siu3r_core.options import options_from as options_from
 from siu3r_core.precision import PRECISIONS as PRECISIONS
 from siu3r_core.precision import Precision as Precision
 from siu3r_core.precision import check_precision as check_precision
+from siu3r_core.prepare_options import ScannetPrepareOptions as ScannetPrepareOptions
 
 EXPORTS: Exports
 
@@ -39,6 +48,7 @@ __all__ = [
     "PlyOptions",
     "PointsOptions",
     "format_options",
+    "check_choice",
     "check_choices",
     "choices",
     "choices_text",
@@ -50,4 +60,12 @@ __all__ = [
     "Precision",
     "check_precision",
     "ReportOptions",
+    "OPERATION_OPTIONS",
+    "SelectionOptions",
+    "RemoveOptions",
+    "RecolorOptions",
+    "MoveOptions",
+    "ExtractOptions",
+    "DuplicateOptions",
+    "ScannetPrepareOptions",
 ]

@@ -77,6 +77,11 @@ def spell_help(text: str, classes: tuple[type, ...]) -> str:
     return text
 
 
+def _shows_default(default: Any) -> bool:
+    """Help shows a default unless it is "not given" (None, off, empty, required); 0 is shown (0 == False)."""
+    return not (default is None or default is False or default is ... or (isinstance(default, list) and not default))
+
+
 def _parameters(spec: _Fields, where_of) -> list[inspect.Parameter]:
     seen: dict[str, inspect.Parameter] = {}
     for cls in spec.classes:
@@ -91,7 +96,7 @@ def _parameters(spec: _Fields, where_of) -> list[inspect.Parameter]:
             else:
                 annotation = _cli_type(hint)
             opt = typer.Option(default, *flags, help=_help(spec.classes, f, hint, where_of(f.name)),
-                               show_default=default not in (None, False, [], ...))
+                               show_default=_shows_default(default))
             seen[f.name] = inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=opt,
                                              annotation=annotation)
     return list(seen.values())

@@ -4,84 +4,47 @@ Parsing, progress and summaries only; the work is in ``siu3r.data``.
 """
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
 from siu3r import BadInputError
+from siu3r.options import ScannetPrepareOptions
 from siu3r_cli.common import JsonOption, QuietOption, Reporter, handle_errors
+from siu3r_cli.options import expand_options, fields_of
 
 app = typer.Typer(help="Build the processed dataset layout: from raw ScanNet (+ ScanRefer) or synthetic rooms.",
                   no_args_is_help=True, add_completion=False)
 
 
-def _prepare_one(args: tuple) -> dict:
-    from siu3r.data import prepare_scene
-
-    raw_scene, out_scene, table, size, frame_skip = args
-    try:
-        return prepare_scene(raw_scene, out_scene, table, size=size, frame_skip=frame_skip).to_json()
-    except BadInputError as exc:  # carried back with the result (picklable: BadInputError.__reduce__), raised in
-        return {"error": exc}     # the parent so that the first bad scene stops the run with its own message
-
-
-def _raise_errors(summary: dict) -> dict:
-    if "error" in summary:
-        raise summary["error"]
-    return summary
-
-
 @app.command("scannet")
 @handle_errors
+@expand_options
 def scannet(
     raw_dir: Path = typer.Argument(..., help="ScanNet release folder (with scans/ and the label table) or a scans/ folder."),
     out: Path = typer.Option(..., "--out", help="Processed dataset folder (scenes go to OUT/<split>/)."),
-    split: str = typer.Option("train", "--split", help="train | val (val also (re)writes val_pair.json)."),
-    scenes: Optional[List[str]] = typer.Option(None, "--scenes", help="Scene names (repeat); default: the split list or all."),
-    frame_skip: int = typer.Option(10, "--frame-skip", min=1, help="Keep every K-th raw frame."),
-    size: int = typer.Option(256, "--size", min=16, help="Output crop size in pixels (the paper: 256)."),
-    labels: Optional[Path] = typer.Option(None, "--labels", help="scannetv2-labels.combined.tsv (default: found in RAW_DIR)."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Scenes converted in parallel."),
-    pairs_per_scene: int = typer.Option(6, "--pairs-per-scene", min=1, help="Validation pairs sampled per val scene."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the validation pair sampling."),
+    options: ScannetPrepareOptions = fields_of(ScannetPrepareOptions),
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
     """Convert raw ScanNet scenes (.sens or exported frames + 2-D label zips) into the processed layout."""
-    from siu3r.data import discover_scenes, find_label_table, read_label_table, write_val_pairs
-    from siu3r.io import check_not_input, check_output_writable
+    from siu3r.data import prepare_scannet
 
     rep = Reporter(json_out, quiet)
-    check_not_input(out, [raw_dir, labels], may_hold_inputs=True)  # scenes are added to OUT, never to the raw data
-    check_output_writable(out)
-    if split not in ("train", "val"):
-        raise BadInputError(None, f"--split must be train or val, got {split!r}")
-    if not raw_dir.exists():
-        raise BadInputError(raw_dir, "raw ScanNet folder not found")
-    scans, names = discover_scenes(raw_dir, split, scenes)
-    table = read_label_table(find_label_table(raw_dir, labels))
-    jobs = [(scans / n, out / split / n, table, size, frame_skip) for n in names]
-    summaries = []
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            for s in rep.progress(ex.map(_prepare_one, jobs), total=len(jobs), description="scenes"):
-                summaries.append(_raise_errors(s))
-    else:
-        for j in rep.progress(jobs, total=len(jobs), description="scenes"):
-            summaries.append(_raise_errors(_prepare_one(j)))
-    for s in summaries:
+
+    def on_scene(done: int, total: int, s: dict) -> None:
+        rep.info(f"scene {done}/{total}: {s['scene']}" + (" (already done)" if s["skipped_existing"] else ""))
         for w in s.get("warnings", []):
             rep.warn(w)
-    pairs = write_val_pairs(out, "val", pairs_per_scene, seed) if split == "val" else None
+
+    result = prepare_scannet(raw_dir, out, options, on_scene=on_scene)
+    summaries, pairs = result["scenes"], result["val_pairs"]
     rep.table("prepared scenes", ["scene", "frames", "bad poses", "bad frames", "seconds", "status"],
               [[s["scene"], s["frames_written"], s["frames_skipped_pose"], s["frames_skipped_other"], s["seconds"],
                 "skipped (done)" if s["skipped_existing"] else "ok"] for s in summaries])
-    result = {"out": str(out), "split": split, "scenes": summaries,
-              "val_pairs": None if pairs is None else len(pairs)}
-    rep.result(result, f"prepared {len(summaries)} scene(s) into {out / split}"
-               + (f"; {len(pairs)} validation pairs" if pairs is not None else ""))
+    rep.result(result, f"prepared {len(summaries)} scene(s) into {out / options.split}"
+               + (f"; {pairs} validation pairs" if pairs is not None else ""))
 
 
 @app.command("scanrefer")

@@ -15,9 +15,22 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from .edit_options import (
+    INPAINT_METHODS,
+    OPERATION_OPTIONS,
+    OPERATIONS,
+    PIVOTS,
+    DuplicateOptions,
+    MoveOptions,
+    RecolorOptions,
+    RemoveOptions,
+    SelectionOptions,
+)
 from .errors import BadInputError, ParameterError
-from .io.bundle import write_bundle
+from .io.bundle import read_bundle, write_bundle
 from .io.images import float_to_uint8
+from .io.ownership import check_output
+from .options import check_choice
 from .scene import Scene, renderable_mask, summarize_instances
 from .sh import SH_C0
 from .types import Gaussians
@@ -191,8 +204,7 @@ def move(scene: Scene, sel: Selection, translate: Sequence[float] = (0, 0, 0), r
     """Rigid transform of the selection (SH rotated exactly); optionally rest it on the floor plane."""
     g = scene.gaussians
     notes = []
-    if around not in ("centroid", "origin"):
-        raise ParameterError("around", f"{{around}} must be centroid or origin, got {around!r}")
+    check_choice("around", around, PIVOTS)
     part = g.filter(sel.mask)
     r = euler_rotation(*rotate_deg).to(part.means.dtype)
     pivot = part.means.double().mean(0).to(part.means.dtype) if around == "centroid" else torch.zeros(3)
@@ -303,7 +315,7 @@ def default_out(bundle: Path, op: str) -> Path:
     return cand
 
 
-def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, method: str = "telea"
+def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, inpaint: str = "telea"
                   ) -> tuple[list[np.ndarray], list[dict]]:
     """The paper's appendix recipe, steps 1-3: render the edited scene into the input views, find the holes the
     removed object leaves, and fill them in the input images with an off-the-shelf inpainting method."""
@@ -314,9 +326,8 @@ def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, m
 
     g = scene.gaussians
     seg = render_labels(g.semantic_label, g.instance_label, g, scene.cameras)
+    check_choice("inpaint", inpaint, INPAINT_METHODS)
     methods = {"telea": cv2.INPAINT_TELEA, "ns": cv2.INPAINT_NS}
-    if method not in methods:
-        raise BadInputError(None, f"unknown inpainting method {method!r} (telea, ns)")
     filled, holes = [], []
     for i, name in enumerate(scene.view_names):
         p = bundle / "views" / f"{name}_rgb.png"
@@ -327,13 +338,10 @@ def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, m
         if hole.shape != img.shape[:2]:
             hole = cv2.resize(hole, (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
         hole = cv2.dilate(hole, np.ones((5, 5), np.uint8))
-        out = cv2.inpaint(np.ascontiguousarray(img[:, :, ::-1]), hole * 255, radius, methods[method])[:, :, ::-1]
+        out = cv2.inpaint(np.ascontiguousarray(img[:, :, ::-1]), hole * 255, radius, methods[inpaint])[:, :, ::-1]
         filled.append(np.ascontiguousarray(out))
         holes.append({"view": name, "hole_pixels": int(hole.sum()), "hole_fraction": round(float(hole.mean()), 5)})
     return filled, holes
-
-
-INPAINT_METHODS = ("telea", "ns")
 
 
 def refill_checkpoint(scene: Scene, checkpoint: str | Path | None = None) -> Path:
@@ -351,7 +359,8 @@ def refill_checkpoint(scene: Scene, checkpoint: str | Path | None = None) -> Pat
 
 
 def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None, *, checkpoint: str | Path | None = None,
-           device: str = "cpu", method: str = "telea", overwrite: bool = False) -> EditResult:
+           device: str = "cpu", inpaint: str = "telea", overwrite: bool = False, method: str | None = None
+           ) -> EditResult:
     """Remove the selection and rebuild the scene from its inpainted input views (the paper's appendix recipe).
 
     The holes the selection leaves in each view are inpainted (``refill_images``), then the model runs again on
@@ -360,15 +369,19 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
 
     Args:
         predictor: a loaded ``Predictor``; None = load ``refill_checkpoint(scene, checkpoint)`` on ``device``.
-        method: OpenCV inpainting, "telea" or "ns".
+        inpaint: OpenCV inpainting, "telea" or "ns" (``method``: its former name, deprecated).
     """
     from .io.images import encode_png
     from .predictor import Predictor
 
-    if method not in INPAINT_METHODS:
-        raise BadInputError(None, f"unknown inpainting method {method!r} ({', '.join(INPAINT_METHODS)})")
+    if method is not None:
+        import warnings
+
+        warnings.warn("refill(method=...) is now refill(inpaint=...)", DeprecationWarning, stacklevel=2)
+        inpaint = method
+    check_choice("inpaint", inpaint, INPAINT_METHODS)
     ckpt = refill_checkpoint(scene, checkpoint) if predictor is None else None  # before any work
-    filled, holes = refill_images(scene, sel, bundle, method=method)
+    filled, holes = refill_images(scene, sel, bundle, inpaint=inpaint)
     if predictor is None:
         predictor = Predictor(ckpt, device)
     framed = len(scene.frames) == len(scene.view_names) > 0
@@ -383,10 +396,53 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
         for key in ("crop", "input_sizes"):
             if key in scene.provenance:
                 setattr(rebuilt.provenance, key, getattr(scene.provenance, key))
-    params = {"refill": True, "inpaint": method}
+    params = {"refill": True, "inpaint": inpaint}
     rebuilt.edit_history = list(scene.edit_history) + [history_entry("remove", sel, params, holes=holes)]
     rebuilt.provenance.refilled_from = str(bundle)
     extra = {f"refill/{name}_filled.png": encode_png(img) for name, img in zip(scene.view_names, filled)}
     write_bundle(rebuilt, out, overwrite=overwrite, extra_files=extra)
     return EditResult(rebuilt, out, sel.ids, scene.num_gaussians, rebuilt.num_gaussians,
                       ["rebuilt by re-running inference on the inpainted input views"], holes)
+
+
+def run(op: str, bundle: str | Path, selection: SelectionOptions, options=None, *, out: str | Path | None = None,
+        overwrite: bool = False, device: str = "cpu", predictor=None) -> EditResult:
+    """``siu3r edit OP`` as one call: the edit ``op`` (one of ``OPERATIONS``) of the instances ``selection`` picks
+    in ``bundle``, written to ``out`` (default ``default_out(bundle, op)``), never over the input bundle.
+
+    Everything that can be refused is checked before the bundle is read: ``options`` (an instance of
+    ``OPERATION_OPTIONS[op]``, None = its defaults), the colour, and the output (``check_output``: only a previous
+    bundle is replaced, and only with ``overwrite``). ``device`` and ``predictor`` serve ``remove`` with
+    ``refill`` (see ``refill``).
+    """
+    if op not in OPERATION_OPTIONS:
+        raise ValueError(f"unknown edit operation {op!r} (one of {', '.join(OPERATIONS)})")
+    cls = OPERATION_OPTIONS[op]
+    options = cls() if options is None else options
+    if not isinstance(options, cls):
+        raise TypeError(f"edit {op} takes {cls.__name__}, not {type(options).__name__}")
+    if isinstance(options, RecolorOptions) and options.color is not None:
+        parse_hex_color(options.color)
+    bundle = Path(bundle)
+    target = default_out(bundle, op) if out is None else Path(out)
+    check_output(target, overwrite, "bundle", inputs=[bundle])
+    scene = read_bundle(bundle)
+    sel = select(scene, bundle, list(selection.ids), selection.class_name, selection.text)
+    if isinstance(options, RemoveOptions):
+        if options.refill:
+            return refill(scene, sel, bundle, target, predictor, checkpoint=options.checkpoint, device=device,
+                          inpaint=options.inpaint, overwrite=overwrite)
+        return finish(scene, remove(scene.gaussians, sel), op, {}, sel, target, overwrite)
+    if isinstance(options, RecolorOptions):
+        g = recolor(scene.gaussians, sel, options.color, options.hue_shift)
+        return finish(scene, g, op, {"color": options.color, "hue_shift": options.hue_shift}, sel, target, overwrite)
+    if isinstance(options, MoveOptions):
+        g, notes = move(scene, sel, options.translate, options.rotate_deg, options.around, options.snap_to_floor)
+        params = {"translate": list(options.translate), "rotate_deg": list(options.rotate_deg),
+                  "around": options.around, "snap_to_floor": options.snap_to_floor}
+        return finish(scene, g, op, params, sel, target, overwrite, notes)
+    if isinstance(options, DuplicateOptions):
+        g, mapping = duplicate(scene.gaussians, sel, options.translate)
+        return finish(scene, g, op, {"translate": list(options.translate), "new_ids": mapping}, sel, target,
+                      overwrite, [f"copy of {k} is instance {v}" for k, v in mapping.items()])
+    return finish(scene, extract(scene.gaussians, sel), op, {}, sel, target, overwrite)

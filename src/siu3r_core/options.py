@@ -19,7 +19,7 @@ from typing import Any, Literal, get_args, get_origin
 
 from .errors import ParameterError
 
-__all__ = ["option", "choices", "choices_text", "check_choices", "option_fields", "options_from", "Literal",
+__all__ = ["option", "choices", "choices_text", "check_choice", "check_choices", "option_fields", "options_from", "Literal",
            "get_args", "or_list"]
 
 
@@ -74,14 +74,20 @@ def or_list(values: tuple) -> str:
     return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " or " + words[-1]
 
 
+def check_choice(name: str, value: Any, allowed: tuple) -> None:
+    """Raise ``ParameterError`` naming the parameter ``name`` when ``value`` is not one of ``allowed``."""
+    if value not in allowed:
+        raise ParameterError(name, f"{{{name}}} must be {or_list(allowed)} (got {value!r})")
+
+
 def check_choices(obj: Any) -> None:
     """Raise ``ParameterError`` naming the first ``Literal`` field of the dataclass ``obj`` whose value is not one
     of its choices (None passes where the type allows it)."""
     for f, hint in option_fields(type(obj)):
         allowed = _literal(hint)
         value = getattr(obj, f.name)
-        if allowed is not None and value not in allowed and not (value is None and type(None) in get_args(hint)):
-            raise ParameterError(f.name, f"{{{f.name}}} must be {or_list(allowed)} (got {value!r})")
+        if allowed is not None and not (value is None and type(None) in get_args(hint)):
+            check_choice(f.name, value, allowed)
 
 
 def options_from(cls: type, given: dict[str, Any], where: str, where_param: str | None = None) -> Any:

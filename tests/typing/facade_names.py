@@ -58,10 +58,12 @@ CHECKPOINTS = (
 
 DATA = (
     siu3r.data,
+    siu3r.data.prepare_scannet,
     siu3r.data.prepare_scene,
     siu3r.data.discover_scenes,
     siu3r.data.find_label_table,
     siu3r.data.write_val_pairs,
+    siu3r.data.ScannetPrepareOptions,
     siu3r.data.read_label_table,
     siu3r.data.read_scanrefer,
     siu3r.data.write_refer_files,
@@ -87,6 +89,7 @@ DOWNLOAD = (
 
 EDIT = (
     siu3r.edit,
+    siu3r.edit.run,
     siu3r.edit.Selection,
     siu3r.edit.EditResult,
     siu3r.edit.select,
@@ -102,7 +105,16 @@ EDIT = (
     siu3r.edit.default_out,
     siu3r.edit.parse_hex_color,
     siu3r.edit.floor_plane,
+    siu3r.edit.OPERATIONS,
+    siu3r.edit.OPERATION_OPTIONS,
     siu3r.edit.INPAINT_METHODS,
+    siu3r.edit.PIVOTS,
+    siu3r.edit.SelectionOptions,
+    siu3r.edit.RemoveOptions,
+    siu3r.edit.RecolorOptions,
+    siu3r.edit.MoveOptions,
+    siu3r.edit.ExtractOptions,
+    siu3r.edit.DuplicateOptions,
 )
 
 EVALUATION = (
@@ -212,6 +224,7 @@ OPTIONS = (
     siu3r.options.PlyOptions,
     siu3r.options.PointsOptions,
     siu3r.options.format_options,
+    siu3r.options.check_choice,
     siu3r.options.check_choices,
     siu3r.options.choices,
     siu3r.options.choices_text,
@@ -223,6 +236,14 @@ OPTIONS = (
     siu3r.options.Precision,
     siu3r.options.check_precision,
     siu3r.options.ReportOptions,
+    siu3r.options.OPERATION_OPTIONS,
+    siu3r.options.SelectionOptions,
+    siu3r.options.RemoveOptions,
+    siu3r.options.RecolorOptions,
+    siu3r.options.MoveOptions,
+    siu3r.options.ExtractOptions,
+    siu3r.options.DuplicateOptions,
+    siu3r.options.ScannetPrepareOptions,
 )
 
 TRAIN = (

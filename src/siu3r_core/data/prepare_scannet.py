@@ -23,9 +23,10 @@ import numpy as np
 
 from ..classes import PANOPTIC_ID_DIVISOR
 from ..errors import BadInputError, ParameterError
+from ..prepare_options import ScannetPrepareOptions
 from . import layout
 from .pairs import pairwise_iou, sample_val_pairs
-from .scannet_raw import ExportedFrames, LabelSource, SensReader, map_labels
+from .scannet_raw import ExportedFrames, LabelSource, SensReader, map_labels, read_label_table
 
 LABEL_TABLE_NAME = "scannetv2-labels.combined.tsv"
 
@@ -261,3 +262,57 @@ def discover_scenes(raw_dir: Path, split: str, scenes: list[str] | None) -> tupl
     if not names:
         raise BadInputError(scans, "no scene folders found")
     return scans, names
+
+
+def _prepare_job(args: tuple) -> dict:
+    """One scene in a worker process; a bad scene's error travels back with the result (``BadInputError`` is
+    picklable) and is raised in the parent, so the first bad scene stops the run with its own message."""
+    raw_scene, out_scene, table, size, frame_skip = args
+    try:
+        return prepare_scene(raw_scene, out_scene, table, size=size, frame_skip=frame_skip).to_json()
+    except BadInputError as exc:
+        return {"error": exc}
+
+
+def prepare_scannet(raw_dir: str | Path, out: str | Path, options: ScannetPrepareOptions | None = None,
+                    on_scene: Callable[[int, int, dict], None] | None = None) -> dict:
+    """``siu3r prepare scannet`` as one call: the raw scenes of ``raw_dir`` (a ScanNet release or its ``scans/``)
+    into ``out/<split>/``, ``options.workers`` scenes at a time, then ``val_pair.json`` for the val split.
+
+    Checked before any scene is read: ``out`` is never the raw data nor inside it and can be written. Scenes that
+    are already complete are skipped (``skipped_existing``). ``on_scene(done, total, summary)`` after each scene.
+    Returns ``{"out", "split", "scenes": [summary...], "val_pairs": count | None}``.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ..io.atomic import check_output_writable
+    from ..io.ownership import check_not_input
+
+    options = options or ScannetPrepareOptions()
+    raw_dir, out = Path(raw_dir), Path(out)
+    check_not_input(out, [raw_dir, options.labels], may_hold_inputs=True)  # scenes go to OUT, never to raw data
+    check_output_writable(out)
+    if not raw_dir.exists():
+        raise BadInputError(raw_dir, "raw ScanNet folder not found")
+    scans, names = discover_scenes(raw_dir, options.split, list(options.scenes) or None)
+    table = read_label_table(find_label_table(raw_dir, options.labels))
+    jobs = [(scans / n, out / options.split / n, table, options.size, options.frame_skip) for n in names]
+    summaries: list[dict] = []
+
+    def done(summary: dict) -> None:
+        if "error" in summary:
+            raise summary["error"]
+        summaries.append(summary)
+        if on_scene is not None:
+            on_scene(len(summaries), len(jobs), summary)
+
+    if options.workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=options.workers) as pool:
+            for summary in pool.map(_prepare_job, jobs):
+                done(summary)
+    else:
+        for job in jobs:
+            done(_prepare_job(job))
+    pairs = write_val_pairs(out, "val", options.pairs_per_scene, options.seed) if options.split == "val" else None
+    return {"out": str(out), "split": options.split, "scenes": summaries,
+            "val_pairs": None if pairs is None else len(pairs)}
