@@ -366,6 +366,22 @@ def test_name_not_downloaded_says_how(env, tmp_path):
     assert r.returncode == 2 and "`siu3r download mast3r-init`" in r.stderr
 
 
+def test_options_that_cannot_apply_are_refused_before_any_request(env, server, tmp_path):
+    """The options (declared once: siu3r.options.DownloadOptions) are checked before anything is fetched: the
+    mock hub sees no request at all."""
+    hand = tmp_path / "hand.ckpt"
+    hand.write_bytes(b"not fetched")
+    cases = [(["siu3r-large", "--limit", "2"], "error: --scene and --limit apply to scannet only"),
+             (["scannet", "--split", "test"], "error: --split must be val or train (got 'test')"),
+             (["scannet", "--limit", "0"], "error: --limit must be positive (got 0)"),
+             (["siu3r-large", "mast3r-init", "--from", str(hand)],
+              "error: --from registers one file: give exactly one NAME")]
+    for args, message in cases:
+        r = run_cli("download", *args, env=env)
+        assert r.returncode == 2 and r.stderr.strip().splitlines() == [message], r.stderr
+    assert server.log == [] and hand.read_bytes() == b"not fetched"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("source", ["http", "hub", "hub-moved"])
 def test_killed_download_resumes_with_right_hash(env, server, tmp_path, source):

@@ -181,3 +181,10 @@ def test_config_errors(tmp_path, synthetic_data, cli):
     r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(tmp_path / "r3"),
             "--init", str(tmp_path / "nope.pth"))
     assert r.returncode == 2 and "no such checkpoint" in r.stderr
+    r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(tmp_path / "r4"),
+            "--set", "steps")
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1] == "error: --set expects KEY=VALUE, got 'steps'"
+    assert not (tmp_path / "r4").exists()
+    from siu3r.train import config_overrides  # the same parsing from Python
+    assert config_overrides(["steps=3", "name=x y", "lr=[1, 2]"], batch_size=2) == \
+        {"steps": 3, "name": "x y", "lr": [1, 2], "batch_size": 2}

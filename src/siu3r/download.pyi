@@ -7,16 +7,19 @@ from siu3r_core.download import DownloadError as DownloadError
 from siu3r_core.download import NetworkError as NetworkError
 from siu3r_core.download import default_data_dir as default_data_dir
 from siu3r_core.download import download as download
+from siu3r_core.download import download_all as download_all
 from siu3r_core.download import entries as entries
 from siu3r_core.download import human_bytes as human_bytes
 from siu3r_core.download import lookup as lookup
 from siu3r_core.download import resolve_checkpoint as resolve_checkpoint
 from siu3r_core.download import status as status
+from siu3r_core.download_options import DownloadOptions as DownloadOptions
 
 EXPORTS: Exports
 
 __all__ = [
     "download",
+    "download_all",
     "lookup",
     "entries",
     "status",
@@ -27,4 +30,5 @@ __all__ = [
     "DiskFullError",
     "DownloadBusyError",
     "human_bytes",
+    "DownloadOptions",
 ]

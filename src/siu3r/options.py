@@ -13,5 +13,6 @@ EXPORTS = {
     "siu3r_core.edit_options": ("OPERATION_OPTIONS", "SelectionOptions", "RemoveOptions", "RecolorOptions",
                                 "MoveOptions", "ExtractOptions", "DuplicateOptions"),
     "siu3r_core.prepare_options": ("ScannetPrepareOptions",),
+    "siu3r_core.download_options": ("DownloadOptions",),
 }
 lazy_module(__name__, EXPORTS, globals())

@@ -2,6 +2,7 @@
 """Options declared once (``siu3r_core.options``): the option dataclasses of the export formats and of the jobs,
 and the helpers a front end builds its controls with. Light: its modules import neither numpy nor torch."""
 from siu3r._lazy import Exports
+from siu3r_core.download_options import DownloadOptions as DownloadOptions
 from siu3r_core.edit_options import OPERATION_OPTIONS as OPERATION_OPTIONS
 from siu3r_core.edit_options import DuplicateOptions as DuplicateOptions
 from siu3r_core.edit_options import ExtractOptions as ExtractOptions
@@ -68,4 +69,5 @@ __all__ = [
     "ExtractOptions",
     "DuplicateOptions",
     "ScannetPrepareOptions",
+    "DownloadOptions",
 ]

@@ -2,7 +2,7 @@
 from ._lazy import lazy_module
 
 EXPORTS = {
-    "siu3r_core.train.config": ("RECIPES", "TrainConfig", "load_train_config"),
-    "siu3r_core.train.loop": ("train", "resume"),
+    "siu3r_core.train.config": ("RECIPES", "TrainConfig", "load_train_config", "config_overrides"),
+    "siu3r_core.train.loop": ("train", "resume", "TrainResult"),
 }
 lazy_module(__name__, EXPORTS, globals())

@@ -3,7 +3,9 @@
 from siu3r._lazy import Exports
 from siu3r_core.train.config import RECIPES as RECIPES
 from siu3r_core.train.config import TrainConfig as TrainConfig
+from siu3r_core.train.config import config_overrides as config_overrides
 from siu3r_core.train.config import load_train_config as load_train_config
+from siu3r_core.train.loop import TrainResult as TrainResult
 from siu3r_core.train.loop import resume as resume
 from siu3r_core.train.loop import train as train
 
@@ -13,6 +15,8 @@ __all__ = [
     "RECIPES",
     "TrainConfig",
     "load_train_config",
+    "config_overrides",
     "train",
     "resume",
+    "TrainResult",
 ]

@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from .common import JsonOption, OverwriteOption, QuietOption, Reporter, fail, handle_errors
+from .common import JsonOption, OverwriteOption, QuietOption, Reporter, handle_errors
 
 
 @handle_errors
@@ -23,22 +23,11 @@ def convert(
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    from siu3r import BadInputError
-    from siu3r.checkpoints import convert_checkpoint, get_config
+    from siu3r.checkpoints import convert_checkpoint
 
     rep = Reporter(json_out, quiet)
-    if not src.is_file():
-        raise BadInputError(src, "no such checkpoint file")
-    if dst.suffix != ".safetensors":
-        fail(f"{dst}: the native format is a .safetensors file")
-    cfg = None
-    if config is not None:
-        try:
-            cfg = get_config(config)
-        except ValueError as exc:
-            fail(f"--config: {exc}")
     with rep.stage("converting"):
-        report = convert_checkpoint(src, dst, cfg, overwrite=overwrite, half=half)
+        report = convert_checkpoint(src, dst, config, overwrite=overwrite, half=half)
     rep.result({"src": str(src), "dst": str(dst), "format": report.format, "loaded": len(report.loaded),
                 "missing": report.missing, "optional_missing": report.optional_missing,
                 "unexpected": report.unexpected, "ignored": report.ignored},

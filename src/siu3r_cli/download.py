@@ -15,7 +15,10 @@ from typing import List, Optional
 
 import typer
 
+from siu3r.options import DownloadOptions
+
 from .common import JsonOption, QuietOption, Reporter, _stderr, fail, handle_errors
+from .options import expand_options, fields_of
 
 
 def _human(n: int | None) -> str:
@@ -83,53 +86,28 @@ class _Bar:
 
 
 @handle_errors
+@expand_options
 def download(
     names: List[str] = typer.Argument(..., help="What to download (see `siu3r models`): siu3r-large, "
                                       "coco-seg-init, mast3r-init, scannet."),
-    dest: Optional[Path] = typer.Option(None, "--dest", help="scannet: dataset folder (default $SIU3R_DATA or "
-                                        "./data/scannet); checkpoints: folder for the converted file (default "
-                                        "the cache)."),
-    force: bool = typer.Option(False, "--force", help="Download and convert again even if present (drops any "
-                               "partial download of the name)."),
-    split: str = typer.Option("val", "--split", help="scannet: val | train."),
-    scenes: Optional[List[str]] = typer.Option(None, "--scene", help="scannet: only this scene (repeatable)."),
-    limit: Optional[int] = typer.Option(None, "--limit", help="scannet: only the first N scenes (val: in "
-                                        "val_pair.json order)."),
-    source: Optional[Path] = typer.Option(None, "--from", help="A checkpoint file fetched by hand: checked "
-                                          "against the known size and SHA-256 (when known), converted and "
-                                          "registered under NAME (the file itself is left as it is)."),
-    no_wait: bool = typer.Option(False, "--no-wait", help="Exit 2 if another download of the same name is "
-                                 "running in this SIU3R_HOME (default: wait for it)."),
+    options: DownloadOptions = fields_of(DownloadOptions),
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    from siu3r.download import download as fetch_one
-    from siu3r.download import lookup
+    from siu3r.download import download_all
 
     rep = Reporter(json_out, quiet)
-    entries = [lookup(n) for n in dict.fromkeys(names)]
-    if split not in ("val", "train"):
-        fail(f"--split must be val or train, got {split!r}")
-    if limit is not None and limit <= 0:
-        fail("--limit must be positive")
-    if (scenes or limit) and not any(e.kind == "dataset" for e in entries):
-        fail("--scene and --limit apply to scannet only")
-    if source is not None and len(entries) != 1:
-        fail("--from registers one file: give exactly one NAME")
     bars: list[_Bar] = []
 
     def new_bar(label: str, total: int | None) -> _Bar:
         bars.append(_Bar(label, total, quiet))
         return bars[-1]
 
-    results = []
+    def on_done(entry, res: dict) -> None:
+        _say_done(rep, entry, res, options.split, options.source)
+
     try:
-        for e in entries:
-            rep.info(f"{e.name}: {e.source_url()} ({e.licence})")
-            res = fetch_one(e.name, dest=dest, force=force, split=split, scenes=list(scenes or []) or None,
-                            limit=limit, progress_factory=new_bar, info=rep.info, source=source, wait=not no_wait)
-            results.append(res)
-            _say_done(rep, e, res, split, source)
+        results = download_all(names, options, progress_factory=new_bar, info=rep.info, on_done=on_done)
     except KeyboardInterrupt:
         for bar in bars:
             bar.finish()

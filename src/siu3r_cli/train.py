@@ -8,13 +8,12 @@ Examples:
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
-from siu3r.train import RECIPES, load_train_config
+from siu3r.train import RECIPES
 
 from .common import (
     DeviceOption,
@@ -39,59 +38,30 @@ def train(
     init: Optional[List[Path]] = typer.Option(None, "--init", help="Initialise from DUSt3R/MASt3R, the COCO "
                                               "segmentation checkpoint, the authors' release or ours, a file or a "
                                               "name (mast3r-init, coco-seg-init; repeatable)."),
-    set_: Optional[List[str]] = typer.Option(None, "--set", help="Override a config key: KEY=JSON_VALUE."),
+    settings: Optional[List[str]] = typer.Option(None, "--set", help="Override a config key: KEY=JSON_VALUE."),
     device: str = DeviceOption,
     overwrite: bool = OverwriteOption,
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
 ) -> None:
-    import os
-
     from siu3r import train as jobs
 
     rep = Reporter(json_out, quiet)
     if resume is None and (config is None or data is None or out is None):
         fail("give --config, --data and --out (or --resume RUN_DIR)")
-    overrides = _overrides(set_ or [], steps, batch_size, init)
-    is_main = int(os.environ.get("RANK", "0")) == 0
-    log = _EventLog(rep, is_main and not quiet)
+    overrides = jobs.config_overrides(settings or [], steps, batch_size, init or [])
+    log = _EventLog(rep, not quiet)
     try:
         if resume is not None:
             res = jobs.resume(resume, overrides, data_dir=data, overwrite=overwrite, device=resolve_device(device),
                               log=log)
         else:
-            res = jobs.train(load_train_config(config, overrides), data, out, overwrite=overwrite, device=resolve_device(device), log=log)
+            res = jobs.train(jobs.load_train_config(config, overrides), data, out, overwrite=overwrite,
+                             device=resolve_device(device), log=log)
     finally:
         log.stop()
-    if is_main:
+    if res.is_main:  # under torchrun, rank 0 reports the run
         rep.result(res.to_json(), f"trained {res.steps_done} steps; model: {res.run_dir / 'model.safetensors'}")
-
-
-def _overrides(items: List[str], steps: Optional[int], batch_size: Optional[int],
-               init: Optional[List[Path]]) -> dict:
-    """--set KEY=JSON_VALUE (a plain string when not JSON), --steps, --batch-size and --init as config keys."""
-    overrides: dict = {}
-    for item in items:
-        if "=" not in item:
-            fail(f"--set expects KEY=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        try:
-            overrides[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            overrides[k.strip()] = v
-    if steps is not None:
-        overrides["steps"] = steps
-    if batch_size is not None:
-        overrides["batch_size"] = batch_size
-    if init:
-        from siu3r.checkpoints import check_checkpoint_file
-        from siu3r.download import resolve_checkpoint
-
-        init = [resolve_checkpoint(p, use_env=False) for p in init]
-        for p in init:  # before the run directory is created, so a bad file leaves nothing behind
-            check_checkpoint_file(p)
-        overrides["init"] = [str(p) for p in init]
-    return overrides
 
 
 class _EventLog:

@@ -75,6 +75,7 @@ DATA = (
 DOWNLOAD = (
     siu3r.download,
     siu3r.download.download,
+    siu3r.download.download_all,
     siu3r.download.lookup,
     siu3r.download.entries,
     siu3r.download.status,
@@ -85,6 +86,7 @@ DOWNLOAD = (
     siu3r.download.DiskFullError,
     siu3r.download.DownloadBusyError,
     siu3r.download.human_bytes,
+    siu3r.download.DownloadOptions,
 )
 
 EDIT = (
@@ -244,6 +246,7 @@ OPTIONS = (
     siu3r.options.ExtractOptions,
     siu3r.options.DuplicateOptions,
     siu3r.options.ScannetPrepareOptions,
+    siu3r.options.DownloadOptions,
 )
 
 TRAIN = (
@@ -251,8 +254,10 @@ TRAIN = (
     siu3r.train.RECIPES,
     siu3r.train.TrainConfig,
     siu3r.train.load_train_config,
+    siu3r.train.config_overrides,
     siu3r.train.train,
     siu3r.train.resume,
+    siu3r.train.TrainResult,
 )
 
 VIEWER = (

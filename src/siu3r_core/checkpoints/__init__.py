@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from ..classes import SCANNET20, ClassTable
-from ..errors import CheckpointError
+from ..errors import BadInputError, CheckpointError, ParameterError
 from .apply import OPTIONAL_PREFIXES, LoadReport, alias_groups, apply_state_dict
 from .coco_seg import map_coco_seg_state_dict
 from .detect import FORMATS, RawCheckpoint, check_checkpoint_file, detect_format, read_checkpoint
@@ -129,13 +129,26 @@ def convert_checkpoint(src: str | Path, dst: str | Path, config=None, overwrite:
     random values: one source always converts to the same bytes. ``source_name``: the name provenance records
     (default ``src``'s file name).
 
+    ``config``: the model config for formats that carry none (a ``SIU3RConfig`` or its name, ``large`` | ``tiny``).
+
     Raises:
-        BadInputError / CheckpointError: ``dst`` exists without ``overwrite``, or ``src`` cannot be loaded.
+        BadInputError / CheckpointError: ``src`` is not a file, ``dst`` is not a ``.safetensors`` path or exists
+        without ``overwrite`` (or is not ours), an unknown config name, or ``src`` cannot be loaded.
     """
     import platform
 
     from ..io.ownership import CHECKPOINT, check_output
+    from ..model.configs import get_config
 
+    if not Path(src).is_file():
+        raise BadInputError(src, "no such checkpoint file")
+    if Path(dst).suffix != ".safetensors":
+        raise BadInputError(dst, "the native format is a .safetensors file")
+    if isinstance(config, str):
+        try:
+            config = get_config(config)
+        except ValueError as exc:
+            raise ParameterError("config", f"{{config}}: {exc}") from None
     check_output(dst, overwrite, CHECKPOINT, inputs=[src])
     model, report = load_model(src, "cpu", config)
     inherited: dict = {}

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
-from ..errors import BadInputError
+from ..download_options import DownloadOptions
+from ..errors import BadInputError, ParameterError
 from .cache import Cache, cache_home
 from .errors import DiskFullError, DownloadBusyError, DownloadError, NetworkError
 from .registry import Entry, entries, get, names
@@ -26,7 +27,7 @@ from .resolve import ENV_CHECKPOINT, resolve_checkpoint
 from .space import human_bytes
 
 __all__ = ["Cache", "DiskFullError", "DownloadBusyError", "DownloadError", "ENV_CHECKPOINT", "Entry", "NetworkError",
-           "cache_home", "default_data_dir", "download", "entries", "get", "human_bytes", "names",
+           "cache_home", "default_data_dir", "download", "download_all", "entries", "get", "human_bytes", "names",
            "resolve_checkpoint", "status"]
 
 
@@ -59,8 +60,6 @@ def download(name: str, *, dest: Path | None = None, force: bool = False, progre
 
         return {"name": name, "status": "bundled", "path": str(default_checkpoint()), "bytes_fetched": 0}
     if source is not None and entry.kind not in ("model", "init"):
-        from ..errors import ParameterError
-
         raise ParameterError("source", f"{{source}} registers a checkpoint file; {name} is a {entry.kind}")
     with name_lock(name, wait=wait, note=info):
         if entry.kind == "dataset":
@@ -73,6 +72,30 @@ def download(name: str, *, dest: Path | None = None, force: bool = False, progre
         if source is not None:
             return register_file(entry, source, dest=dest, note=info)
         return download_model(entry, force=force, dest=dest, note=info, progress_factory=progress_factory)
+
+
+def download_all(names: Sequence[str], options: DownloadOptions | None = None, *, progress_factory=None, info=None,
+                 on_done: Callable[[Entry, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """``siu3r download NAME...`` as one call: each distinct name in turn with ``options`` (see :func:`download`);
+    ``info(line)`` first names each one's source and licence; ``on_done(entry, result)`` after each. Options that cannot apply are refused before anything is fetched:
+    ``scenes`` / ``limit`` without the dataset among ``names``, ``source`` with more than one name."""
+    options = options or DownloadOptions()
+    found = [lookup(n) for n in dict.fromkeys(names)]
+    if (options.scenes or options.limit) and not any(e.kind == "dataset" for e in found):
+        raise ParameterError(["scenes", "limit"], "{scenes} and {limit} apply to scannet only")
+    if options.source is not None and len(found) != 1:
+        raise ParameterError("source", "{source} registers one file: give exactly one NAME")
+    results = []
+    for entry in found:
+        if info is not None:
+            info(f"{entry.name}: {entry.source_url()} ({entry.licence})")
+        res = download(entry.name, dest=options.dest, force=options.force, split=options.split,
+                       scenes=list(options.scenes) or None, limit=options.limit, progress_factory=progress_factory,
+                       info=info, source=options.source, wait=options.wait)
+        results.append(res)
+        if on_done is not None:
+            on_done(entry, res)
+    return results
 
 
 def status(entry: Entry, cache: Cache | None = None) -> dict[str, Any]:

@@ -5,9 +5,9 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
-from ..errors import BadInputError
+from ..errors import BadInputError, ParameterError
 
 
 @dataclass
@@ -151,3 +151,32 @@ def load_train_config(name_or_path: str, overrides: dict[str, Any] | None = None
         source = str(p)
     data.update(overrides or {})
     return TrainConfig.from_dict(data, source)
+
+
+def config_overrides(settings: Sequence[str] = (), steps: int | None = None, batch_size: int | None = None,
+                     init: Sequence[str | Path] = ()) -> dict[str, Any]:
+    """Config keys from ``siu3r train``'s options: each of ``settings`` is ``KEY=VALUE`` (VALUE read as JSON,
+    else kept as a string), then ``steps``, ``batch_size`` and ``init`` (files or ``siu3r models`` names, resolved
+    and checked here, so that a bad one is refused before a run directory exists)."""
+    overrides: dict[str, Any] = {}
+    for item in settings:
+        if "=" not in item:
+            raise ParameterError("settings", f"{{settings}} expects KEY=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            overrides[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[key.strip()] = value
+    if steps is not None:
+        overrides["steps"] = steps
+    if batch_size is not None:
+        overrides["batch_size"] = batch_size
+    if init:
+        from ..checkpoints import check_checkpoint_file
+        from ..download import resolve_checkpoint
+
+        paths = [resolve_checkpoint(p, use_env=False) for p in init]
+        for p in paths:
+            check_checkpoint_file(p)
+        overrides["init"] = [str(p) for p in paths]
+    return overrides

@@ -369,6 +369,7 @@ class TrainResult:
     final_checkpoint: Path | None
     losses: list[dict[str, float]]
     skipped_steps: int = 0
+    is_main: bool = True  # rank 0 (or a single process): the one that reports the run
 
     def to_json(self) -> dict:
         """The run's summary as ``siu3r train --json`` prints it."""
@@ -398,11 +399,15 @@ def prepare_run(cfg: TrainConfig, data_dir: Path, run_dir: Path, resume: bool, o
 def train(cfg: TrainConfig, data_dir: str | Path, run_dir: str | Path, *, resume: bool = False,
           overwrite: bool = False, device: str = "cpu", log: LogFn | None = None,
           stop_after: int | None = None) -> TrainResult:
-    """Train (or resume) a run. ``stop_after`` ends the process early after that many steps (for tests)."""
+    """Train (or resume) a run. ``log(event)`` receives rank 0's events (``{"event": "log" | "validation" |
+    "checkpoint" | "resume" | "skip" | "warning" | "init", ...}``). ``stop_after`` ends the process early after that
+    many steps (for tests). Under torchrun every rank returns; ``TrainResult.is_main`` says which one reports."""
     data_dir, run_dir = Path(data_dir), Path(run_dir)
     log = log or (lambda d: None)
     cfg = prepare_run(cfg, data_dir, run_dir, resume, overwrite)
     info = init_distributed(device)
+    if not info.is_main:  # events (progress, warnings, checkpoints) are reported once, by rank 0
+        log = lambda d: None  # noqa: E731
     if info.enabled and device.startswith("cuda"):
         device = f"cuda:{info.local_rank}"
     try:
@@ -584,7 +589,7 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
         if metrics_fh is not None:
             metrics_fh.close()
     check_model_finite(core, f"the model at step {step}")
-    return TrainResult(run_dir, step, last_ck, history, guard.total)
+    return TrainResult(run_dir, step, last_ck, history, guard.total, info.is_main)
 
 
 def _truncate_metrics(path: Path, step: int) -> None:
