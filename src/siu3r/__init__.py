@@ -32,8 +32,7 @@ from ._lazy import lazy_module
 EXPORTS = {
     # predicting
     "siu3r_core.predictor": ("Predictor", "Prediction"),
-    "siu3r_core.lifting": ("LiftingConfig",),
-    "siu3r_core.intrinsics": ("IntrinsicsSpec",),
+    "siu3r_core.infer_options": ("LiftingConfig", "IntrinsicsSpec"),
     "siu3r_core.checkpoints": ("load_model",),
     "siu3r_core.precision": ("PrecisionChoice", "PrecisionWarning", "cpu_info"),
     # the scene and its bundle on disk

@@ -40,10 +40,10 @@ from siu3r_core.errors import CheckpointError as CheckpointError
 from siu3r_core.errors import ParameterError as ParameterError
 from siu3r_core.errors import Siu3rError as Siu3rError
 from siu3r_core.evaluate import evaluate as evaluate
-from siu3r_core.intrinsics import IntrinsicsSpec as IntrinsicsSpec
+from siu3r_core.infer_options import IntrinsicsSpec as IntrinsicsSpec
+from siu3r_core.infer_options import LiftingConfig as LiftingConfig
 from siu3r_core.io.bundle import read_bundle as read_bundle
 from siu3r_core.io.bundle import write_bundle as write_bundle
-from siu3r_core.lifting import LiftingConfig as LiftingConfig
 from siu3r_core.precision import PrecisionChoice as PrecisionChoice
 from siu3r_core.precision import PrecisionWarning as PrecisionWarning
 from siu3r_core.precision import cpu_info as cpu_info

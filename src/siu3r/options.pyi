@@ -24,6 +24,8 @@ from siu3r_core.export_options import PointsOptions as PointsOptions
 from siu3r_core.export_options import format_options as format_options
 from siu3r_core.infer_options import FramingOptions as FramingOptions
 from siu3r_core.infer_options import IntrinsicsSpec as IntrinsicsSpec
+from siu3r_core.infer_options import LiftingConfig as LiftingConfig
+from siu3r_core.infer_options import PrecisionOptions as PrecisionOptions
 from siu3r_core.options import check_choice as check_choice
 from siu3r_core.options import check_choices as check_choices
 from siu3r_core.options import choices as choices
@@ -57,6 +59,8 @@ __all__ = [
     "options_from",
     "FramingOptions",
     "IntrinsicsSpec",
+    "LiftingConfig",
+    "PrecisionOptions",
     "PRECISIONS",
     "Precision",
     "check_precision",

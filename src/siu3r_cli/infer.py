@@ -13,7 +13,7 @@ from typing import List, Optional
 
 import typer
 
-from siu3r.options import FramingOptions, IntrinsicsSpec, check_precision
+from siu3r.options import FramingOptions, IntrinsicsSpec, LiftingConfig, PrecisionOptions
 
 from .batch import parse_batch_file, parse_times
 from .common import (
@@ -51,19 +51,10 @@ def infer(
     config: Optional[str] = typer.Option(None, "--config", help="Model config for checkpoints without one: "
                                          "large | tiny."),
     intrinsics: IntrinsicsSpec = fields_of(IntrinsicsSpec),
-    no_aggregation: bool = typer.Option(False, "--no-aggregation", help="2D-only decoding (no multi-view mask "
-                                        "aggregation), as the authors' inference.py."),
-    class_threshold: float = typer.Option(0.5, "--class-threshold", help="tau_c: minimum query class score."),
-    pixel_threshold: float = typer.Option(0.3, "--pixel-threshold", help="tau: minimum aggregated mask value."),
+    lifting: LiftingConfig = fields_of(LiftingConfig),
     render_orbit: int = typer.Option(0, "--render-orbit", help="Render N novel views on an orbit (PNG + GIF/MP4)."),
     framing: FramingOptions = fields_of(FramingOptions),
-    precision: str = typer.Option("auto", "--precision", help="auto | exact | fast. fast = decoder + DPT heads "
-                                  "in bf16: 0.66x of exact's forward time on CPUs with AVX512-BF16/AMX, 3.9x "
-                                  "slower where bf16 is emulated (AVX2-only CPUs); the network's labels stay "
-                                  "exact's, the lifted labels move with the bf16 geometry (82-91% kept by the "
-                                  "bundled tiny model on the examples). auto = fast only for the large model "
-                                  "where bf16 is native (those CPUs, CUDA from sm_80), else exact."),
-    fast: bool = typer.Option(False, "--fast", help="Same as --precision fast."),
+    precision: PrecisionOptions = fields_of(PrecisionOptions),
     batch: Optional[Path] = typer.Option(None, "--batch", help="File with one scene per line: images, optional "
                                          "--text and --out. One model load; failures do not stop the rest."),
     n_frames: Optional[int] = typer.Option(None, "--frames", help="Video: how many keyframes to choose (default 2)."),
@@ -78,27 +69,19 @@ def infer(
     quiet: bool = QuietOption,
 ) -> None:
     # imported here, not at the top: `siu3r --help` must not pay for torch
-    from siu3r import LiftingConfig
     from siu3r.infer import SceneJob, env_info, run_batch
 
     dinfo = env_info()  # under torchrun: only rank 0 reports
     rep = Reporter(json_out, quiet or not dinfo.is_main)
     texts = list(text or [])
     times = parse_times(frames_at, "--frames-at") if frames_at is not None else None
-    _check_usage(images, batch, dinfo.enabled, resume, class_threshold, pixel_threshold, render_orbit, view)
-    check_precision(precision)
-    if fast:
-        if precision not in ("auto", "fast"):
-            fail(f"--fast is --precision fast; it contradicts --precision {precision}")
-        precision = "fast"
+    _check_usage(images, batch, dinfo.enabled, resume, render_orbit, view)
     if batch is not None:
         jobs = parse_batch_file(batch, texts, out or Path("siu3r_out") / batch.stem, n_frames, times)
     else:
         jobs = [SceneJob(list(images), out or _default_out(images[0]), texts, n_frames, times)]
-    lifting = LiftingConfig(class_threshold=class_threshold, pixel_threshold=pixel_threshold,
-                            aggregation=not no_aggregation)
     report = run_batch(jobs, checkpoint=checkpoint, device=resolve_device(device), config=config, lifting=lifting,
-                       framing=framing, precision=precision, intrinsics=intrinsics, render_orbit=render_orbit,
+                       framing=framing, precision=precision.chosen, intrinsics=intrinsics, render_orbit=render_orbit,
                        overwrite=overwrite, resume=resume, keep_going=batch is not None,
                        protected=[intrinsics.file, batch, checkpoint if checkpoint and checkpoint.exists() else None],
                        hooks=_Hooks(rep, batch is not None, bool(texts), json_out or quiet),
@@ -115,8 +98,7 @@ def infer(
         serve(Path(report.scenes[0]["out"]), "127.0.0.1", 8080, True, rep, json_ready=False)
 
 
-def _check_usage(images, batch, distributed: bool, resume: bool, class_threshold: float, pixel_threshold: float,
-                 render_orbit: int, view: bool) -> None:
+def _check_usage(images, batch, distributed: bool, resume: bool, render_orbit: int, view: bool) -> None:
     """Combinations of flags that make no run (exit 2 before anything is read)."""
     if batch is None and not images:
         fail("give two or more images, or one video (or --batch FILE); see 'siu3r infer --help'")
@@ -126,8 +108,6 @@ def _check_usage(images, batch, distributed: bool, resume: bool, class_threshold
         fail("give either images or --batch, not both")
     if resume and batch is None:
         fail("--resume applies to a --batch list")
-    if not 0.0 < class_threshold < 1.0 or not 0.0 < pixel_threshold < 1.0:
-        fail("--class-threshold and --pixel-threshold must be between 0 and 1")
     if render_orbit < 0 or render_orbit > 360:
         fail("--render-orbit must be between 0 and 360")
     if view:

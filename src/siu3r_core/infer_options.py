@@ -11,6 +11,7 @@ from typing import Sequence
 
 from .errors import ParameterError
 from .options import Literal, check_choices, option
+from .precision import Precision
 
 CropMode = Literal["center", "pad"]
 OutputSize = Literal["original", "model"]
@@ -60,3 +61,47 @@ class FramingOptions:
                                       "when it drops over 10%) or by letterboxing the whole photo (pad).")
     def __post_init__(self) -> None:
         check_choices(self)
+
+
+@dataclass(frozen=True)
+class LiftingConfig:
+    """Algorithm 1's thresholds: which mask queries are kept and where the lifted labels hold
+    (``Predictor(lifting=...)``, ``lift(config=...)``)."""
+
+    class_threshold: float = option(0.5, "tau_c: minimum query class score.")
+    pixel_threshold: float = option(0.3, "tau: minimum aggregated mask value.")
+    mask_threshold: float = option(0.5, "2D-only decoding: a segment's mask threshold.", cli=False)
+    overlap_threshold: float = option(0.8, "2D-only decoding: argmax area / thresholded area.", cli=False)
+    text_mask_threshold: float = option(0.5, "Text-referred masks: mask threshold.", cli=False)
+    aggregation: bool = option(True, "2D-only decoding (no multi-view mask aggregation), as the authors' "
+                                     "inference.py.", negate="no-aggregation")
+
+    def __post_init__(self) -> None:
+        for name in ("class_threshold", "pixel_threshold", "mask_threshold", "overlap_threshold",
+                     "text_mask_threshold"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:  # NaN fails too
+                raise ParameterError(name, f"{{{name}}} must be between 0 and 1 (got {value})")
+
+
+@dataclass(frozen=True)
+class PrecisionOptions:
+    """The network's arithmetic (``Predictor(precision=...)``; ``chosen`` is the value it takes)."""
+
+    precision: Precision = option("auto", "auto | exact | fast. fast = decoder + DPT heads in bf16: 0.66x of "
+                                          "exact's forward time on CPUs with AVX512-BF16/AMX, 3.9x slower where "
+                                          "bf16 is emulated (AVX2-only CPUs); the network's labels stay exact's, "
+                                          "the lifted labels move with the bf16 geometry (82-91% kept by the "
+                                          "bundled tiny model on the examples). auto = fast only for the large "
+                                          "model where bf16 is native (those CPUs, CUDA from sm_80), else exact.")
+    fast: bool = option(False, "Same as {precision} fast.")
+
+    def __post_init__(self) -> None:
+        check_choices(self)
+        if self.fast and self.precision not in ("auto", "fast"):
+            raise ParameterError(["fast", "precision"], "{fast} is {precision} fast; it contradicts {precision} "
+                                                        f"{self.precision}")
+
+    @property
+    def chosen(self) -> str:
+        return "fast" if self.fast else self.precision

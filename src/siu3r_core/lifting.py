@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from .classes import SCANNET20, ClassTable
+from .infer_options import LiftingConfig
 from .postprocess import panoptic_postprocess
 from .render.labelled import (  # noqa: F401 - ViewSegmentation re-exported (its old home)
     LabelChannels,
@@ -35,16 +36,6 @@ from .render.labelled import (  # noqa: F401 - ViewSegmentation re-exported (its
     render_labelled,
 )
 from .types import Cameras, Gaussians
-
-
-@dataclass
-class LiftingConfig:
-    class_threshold: float = 0.5  # tau_c: kept queries
-    pixel_threshold: float = 0.3  # tau: rendered Z below this is unlabeled
-    mask_threshold: float = 0.5  # 2D-only decoding: segment area threshold
-    overlap_threshold: float = 0.8  # 2D-only decoding: argmax area / thresholded area
-    text_mask_threshold: float = 0.5  # text-referred masks
-    aggregation: bool = True  # False: the 2D-only decoding
 
 
 @dataclass

@@ -234,6 +234,8 @@ OPTIONS = (
     siu3r.options.options_from,
     siu3r.options.FramingOptions,
     siu3r.options.IntrinsicsSpec,
+    siu3r.options.LiftingConfig,
+    siu3r.options.PrecisionOptions,
     siu3r.options.PRECISIONS,
     siu3r.options.Precision,
     siu3r.options.check_precision,
