@@ -1,8 +1,14 @@
-"""run_batch (siu3r_core/batch.py): the batch failure policy as a Python call, typed records, no CLI needed."""
+"""run_batch (siu3r_core/batch.py): the batch failure policy as a Python call, typed records, no CLI needed;
+through the CLI, a crash in one scene does not stop the rest."""
+import json
+from pathlib import Path
+
 import pytest
 
 import siu3r
 from siu3r.infer import BatchHooks, SceneJob, run_batch
+
+ROOM = Path(__file__).resolve().parents[1] / "examples" / "room3"
 
 
 class _Hooks(BatchHooks):
@@ -30,3 +36,32 @@ def test_a_bad_scene_is_recorded_and_no_model_loads_when_none_is_left(tmp_path):
     with pytest.raises(siu3r.BadInputError):  # one scene (not a batch): its failure is raised
         run_batch([job], keep_going=False)
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------------------------------ batch
+def test_batch_internal_error_does_not_stop_the_rest(tiny_checkpoint, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    import siu3r_core.infer_job as infer_mod  # run_batch (the batch policy) imports run_scene from here when it runs
+    from siu3r_cli.main import app
+
+    real = infer_mod.run_scene
+    calls = []
+
+    def flaky(predictor, images, out, *a, **kw):
+        calls.append(out.name)
+        if out.name == "boom":
+            raise RuntimeError("simulated crash")
+        return real(predictor, images, out, *a, **kw)
+
+    monkeypatch.setattr(infer_mod, "run_scene", flaky)
+    lst = tmp_path / "list.txt"
+    a, b = ROOM / "view1.jpg", ROOM / "view2.jpg"
+    lst.write_text(f"{a} {b} --out boom\n{b} {a} --out fine\n")
+    res = CliRunner().invoke(app, ["infer", "--batch", str(lst), "-c", str(tiny_checkpoint), "--json", "--quiet"])
+    assert res.exit_code == 1, res.output
+    data = json.loads(res.stdout)
+    assert calls == ["boom", "fine"]
+    assert [s["status"] for s in data["status"]] == ["failed", "ok"]
+    assert "simulated crash" in data["status"][0]["error"]
+    assert (tmp_path / "fine" / "scene.json").is_file() and not (tmp_path / "boom").exists()

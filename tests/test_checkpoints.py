@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import run_cli
 from siu3r_core.checkpoints import (
     Placeholder,
     convert_checkpoint,
@@ -23,6 +24,8 @@ from siu3r_core.checkpoints import (
 from siu3r_core.errors import BadInputError, CheckpointError
 from siu3r_core.model.configs import large, tiny
 from siu3r_core.model.siu3r import SIU3R
+
+ROOM = Path(__file__).resolve().parents[1] / "examples" / "room3"
 
 
 @pytest.fixture(scope="module")
@@ -320,3 +323,18 @@ def test_large_state_dict_layout_equals_release_manifest(official_fixture):
     from siu3r_core.model.gaussian_adapter import GaussianAdapter
     expected = torch.tensor(manifest["non_persistent_buffers"]["gaussian_adapter.sh_mask"])
     torch.testing.assert_close(GaussianAdapter(4).sh_mask, expected)
+
+
+def test_truncated_init_file_is_exit_2(tmp_path):
+    """An init-format safetensors cut short (an interrupted copy) is bad input wherever a checkpoint is taken."""
+    from siu3r_core.checkpoints.native import save_init
+
+    path = save_init({"enc.weight": torch.randn(64, 64)}, "dust3r", tmp_path / "init.safetensors")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    before = path.read_bytes()
+    r = run_cli("infer", str(ROOM / "view1.jpg"), str(ROOM / "view2.jpg"), "-c", str(path), "--out",
+                str(tmp_path / "out"), "--quiet")
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert path.read_bytes() == before and not (tmp_path / "out").exists()

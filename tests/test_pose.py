@@ -1,10 +1,17 @@
-"""PnP on pixel-aligned points recovers a known relative pose (< 1 degree, < 1% translation)."""
+"""pose: PnP on pixel-aligned points recovers a known relative pose (< 1 degree, < 1% translation); the pose
+summary says which pose is stored; near-duplicate views are found and warned about."""
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
+from conftest import run_cli
 from siu3r_core.pose import estimate_pose, pixel_grid
 from siu3r_core.types import quat_to_rotmat
+
+ROOM = Path(__file__).resolve().parents[1] / "examples" / "room3"
 
 
 def synthetic_view(c2w, K, w=96, h=80, noise=0.0, seed=0):
@@ -41,3 +48,31 @@ def test_pnp_reports_failure_on_garbage():
     pts = np.full((96 * 80, 3), np.nan)
     est = estimate_pose(pts, K, 96, 80)
     assert not est.ok and "too few" in est.note
+
+
+# ------------------------------------------------------------------------------------------ pose notes
+def test_pose_summary_says_which_pose_is_stored():
+    from siu3r_core.pose import PoseEstimate
+
+    low = PoseEstimate(np.eye(4), 40, 4000, 1.2, False, "PnP")
+    assert "identity" not in low.summary and "kept in cameras.json" in low.summary
+    failed = PoseEstimate(np.eye(4), 0, 3, float("nan"), False, "too few valid points for PnP")
+    assert "identity pose used" in failed.summary
+
+
+def test_near_duplicate_views():
+    from siu3r_core.pose import near_duplicate_views
+
+    rng = np.random.default_rng(0)
+    a = rng.random((3, 16, 16))
+    imgs = np.stack([a, a + 0.001, rng.random((3, 16, 16))])
+    assert near_duplicate_views(imgs) == [(0, 1)]
+
+
+def test_same_image_twice_warns(tiny_checkpoint, tmp_path):
+    r = run_cli("infer", str(ROOM / "view1.jpg"), str(ROOM / "view1.jpg"), "-c", str(tiny_checkpoint), "--out",
+                str(tmp_path / "s"), "--json", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "near-duplicate" in r.stderr and r.stderr.startswith("warning: ")
+    s = json.loads(r.stdout)["scenes"][0]
+    assert any("near-duplicate" in w for w in s["warnings"])
