@@ -12,7 +12,8 @@ import torch
 import trimesh
 from plyfile import PlyData
 
-from siu3r_core.export import POINTS_MIN_OPACITY, SPARSE_MIN_OPACITY, export_scene
+from siu3r_core.export import SPARSE_MIN_OPACITY, export_scene
+from siu3r_core.export_options import PointsOptions
 from siu3r_core.io.bundle import read_bundle, write_bundle
 from siu3r_core.io.colmap import point_observations
 from siu3r_core.types import Cameras
@@ -181,7 +182,8 @@ def test_point_exports_use_the_documented_opacity_thresholds(demo_bundle, tmp_pa
     scene = read_bundle(bundle)
     o = scene.gaussians.opacities.numpy()
     res = export_scene(scene, bundle, "points", tmp_path / "p.ply")
-    assert res.summary["points"] == int((o >= POINTS_MIN_OPACITY).sum()) and POINTS_MIN_OPACITY == 0.1
+    points_min = PointsOptions().min_opacity  # the points format's default threshold (an option of the format)
+    assert res.summary["points"] == int((o >= points_min).sum()) and points_min == 0.1
     res = export_scene(scene, bundle, "colmap", tmp_path / "c")
     assert res.summary["points3D"] + res.summary["dropped_unobserved"] == int((o >= SPARSE_MIN_OPACITY).sum())
     assert SPARSE_MIN_OPACITY == 0.5

@@ -128,10 +128,11 @@ def expand_options(fn=None, *, where=None):
         ctx = kwargs.pop(ctx_name)
         for name, (spec, names) in groups.items():
             values = {n: kwargs.pop(n) for n in names}
-            for cls in spec.classes:  # negated switches: --no-labels given = labels False
-                for f, _ in option_fields(cls):
-                    if f.metadata.get("negate") and f.name in values:
-                        values[f.name] = not values[f.name]
+            # negated switches: --no-labels given = labels False (once per option, though several classes
+            # declare it)
+            negated = {f.name for cls in spec.classes for f, _ in option_fields(cls) if f.metadata.get("negate")}
+            for n in negated & values.keys():
+                values[n] = not values[n]
             if spec.given_only:
                 kwargs[name] = {n: v for n, v in values.items() if _given(ctx, n)}
             else:
