@@ -88,6 +88,7 @@ def test_view0_is_the_reference_branch(model):
 
     (The query decoder is not permutation invariant: its 3D position code includes the frame index.)
     """
+    model.eval()  # inference (the Gaussian head's dropout is off); the shared model may come from a train() test
     images, k = _inputs(3)
     swapped = images[:, [0, 2, 1]]
     with torch.no_grad():
