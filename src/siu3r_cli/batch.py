@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Optional
 from siu3r import BadInputError
 
 if TYPE_CHECKING:
-    from siu3r.infer import SceneJob
+    from siu3r.infer_job import SceneJob
 
 
 def parse_times(value: str, where: str) -> list[float]:
@@ -28,7 +28,7 @@ def parse_batch_file(path: Path, default_texts: list[str], out_root: Path, defau
     ``--out`` writes to ``out_root/sceneNNN_<first image>``; one without ``--text`` uses ``default_texts``; a video
     line without ``--frames`` / ``--frames-at`` uses the defaults.
     """
-    from siu3r.infer import SceneJob, is_video_path  # here, not at the top: the CLI's start stays light
+    from siu3r.infer_job import SceneJob, is_video_path  # here, not at the top: the CLI's start stays light
 
     if not path.is_file():
         raise BadInputError(path, "no such batch file")

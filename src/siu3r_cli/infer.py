@@ -69,7 +69,7 @@ def infer(
     quiet: bool = QuietOption,
 ) -> None:
     # imported here, not at the top: `siu3r --help` must not pay for torch
-    from siu3r.infer import SceneJob, env_info, run_batch
+    from siu3r.infer_job import SceneJob, env_info, run_batch
 
     dinfo = env_info()  # under torchrun: only rank 0 reports
     rep = Reporter(json_out, quiet or not dinfo.is_main)
@@ -117,7 +117,7 @@ def _check_usage(images, batch, distributed: bool, resume: bool, render_orbit: i
 
 
 class _Hooks:
-    """The batch's progress as this command reports it (``siu3r.infer.BatchHooks``)."""
+    """The batch's progress as this command reports it (``siu3r.infer_job.BatchHooks``)."""
 
     def __init__(self, rep: Reporter, batch: bool, texts: bool, terse: bool):
         self.rep, self.batch, self.texts, self.terse = rep, batch, texts, terse
