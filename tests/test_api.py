@@ -148,6 +148,7 @@ def test_predict_and_predict_views_share_one_vocabulary(predictor):
         assert predictor.classes is predictor.class_table is new.scene.class_table
 
 
+@pytest.mark.slow
 def test_prediction_renders_any_cameras_with_labels(predictor):
     """``Prediction.render``: at the input cameras it gives back the scene's own maps; anywhere else, a labelled
     novel view from the same single pass."""

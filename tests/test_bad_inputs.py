@@ -328,6 +328,7 @@ def test_interrupt_during_bundle_write_leaves_nothing(sig, code, ws):
     assert_clean_failure(result, ws, before, code)
 
 
+@pytest.mark.slow
 def test_stale_temporary_of_a_killed_run_is_cleaned_and_nothing_else(ws):
     """After kill -9 the temporary stays; the next write to the same target removes it, but never a look-alike
     directory without our marker, nor a live writer's."""
@@ -356,6 +357,7 @@ def test_stale_temporary_of_a_killed_run_is_cleaned_and_nothing_else(ws):
     assert (foreign / "keep.txt").read_text() == "user data"
 
 
+@pytest.mark.slow
 def test_stale_temporary_removed_by_the_next_cli_run(ws):
     from siu3r_core.io.atomic import TMP_MARKER
 

@@ -199,6 +199,7 @@ def test_one_gaussian_count_everywhere(ws):
 
 
 # ------------------------------------------------------------------------------------ pipes, scripts, help, repo
+@pytest.mark.slow
 def test_info_table_goes_to_stdout(demo_bundle):
     r = run_cli("info", str(demo_bundle))
     assert r.returncode == 0, r.stderr
@@ -216,6 +217,7 @@ def test_models_list_goes_to_stdout():
 @pytest.mark.parametrize("args", [["info", "/nonexistent/bundle"], ["export", "/nonexistent/b", "--format", "ply",
                                                                     "--out", "/nonexistent/x.ply"],
                                   ["info", "--no-such-flag"]])
+@pytest.mark.slow
 def test_json_failure_is_one_object_on_stdout(args):
     r = run_cli(*args, "--json")
     assert r.returncode == 2, r.stderr

@@ -39,6 +39,7 @@ def test_a_bad_scene_is_recorded_and_no_model_loads_when_none_is_left(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ batch
+@pytest.mark.slow
 def test_batch_internal_error_does_not_stop_the_rest(tiny_checkpoint, tmp_path, monkeypatch):
     from typer.testing import CliRunner
 

@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import run_cli
 
@@ -28,6 +29,7 @@ def _scene_with_invisible_gaussians():
     return scene
 
 
+@pytest.mark.slow
 def test_counts_agree_after_filtering(tmp_path):
     from plyfile import PlyData
 
@@ -48,6 +50,7 @@ def test_counts_agree_after_filtering(tmp_path):
     assert r.returncode == 0 and json.loads(r.stdout)["num_gaussians"] == len(v)
 
 
+@pytest.mark.slow
 def test_version_1_bundle_with_counts_before_filtering_still_reads(tmp_path):
     """Bundles of the first release counted Gaussians before filtering: they must still open (not 'damaged'),
     with every count taken from scene.ply; a current bundle with a wrong count is still refused."""
@@ -77,6 +80,7 @@ def test_version_1_bundle_with_counts_before_filtering_still_reads(tmp_path):
     assert r.returncode == 2 and "damaged" in r.stderr
 
 
+@pytest.mark.slow
 def test_predictor_counts_instances_after_filtering(tiny_checkpoint, tmp_path):
     """infer --json, scene.json, per-instance counts and info: one number, that of scene.ply."""
     from plyfile import PlyData

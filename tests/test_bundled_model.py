@@ -3,12 +3,15 @@ replaced model file fails CI)."""
 import json
 from pathlib import Path
 
+import pytest
+
 from siu3r_core.predictor import BUNDLED_MODEL
 
 EXPECT = Path(__file__).parent / "data" / "bundled_expectations.json"
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
+@pytest.mark.slow
 def test_bundled_model_is_default_and_answers_as_stored(cli, tmp_path):
     assert BUNDLED_MODEL.is_file(), "the bundled default model is missing"
     assert BUNDLED_MODEL.stat().st_size < 50 * 2**20

@@ -79,6 +79,7 @@ ENTRY_POINTS = {
 
 
 @pytest.mark.parametrize("entry", sorted(ENTRY_POINTS))
+@pytest.mark.slow
 def test_cli_entry_points_refuse_torchscript(entry, trap, tmp_path, synthetic_data):
     path, marker = trap
     repo = Path(__file__).resolve().parents[1]
@@ -91,6 +92,7 @@ def test_cli_entry_points_refuse_torchscript(entry, trap, tmp_path, synthetic_da
     assert not (tmp_path / "out").exists() and not (tmp_path / "out.safetensors").exists()
 
 
+@pytest.mark.slow
 def test_edit_refill_refuses_torchscript(trap, tmp_path, demo_bundle):
     path, marker = trap
     inst = json.loads((demo_bundle / "scene.json").read_text())["instances"]

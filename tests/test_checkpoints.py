@@ -325,6 +325,7 @@ def test_large_state_dict_layout_equals_release_manifest(official_fixture):
     torch.testing.assert_close(GaussianAdapter(4).sh_mask, expected)
 
 
+@pytest.mark.slow
 def test_truncated_init_file_is_exit_2(tmp_path):
     """An init-format safetensors cut short (an interrupted copy) is bad input wherever a checkpoint is taken."""
     from siu3r_core.checkpoints.native import save_init

@@ -19,6 +19,7 @@ def test_help_and_version(cli):
 
 @pytest.mark.parametrize("fmt,out", [("ply", "s.ply"), ("ply-dc", "dc.ply"), ("instances", "parts"),
                                      ("points", "pts.glb"), ("colmap", "colmap"), ("nerfstudio", "ns")])
+@pytest.mark.slow
 def test_export_formats_json(cli, demo_bundle, tmp_path, fmt, out):
     r = cli("export", str(demo_bundle), "--format", fmt, "--out", str(tmp_path / out), "--json")
     assert r.returncode == 0, r.stderr
@@ -28,6 +29,7 @@ def test_export_formats_json(cli, demo_bundle, tmp_path, fmt, out):
         assert (tmp_path / out).exists() and Path(f).exists()
 
 
+@pytest.mark.slow
 def test_export_never_overwrites_without_flag(cli, demo_bundle, tmp_path):
     target = tmp_path / "s.ply"
     target.write_text("precious")
@@ -92,6 +94,7 @@ def test_bad_inputs(cli, demo_bundle, tmp_path, case, needle):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
 
 
+@pytest.mark.slow
 def test_nan_ply_is_cleaned_not_crashing(cli, demo_bundle, tmp_path):
     b = _bad_bundle(demo_bundle, tmp_path, "nan")
     out = tmp_path / "out.ply"
@@ -101,6 +104,7 @@ def test_nan_ply_is_cleaned_not_crashing(cli, demo_bundle, tmp_path):
     assert json.loads(r.stdout)["gaussians"] == 0
 
 
+@pytest.mark.slow
 def test_missing_path_and_wrong_format(cli, demo_bundle, tmp_path):
     _one_line_error(cli("export", str(tmp_path / "nope"), "-f", "ply", "-o", str(tmp_path / "o.ply")),
                     "no such scene directory")
@@ -118,6 +122,7 @@ def test_usage_error_exit_code(cli, demo_bundle):
                                            ("points", ["--sh-degree", "2"], "--sh-degree"),
                                            ("ply", ["--views", "4"], "--views"),
                                            ("nerfstudio", ["--no-labels"], "--no-labels")])
+@pytest.mark.slow
 def test_an_option_the_format_does_not_take_is_refused(cli, demo_bundle, tmp_path, fmt, args, flag):
     out = tmp_path / ("o.ply" if fmt in ("points", "ply") else "o")
     r = cli("export", str(demo_bundle), "-f", fmt, "-o", str(out), *args)

@@ -30,6 +30,7 @@ def _probe(args: list[str]) -> dict:
     return json.loads(proc.stderr.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_every_help_path_imports_nothing_heavy():
     for path in HELP_PATHS:
         res = _probe([*path, "--help"])
@@ -66,6 +67,7 @@ def test_choice_lists_are_declared_once():
     ["edit", "move", "--translate", "1", "2"],
     ["no-such-command"],
 ])
+@pytest.mark.slow
 def test_usage_errors_are_one_line_exit_2(cli, tmp_path, args):
     proc = cli(*args, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr

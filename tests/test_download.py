@@ -353,6 +353,7 @@ def test_release_downloads_converts_and_is_found_by_name(env, server, tmp_path):
         assert str(out) in text, text[:500]
 
 
+@pytest.mark.slow
 def test_name_not_downloaded_says_how(env, tmp_path):
     from siu3r_core.io.images import write_png
 

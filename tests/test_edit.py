@@ -34,6 +34,7 @@ def _keyset(g):
     return {tuple(r) for r in arr}
 
 
+@pytest.mark.slow
 def test_remove_drops_exactly_the_selection(cli, bundle):
     before = tree_hash(bundle)
     src = read_bundle(bundle)
@@ -52,6 +53,7 @@ def test_remove_drops_exactly_the_selection(cli, bundle):
     assert tree_hash(bundle) == before
 
 
+@pytest.mark.slow
 def test_move_translates_centroid_exactly(cli, bundle, tmp_path):
     before = tree_hash(bundle)
     src = read_bundle(bundle)
@@ -65,6 +67,7 @@ def test_move_translates_centroid_exactly(cli, bundle, tmp_path):
     assert tree_hash(bundle) == before
 
 
+@pytest.mark.slow
 def test_move_rotation_and_snap(bundle):
     scene = read_bundle(bundle)
     sel = edit.select(scene, bundle, ids=[6])
@@ -79,6 +82,7 @@ def test_move_rotation_and_snap(bundle):
     assert np.linalg.norm(off - (off @ n) * n) < 1e-4
 
 
+@pytest.mark.slow
 def test_recolor_changes_only_selection(cli, bundle, tmp_path):
     src = read_bundle(bundle)
     r = cli("edit", "recolor", str(bundle), "--class", "chair", "--color", "#00ff00", "-o", str(tmp_path / "c"))
@@ -94,6 +98,7 @@ def test_recolor_changes_only_selection(cli, bundle, tmp_path):
     torch.testing.assert_close(back.sh, src.gaussians.sh, atol=1e-5, rtol=0)
 
 
+@pytest.mark.slow
 def test_extract_plus_rest_is_original(cli, bundle, tmp_path):
     src = read_bundle(bundle)
     assert cli("edit", "extract", str(bundle), "--id", "5", "-o", str(tmp_path / "x")).returncode == 0
@@ -103,6 +108,7 @@ def test_extract_plus_rest_is_original(cli, bundle, tmp_path):
     assert not (_keyset(part) & _keyset(rest))
 
 
+@pytest.mark.slow
 def test_duplicate_adds_fresh_instance(cli, bundle, tmp_path):
     src = read_bundle(bundle)
     r = cli("edit", "duplicate", str(bundle), "--id", "6", "--translate", "-0.5", "0", "0", "-o", str(tmp_path / "d"),
@@ -114,6 +120,7 @@ def test_duplicate_adds_fresh_instance(cli, bundle, tmp_path):
     assert ids1 - ids0 == {7} and len(res.gaussians) == len(src.gaussians) + int((src.gaussians.instance_label == 6).sum())
 
 
+@pytest.mark.slow
 def test_run_from_python_is_the_cli_edit(cli, bundle, tmp_path):
     """``siu3r.edit.run`` is the whole ``siu3r edit`` job: the same Gaussians and instances as the command; its
     options are checked before anything is read or written."""
@@ -146,6 +153,7 @@ def test_run_from_python_is_the_cli_edit(cli, bundle, tmp_path):
     (["remove", "--class", "spaceship"], "unknown class"), (["remove"], "exactly one of"),
     (["recolor", "--id", "4", "--color", "green"], "#RRGGBB"),
 ])
+@pytest.mark.slow
 def test_bad_selections(cli, bundle, tmp_path, args, needle):
     before = tree_hash(bundle)
     r = cli("edit", args[0], str(bundle), *args[1:], "-o", str(tmp_path / "o"))
@@ -180,6 +188,7 @@ def test_text_selection_matches_class(bundle):
     assert sel.ids == [6]
 
 
+@pytest.mark.slow
 def test_refill_rebuilds_a_bundle(cli, synthetic_data, tiny_checkpoint, tmp_path):
     scene_dir = sorted((synthetic_data / "val").iterdir())[0]
     imgs = sorted((scene_dir / "color").iterdir())

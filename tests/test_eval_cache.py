@@ -39,6 +39,7 @@ def test_reused_out_with_another_checkpoint_does_not_reuse_scores(cli, synthetic
     assert len(list((shared / "cache").iterdir())) == 3
 
 
+@pytest.mark.slow
 def test_tampered_cache_fingerprint_is_refused(cli, synthetic_data, tiny_checkpoint, tmp_path):
     out = tmp_path / "ev"
     _eval(cli, synthetic_data, tiny_checkpoint, out)

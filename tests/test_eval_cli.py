@@ -4,6 +4,7 @@ import json
 import pytest
 
 
+@pytest.mark.slow
 def test_eval_end_to_end(cli, synthetic_data, tiny_checkpoint, tmp_path):
     out = tmp_path / "ev"
     r = cli("eval", "--data", str(synthetic_data), "--split", "val", "-c", str(tiny_checkpoint), "--limit", "2",
@@ -27,6 +28,7 @@ def test_eval_end_to_end(cli, synthetic_data, tiny_checkpoint, tmp_path):
     assert r2.returncode == 0 and json.loads(r2.stdout)["psnr"] == pytest.approx(printed["psnr"])
 
 
+@pytest.mark.slow
 def test_eval_official_protocol_and_ablation(cli, synthetic_data, tiny_checkpoint, tmp_path):
     r = cli("eval", "--data", str(synthetic_data), "-c", str(tiny_checkpoint), "--limit", "1", "--no-aggregation",
             "--no-text", "--protocol", "official", "--out", str(tmp_path / "o"), "--json")
@@ -38,6 +40,7 @@ def test_eval_official_protocol_and_ablation(cli, synthetic_data, tiny_checkpoin
     assert doc["meta"]["segmentation"] == "2D-only"
 
 
+@pytest.mark.slow
 def test_eval_bad_inputs(cli, synthetic_data, tiny_checkpoint, tmp_path):
     r = cli("eval", "--data", str(tmp_path / "none"), "-c", str(tiny_checkpoint))
     assert r.returncode == 2 and "no such dataset" in r.stderr

@@ -134,6 +134,7 @@ def test_bomb_message_holds_for_any_pillow_wording(message):
     assert ("10,000,000,000 pixels" in line) == ("10" in message)
 
 
+@pytest.mark.slow
 def test_decompression_bomb_through_the_cli_is_exit_2_with_one_line(tmp_path):
     bomb = _png_claiming(tmp_path / "bomb.png", 100000, 100000)
     before = bomb.read_bytes()

@@ -19,6 +19,7 @@ def two_images(synthetic_data, tmp_path):
     return a, b
 
 
+@pytest.mark.slow
 def test_infer_bundle_complete(cli, synthetic_data, tiny_checkpoint, tmp_path):
     a, b = two_images(synthetic_data, tmp_path)
     out = tmp_path / "scene"
@@ -47,6 +48,7 @@ def test_infer_bundle_complete(cli, synthetic_data, tiny_checkpoint, tmp_path):
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_infer_no_aggregation_and_intrinsics_flags(cli, synthetic_data, tiny_checkpoint, tmp_path):
     a, b = two_images(synthetic_data, tmp_path)
     out = tmp_path / "s2d"
@@ -60,6 +62,7 @@ def test_infer_no_aggregation_and_intrinsics_flags(cli, synthetic_data, tiny_che
     assert cams["views"][0]["K_pixels"][0][0] == pytest.approx(60.0)  # 64 px images: no resize
 
 
+@pytest.mark.slow
 def test_batch_continues_after_a_failure(cli, synthetic_data, tiny_checkpoint, tmp_path):
     a, b = two_images(synthetic_data, tmp_path)
     (tmp_path / "broken.jpg").write_bytes(b"not an image")
@@ -86,6 +89,7 @@ def _err(r, needle):
     ("absurd", "absurd intrinsics"), ("missing_ckpt", "no such checkpoint"), ("wrong_arch", "checkpoint"),
     ("missing_image", "no such image"),
 ])
+@pytest.mark.slow
 def test_bad_inputs(cli, synthetic_data, tiny_checkpoint, tmp_path, case, needle):
     a, b = two_images(synthetic_data, tmp_path)
     out = tmp_path / "out"

@@ -78,6 +78,7 @@ def test_glb_points_are_in_gltf_y_up_axes(demo_bundle, tmp_path):
     assert np.median(np.asarray(geom.vertices)[:, 2]) < 0
 
 
+@pytest.mark.slow
 def test_colmap_model_has_consistent_tracks_in_pycolmap(demo_bundle, tmp_path):
     pycolmap = pytest.importorskip("pycolmap")
     scene = read_bundle(demo_bundle)
@@ -143,6 +144,7 @@ def test_pixel_aligned_points_are_observed_at_their_source_pixel():
     assert set(np.nonzero(on_box & inside)[0].tolist()) <= seen_in_1
 
 
+@pytest.mark.slow
 def test_export_no_labels_writes_the_plain_inria_layout(cli, demo_bundle, tmp_path):
     r = cli("export", str(demo_bundle), "--format", "ply", "--out", str(tmp_path / "s.ply"), "--no-labels",
             "--sh-degree", "1")

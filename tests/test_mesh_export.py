@@ -45,6 +45,7 @@ def _seen_in_inputs(bundle, points):
     return seen
 
 
+@pytest.mark.slow
 def test_mesh_ply_labels_match_segments_and_geometry(cli, demo_bundle, tmp_path):
     out = tmp_path / "scene.ply"
     r = cli("export", str(demo_bundle), "--format", "mesh", "--out", str(out), *FAST, "--json")
@@ -75,6 +76,7 @@ def test_mesh_ply_labels_match_segments_and_geometry(cli, demo_bundle, tmp_path)
     assert (normals[:, 2] < 0).mean() > 0.8
 
 
+@pytest.mark.slow
 def test_mesh_glb_and_obj(cli, demo_bundle, tmp_path):
     means, _, g_ins = _gaussians(demo_bundle)
     glb = tmp_path / "scene.glb"
@@ -98,6 +100,7 @@ def test_mesh_glb_and_obj(cli, demo_bundle, tmp_path):
     assert len(m.faces) > 1000 and m.visual.kind == "vertex"
 
 
+@pytest.mark.slow
 def test_instance_meshes(cli, demo_bundle, tmp_path):
     out = tmp_path / "parts"
     r = cli("export", str(demo_bundle), "-f", "instance-meshes", "-o", str(out), *FAST, "--json")
@@ -123,6 +126,7 @@ def test_instance_meshes(cli, demo_bundle, tmp_path):
 @pytest.mark.xfail(strict=True, reason="known defect (docs/MESH.md): at 3 cm voxels the cabinet's instance mesh is "
                    "0.67 m wide in x, not 0.6: its front face's splats (sigma 3.5 cm) render opaque ~2 sigma past "
                    "the edges and hide the side faces just behind the front, a lip one truncation deep")
+@pytest.mark.slow
 def test_instance_mesh_extent_matches_the_box(cli, demo_bundle, tmp_path):
     out = tmp_path / "parts"
     r = cli("export", str(demo_bundle), "-f", "instance-meshes", "-o", str(out), *FAST)
@@ -158,6 +162,7 @@ def test_segment_with_too_few_gaussians_is_skipped_with_reason(demo_bundle):
     assert "5 Gaussians" in skipped[0]["reason"] and len(parts) == 5
 
 
+@pytest.mark.slow
 def test_bad_inputs_exit_2_and_write_nothing(cli, demo_bundle, tmp_path):
     out = tmp_path / "m.ply"
     # a voxel size whose grid would not fit in memory
@@ -174,6 +179,7 @@ def test_bad_inputs_exit_2_and_write_nothing(cli, demo_bundle, tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_bundle_without_gaussians_exits_2(cli, demo_bundle, tmp_path):
     import torch
 
@@ -206,6 +212,7 @@ def test_default_options_on_demo_scene(cli, demo_bundle, tmp_path):
 
 @pytest.mark.parametrize("fmt, name", [("mesh", "m.ply"), ("mesh", "m.glb"), ("mesh", "m.obj"),
                                        ("instance-meshes", "parts")])
+@pytest.mark.slow
 def test_overwrite_replaces_our_mesh_export_only(cli, demo_bundle, tmp_path, fmt, name):
     out = tmp_path / name
     coarse = ("--views", "2", "--voxel-size", "0.06")

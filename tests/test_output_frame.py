@@ -255,6 +255,7 @@ def _swatch_present(img, color, w0):
     return bool(((panel == np.asarray(color, np.uint8)).all(-1)).sum() >= 16)
 
 
+@pytest.mark.slow
 def test_cli_output_size_crop_warning_legend_depth_vis(cli, tiny_checkpoint, tmp_path):
     from siu3r_core.classes import SCANNET20
     from siu3r_core.drawing import instance_colors
@@ -318,6 +319,7 @@ def test_cli_output_size_crop_warning_legend_depth_vis(cli, tiny_checkpoint, tmp
         np.testing.assert_array_equal(so[:PHOTO_H, :PHOTO_W][unl], photo[unl])
 
 
+@pytest.mark.slow
 def test_cli_pad_no_warning_and_bad_options(cli, tiny_checkpoint, tmp_path):
     a, b = tmp_path / "a.png", tmp_path / "b.png"
     _photo(a, 0)

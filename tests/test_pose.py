@@ -69,6 +69,7 @@ def test_near_duplicate_views():
     assert near_duplicate_views(imgs) == [(0, 1)]
 
 
+@pytest.mark.slow
 def test_same_image_twice_warns(tiny_checkpoint, tmp_path):
     r = run_cli("infer", str(ROOM / "view1.jpg"), str(ROOM / "view1.jpg"), "-c", str(tiny_checkpoint), "--out",
                 str(tmp_path / "s"), "--json", "--quiet")

@@ -137,6 +137,7 @@ def test_predictor_auto_without_bf16_is_exactly_exact_mode(cpu, room1):
     assert "no native bf16" in a.scene.provenance["precision"]["reason"]
 
 
+@pytest.mark.slow
 def test_predictor_auto_with_bf16_runs_fast_mode(cpu, room1, monkeypatch):
     from siu3r_core.predictor import Predictor
 

@@ -69,6 +69,7 @@ def test_synthetic_then_raw_scannet_roundtrip(tmp_path):
     assert (out / "train_refer_seg_data.json").is_file() and (out / "val_refer_pair.json").is_file()
 
 
+@pytest.mark.slow
 def test_bad_input_gives_one_line_and_exit_code_2(tmp_path):
     r = run("scannet", str(tmp_path / "missing"), "--out", str(tmp_path / "o"))
     assert r.returncode == 2

@@ -349,6 +349,7 @@ def test_predictor_plain_sentences_unchanged_and_relations_recorded(synthetic_da
     assert off.predict_views(images, k, texts=[text]).scene.text_queries[0].method == "text_module"
 
 
+@pytest.mark.slow
 def test_infer_cli_records_the_relation_and_no_match(cli, synthetic_data, tiny_checkpoint, tmp_path):
     (a, b), _ = _views(synthetic_data)
     out = tmp_path / "scene"

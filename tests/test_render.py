@@ -175,6 +175,7 @@ def test_gradients_match_dense_reference(backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.slow
 def test_gradcheck_float64(backend):
     g = torch.Generator().manual_seed(11)
     n = 4

@@ -33,11 +33,13 @@ def test_object_phrase_never_selects_stuff(encoder):
     assert match_class("the red chair", encoder, SCANNET20, {floor, wall})[0] is None
 
 
+@pytest.mark.slow
 def test_edit_text_no_match_is_exit_2(demo_bundle, tmp_path):
     r = run_cli("edit", "remove", str(demo_bundle), "--text", "the wardrobe", "--out", str(tmp_path / "e"))
     assert r.returncode == 2 and "no match" in r.stderr and not (tmp_path / "e").exists()
 
 
+@pytest.mark.slow
 def test_infer_text_no_match_is_reported(tiny_checkpoint, tmp_path):
     r = run_cli("infer", str(ROOM / "view1.jpg"), str(ROOM / "view2.jpg"), "-c", str(tiny_checkpoint), "--text",
                 "the spaceship", "--out", str(tmp_path / "s"), "--json", "--quiet")

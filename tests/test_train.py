@@ -21,6 +21,7 @@ FAST = {"image_size": 64, "mask_points": 1024, "log_every": 1, "val_every": 0, "
         "warmup_steps": 2}
 
 
+@pytest.mark.slow
 def test_overfit_one_pair(synthetic_data):
     torch.manual_seed(0)
     cfg = load_train_config("tiny", {**FAST, "lr_backbone": 1e-3, "lr_gaussian_head": 1e-3,
@@ -49,6 +50,7 @@ def _cfg(**kw):
     return load_train_config("tiny", {**FAST, "steps": 4, "checkpoint_every": 2, **kw})
 
 
+@pytest.mark.slow
 def test_resume_is_exact(synthetic_data, tmp_path):
     full = train(_cfg(), synthetic_data, tmp_path / "full")
     part = train(_cfg(), synthetic_data, tmp_path / "part", stop_after=2)
@@ -100,6 +102,7 @@ ck.save_checkpoint(__import__("pathlib").Path({str(run)!r}), 2, m, {{"step": 2}}
     load_model(run / "model.safetensors")  # the convenience copy is complete too
 
 
+@pytest.mark.slow
 def test_sigkill_during_training_leaves_loadable_checkpoint(synthetic_data, tmp_path, cli):
     run = tmp_path / "run"
     exe = [sys.executable, "-m", "siu3r_cli", "train", "--config", "tiny", "--data", str(synthetic_data),
@@ -162,6 +165,7 @@ def test_schedule_warmup_then_cosine():
     assert lr_factor(55, 10, 100, 1e-3, 0.0) == pytest.approx(0.5)
 
 
+@pytest.mark.slow
 def test_config_errors(tmp_path, synthetic_data, cli):
     with pytest.raises(BadInputError, match="unknown config key"):
         TrainConfig.from_dict({"stepz": 3})

@@ -97,6 +97,7 @@ def _metrics(run):
     return [json.loads(x, parse_constant=_strict) for x in (run / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_nan_gradient_step_is_skipped_and_equals_never_seeing_that_batch(synthetic_data, tmp_path, monkeypatch):
     """Step index 2 (the 3rd step) gets NaN gradients.
 
@@ -171,6 +172,7 @@ def test_nan_gradient_step_is_skipped_and_equals_never_seeing_that_batch(synthet
     assert _same(_weights(run / "model.safetensors"), _weights(d / "model.safetensors"))
 
 
+@pytest.mark.slow
 def test_consecutive_skips_stop_the_run_and_the_count_survives_resume(synthetic_data, tmp_path, monkeypatch):
     cfg = _cfg(steps=8, checkpoint_every=1, keep_checkpoints=10, max_consecutive_skips=3)
     _inject_nan_grad(monkeypatch, {2, 3, 4})
@@ -187,6 +189,7 @@ def test_consecutive_skips_stop_the_run_and_the_count_survives_resume(synthetic_
     assert _same(_weights(tmp_path / "full" / "model.safetensors"), _weights(tmp_path / "part" / "model.safetensors"))
 
 
+@pytest.mark.slow
 def test_a_non_finite_model_is_never_written(synthetic_data, tmp_path, monkeypatch):
     """A NaN that reaches the model without a non-finite loss or gradient (here a BatchNorm running variance,
     unused by a training-mode forward) is caught by the check before the next checkpoint."""
@@ -213,6 +216,7 @@ def _fault_env(tmp_path, **spec):
             "SIU3R_TEST_FAULT": json.dumps(spec)}
 
 
+@pytest.mark.slow
 def test_persistent_nan_gradients_exit_1_with_a_finite_last_checkpoint(synthetic_data, tmp_path, cli):
     run = tmp_path / "run"
     r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(run), "--steps", "20",
@@ -236,6 +240,7 @@ def test_persistent_nan_gradients_exit_1_with_a_finite_last_checkpoint(synthetic
     load_model(run / "model.safetensors")
 
 
+@pytest.mark.slow
 def test_non_finite_init_file_is_exit_2(synthetic_data, tmp_path, cli):
     from siu3r_core.checkpoints import save_native
 

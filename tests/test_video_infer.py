@@ -27,6 +27,7 @@ def videos(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_infer_video_records_keyframes(cli, videos, tiny_checkpoint, tmp_path):
     out = tmp_path / "scene"
     r = cli("infer", str(videos[3]), "-c", str(tiny_checkpoint), "--text", "the chair", "--out", str(out),
@@ -52,6 +53,7 @@ def test_infer_video_records_keyframes(cli, videos, tiny_checkpoint, tmp_path):
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_infer_video_frames_at_and_fov(cli, videos, tiny_checkpoint, tmp_path):
     out = tmp_path / "picked"
     r = cli("infer", str(videos[5]), "-c", str(tiny_checkpoint), "--frames-at", "0.25,1.5", "--fov", "60",
@@ -80,6 +82,7 @@ def test_predict_video_from_python(videos, tiny_checkpoint):
 
 @pytest.mark.parametrize("case", ["static", "garbage", "two_videos", "mix", "frames_on_images", "past_end",
                                   "bad_times", "frames_1"])
+@pytest.mark.slow
 def test_bad_video_inputs_exit_2(cli, videos, tiny_checkpoint, tmp_path, case):
     garbage = tmp_path / "garbage.mov"
     garbage.write_bytes(b"\x00\x01not a video" * 50)

@@ -129,6 +129,7 @@ def test_text_query_matches_edit_text_selection(data):
 
 
 # ------------------------------------------------------------------------------------------------------- CLI
+@pytest.mark.slow
 def test_view_rejects_bad_input(cli, tmp_path):
     r = cli("view", str(tmp_path / "missing"), "--port", "0")
     assert r.returncode == 2 and "no such scene directory" in r.stderr and "Traceback" not in r.stderr
