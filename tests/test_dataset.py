@@ -217,6 +217,28 @@ def test_text_referrals_read_through_the_layout(tmp_path):
         layout.read_text_referrals(tmp_path, "val")
 
 
+def test_a_referral_pair_may_carry_its_own_sentence(tmp_path):
+    """A pair's "text" (a sentence decided by its context views) replaces the object's first sentence, also for an
+    object without sentences of its own; a blank or non-string one is a malformed file."""
+    import json
+
+    (tmp_path / layout.refer_seg_file("val")).write_text(json.dumps(
+        {"s0": {"objects": {"3": {"text": ["the red chair"]}}}}))
+    (tmp_path / "val_refer_pair.json").write_text(json.dumps(
+        [{"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5], "text": "the chair on the left"},
+         {"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5]},
+         {"scene_name": "s0", "context_objects": 7, "context_views_id": [1, 2], "text": " the tallest chair "}]))
+    assert layout.read_text_referrals(tmp_path, "val") == [
+        {"scene": "s0", "context_ids": [0, 5], "object": 3, "text": "the chair on the left"},
+        {"scene": "s0", "context_ids": [0, 5], "object": 3, "text": "the red chair"},
+        {"scene": "s0", "context_ids": [1, 2], "object": 7, "text": "the tallest chair"}]
+    for bad in ("  ", 3):
+        (tmp_path / "val_refer_pair.json").write_text(json.dumps(
+            [{"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5], "text": bad}]))
+        with pytest.raises(BadInputError, match="malformed referral files"):
+            layout.read_text_referrals(tmp_path, "val")
+
+
 def test_pairs_file_that_is_not_a_list_says_so(tmp_path):
     p = tmp_path / "pairs.json"
     p.write_text('{"scan": "scene0000_00"}')

@@ -135,8 +135,9 @@ def read_val_pairs(path: str | Path) -> list[dict]:
 
 def read_text_referrals(data: str | Path, split: str, limit: int | None = None) -> list[dict]:
     """The split's referral pairs (``<split>_refer_pair.json``) with their sentences (``<split>_refer_seg_data.json``):
-    a list of {scene, context_ids, object, text}; [] when the dataset has no referral files. Pairs whose object has
-    no sentence are skipped; ``limit`` caps the pairs read."""
+    a list of {scene, context_ids, object, text}; [] when the dataset has no referral files. A pair's sentence is
+    its object's first one, or the pair's own ``"text"`` where it has one (a sentence that depends on the pair's
+    context views, e.g. "the chair on the left"); pairs without either are skipped; ``limit`` caps the pairs read."""
     data = Path(data)
     pairs_p, seg_p = data / f"{split}_refer_pair.json", data / refer_seg_file(split)
     if not pairs_p.is_file() or not seg_p.is_file():
@@ -148,11 +149,14 @@ def read_text_referrals(data: str | Path, split: str, limit: int | None = None) 
         for p in pairs[: limit if limit else None]:
             scene = p["scene_name"]
             obj = str(p["context_objects"][0] if isinstance(p["context_objects"], list) else p["context_objects"])
+            own = p.get("text")
+            if own is not None and not (isinstance(own, str) and own.strip()):
+                raise TypeError(f"a pair's text must be a non-empty string (got {own!r})")
             info = objects.get(scene, {}).get("objects", {}).get(obj)
-            if not info or not info.get("text"):
+            if own is None and (not info or not info.get("text")):
                 continue
             out.append({"scene": scene, "context_ids": [int(x) for x in p["context_views_id"]], "object": int(obj),
-                        "text": info["text"][0]})
+                        "text": own.strip() if own is not None else info["text"][0]})
     except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
         raise BadInputError(pairs_p, f"malformed referral files ({type(exc).__name__}: {exc})") from None
     return out
