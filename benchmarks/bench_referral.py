@@ -22,6 +22,12 @@ resolver. Scores: "picked" (the selection singles out the target among its class
 resolver's own accuracy, free of segmentation errors, against picking the first instance of the class.
 
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/bench_referral.py --rooms 40
+
+``--checkpoint`` runs another model (a checkpoint without a trained text module answers (a) and (b) only), e.g.
+the authors' layout with the golden fixture's deterministic weights (``large``; about 3 GB of RAM)::
+
+    python tests/fixtures/official_siu3r/make_state_dict.py tests/fixtures/official_siu3r/manifest.json --out sd.pt
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/bench_referral.py --rooms 10 --threads 1 --checkpoint sd.pt
 """
 from __future__ import annotations
 
@@ -154,6 +160,11 @@ def main() -> None:
     ap.add_argument("--frames", type=str, default="0,5", help="the two context frames of each room's path")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None, help="also write the per-sentence records here")
+    ap.add_argument("--checkpoint", type=str, default=None,
+                    help="model file or name (default: the bundled tiny model); e.g. the authors' layout: the golden "
+                         "fixture's state dict saved by its make_state_dict.py --out")
+    ap.add_argument("--config", type=str, default=None, help="model config for checkpoints without one "
+                                                             "(default large)")
     args = ap.parse_args()
     setup_threads(args.threads)
     import numpy as np
@@ -166,7 +177,7 @@ def main() -> None:
     from siu3r_core.predictor import Predictor
     from siu3r_core.text.referral import resolve_referral
 
-    pred = Predictor()
+    pred = Predictor(args.checkpoint, config=args.config)
     h, w = pred.cfg.image_size
     frames = [int(f) for f in args.frames.split(",")]
     methods = {"a_class_name": (False, False), "b_resolver": (False, True), "c_text_module": (True, False),
