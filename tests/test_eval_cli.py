@@ -21,10 +21,26 @@ def test_eval_end_to_end(cli, synthetic_data, tiny_checkpoint, tmp_path):
     assert "SIU3R (paper)" in table and "siu3r (this run)" in table
     assert (out / "per_scene.csv").read_text().count("\n") == 3
     assert len(list((out / "qualitative").glob("*.png"))) == 2
+    # text-referred masks on the referral pairs' novel views too (the target views of their val pair)
+    assert printed["text_pairs"] >= 1 and printed["target_text_pairs"] == printed["text_pairs"]
+    assert 0.0 <= printed["target_text_miou"] <= 1.0 and 0.0 <= printed["context_text_miou"] <= 1.0
+    from siu3r_core.data import layout
+
+    texts = sorted(out.glob("cache/*/text_00000_*.json"))
+    rec = json.loads(texts[0].read_text())
+    ctx = layout.read_text_referrals(synthetic_data, "val", 2)[0]["context_ids"]
+    assert rec["target_views"] and not set(rec["target_views"]) & set(ctx)
+    assert 0 <= rec["target_intersection"] <= rec["target_union"]
+    # a text record cached before novel views were scored is scored again (same context numbers)
+    texts[0].write_text(json.dumps({k: v for k, v in rec.items() if not k.startswith("target_")}))
     # resumable: a second run reuses the cached pairs and gives the same numbers
     r2 = cli("eval", "--data", str(synthetic_data), "-c", str(tiny_checkpoint), "--limit", "2", "--out", str(out),
              "--json")
     assert r2.returncode == 0 and json.loads(r2.stdout)["psnr"] == pytest.approx(printed["psnr"])
+    again = json.loads(r2.stdout)
+    assert json.loads(texts[0].read_text()) == rec
+    assert again["target_text_miou"] == pytest.approx(printed["target_text_miou"])
+    assert again["context_text_miou"] == pytest.approx(printed["context_text_miou"])
 
 
 def test_eval_official_protocol_and_ablation(cli, synthetic_data, tiny_checkpoint, tmp_path):

@@ -147,6 +147,9 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
         write_text_atomic(manifest, json.dumps(fingerprint, indent=1, sort_keys=True))
     qual = out_dir / "qualitative"
     refers = layout.read_text_referrals(data, split, options.limit) if options.text else []
+    # a referral pair's novel views: the target views of the val pair with its scene and context views
+    targets_of = {(p["scan"], tuple(int(f) for f in p["context_ids"])): [int(f) for f in p["target_ids"]]
+                  for p in pairs}
     jobs = [("pair", i, p) for i, p in enumerate(pairs)] + [("text", i, r) for i, r in enumerate(refers)]
     mine = jobs[rank::world]
     t0 = time.perf_counter()
@@ -156,8 +159,10 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
         path = cache / f"{key}.json"
         if progress:
             progress(n, len(mine), key)
-        if path.is_file():
-            continue
+        novel = [] if kind == "pair" else [
+            f for f in targets_of.get((job["scene"], tuple(job["context_ids"])), []) if f not in job["context_ids"]]
+        if path.is_file() and (kind == "pair" or not novel or _has_target_text(path)):
+            continue  # (a text record written before novel views were scored is scored again)
         if kind == "pair":
             gt = load_gt_sample(split_dir / job["scan"], job["context_ids"], job["target_ids"])
             pred, full = predict_pair(predictor, split_dir / job["scan"], job["context_ids"], job["target_ids"])
@@ -166,7 +171,7 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
             if i < options.qualitative:
                 _qualitative(qual / f"{key}.png", pred, gt, predictor)
         else:
-            rec = _score_text(predictor, split_dir / job["scene"], job)
+            rec = _score_text(predictor, split_dir / job["scene"], job, novel)
             write_text_atomic(path, json.dumps(rec))
     if world > 1:
         import torch.distributed as dist
@@ -189,11 +194,15 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
         inter = sum(t["intersection"] for t in text_ious)
         union = sum(t["union"] for t in text_ious)
         per = [t["intersection"] / t["union"] for t in text_ious if t["union"] > 0]
+        per_t = [t["target_intersection"] / t["target_union"] for t in text_ious if t.get("target_union")]
         for name in results:
             if name == "corrected":
                 results[name]["context_text_miou"] = float(np.mean(per)) if per else float("nan")
                 results[name]["context_text_ciou"] = inter / union if union else float("nan")
                 results[name]["text_pairs"] = len(text_ious)
+                if per_t:  # novel views of the referral pairs that have a val pair (the corrected "target")
+                    results[name]["target_text_miou"] = float(np.mean(per_t))
+                    results[name]["target_text_pairs"] = len(per_t)
     meta = {"checkpoint": str(predictor.checkpoint), "checkpoint_sha256": predictor.checkpoint_sha256,
             "model": predictor.cfg.name, "data": str(data), "split": split, "pairs": len(pairs),
             "segmentation": "2D-only" if not predictor.lifting.aggregation else "multi-view mask aggregation",
@@ -245,8 +254,18 @@ def _lpips_kwargs() -> dict:
     return dict(_LPIPS)
 
 
-def _score_text(predictor: Predictor, scene_dir: Path, job: dict) -> dict:
-    """Text-referred mask IoU on the context views for one referral pair."""
+def _has_target_text(path: Path) -> bool:
+    try:
+        return "target_union" in json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return False
+
+
+def _score_text(predictor: Predictor, scene_dir: Path, job: dict, novel: Sequence[int] = ()) -> dict:
+    """Text-referred mask IoU on the context views for one referral pair; with ``novel`` view ids also on those
+    views: the lifted scene labelled at their ground-truth poses (as ``predict_pair`` labels a pair's targets), the
+    selected instance(s) there against the object's ground-truth mask (a text-module selection counts as the
+    instance its query became)."""
     sd = layout.SceneDir(scene_dir)
     k = sd.intrinsics()
     spec = IntrinsicsSpec(fx=[float(k[0, 0])], fy=[float(k[1, 1])], cx=[float(k[0, 2])], cy=[float(k[1, 2])])
@@ -259,7 +278,21 @@ def _score_text(predictor: Predictor, scene_dir: Path, job: dict) -> dict:
     gt = torch.stack([torch.from_numpy(sd.panoptic(f)[1] == job["object"]) for f in ctx])
     inter = int((masks & gt).sum())
     union = int((masks | gt).sum())
-    return {"text": job["text"], "intersection": inter, "union": union, "method": pred.texts[0].method}
+    rec = {"text": job["text"], "intersection": inter, "union": union, "method": pred.texts[0].method}
+    if novel:
+        sel = pred.texts[0]
+        ids = [int(i) for i in (getattr(sel, "instance_ids", None) or [sel.instance_id]) if int(i) > 0]
+        k_norm = normalised_intrinsics(torch.tensor(k[:3, :3]).float(), w, h)
+        tposes = torch.tensor(np.stack([ref_inv @ sd.extrinsic(f) for f in novel])).float()
+        cams = Cameras(tposes, k_norm.expand(len(novel), 3, 3).clone(), w, h)
+        # the selected instance(s) of the lifted scene, labelled in the novel views as the pairs' target maps are
+        r = render_labelled(pred.scene.gaussians, cams,
+                            scene_channels(pred.lift_result, predictor.class_table, predictor.lifting), rgb=False)
+        tmask = torch.isin(r.instance, torch.tensor(ids, dtype=r.instance.dtype))
+        tgt = torch.stack([torch.from_numpy(sd.panoptic(f)[1] == job["object"]) for f in novel])
+        rec.update(target_views=[int(f) for f in novel], target_intersection=int((tmask & tgt).sum()),
+                   target_union=int((tmask | tgt).sum()))
+    return rec
 
 
 def _qualitative(path: Path, pred: Sample, gt: Sample, predictor: Predictor) -> None:
