@@ -122,21 +122,69 @@ def write_without_text_module(src: str | Path | None, dst: Path) -> dict:
     return {"checkpoint": str(dst), "dropped_tensors": len(drop)}
 
 
+def kind_report(refeval: Path, eval_dirs: list[Path]) -> str:
+    """Markdown rows: per ``siu3r eval`` output on ``refeval``, context / novel text mIoU (%) per sentence kind."""
+    import json
+
+    import numpy as np
+
+    from siu3r_core.data import layout
+    from siu3r_core.errors import BadInputError
+
+    refer = layout.read_json(Path(refeval) / layout.VAL_REFER_PAIR_FILE)
+    kinds = sorted({r["kind"] for r in refer})
+    lines = ["| eval | " + " | ".join(["all"] + kinds) + " |", "|---|" + "---|" * (len(kinds) + 1)]
+    for d in eval_dirs:
+        caches = sorted(Path(d).glob("cache/*/fingerprint.json"))
+        if len(caches) != 1:
+            raise BadInputError(d, f"expected one evaluation cache, found {len(caches)}")
+        by_kind: dict[str, list] = {k: [] for k in ["all"] + kinds}
+        for i, r in enumerate(refer):
+            f = caches[0].parent / f"text_{i:05d}_{r['scene_name']}.json"
+            if not f.is_file():
+                raise BadInputError(f, "missing: the evaluation did not finish, or ran on another set")
+            rec = json.loads(f.read_text())
+            if rec["text"] != r["text"]:
+                raise BadInputError(f, f"holds {rec['text']!r}, not {r['text']!r}: another set")
+            for k in ("all", r["kind"]):
+                by_kind[k].append(rec)
+
+        def cell(recs):
+            c = [x["intersection"] / x["union"] for x in recs if x["union"]]
+            t = [x["target_intersection"] / x["target_union"] for x in recs if x.get("target_union")]
+            ct = f"{100 * np.mean(c):.1f}" if c else "-"
+            tt = f"{100 * np.mean(t):.1f}" if t else "-"
+            return f"{ct} / {tt}"
+
+        cells = [cell(by_kind["all"]) + f" n={len(by_kind['all'])}"] + [cell(by_kind[k]) + f" n={len(by_kind[k])}"
+                                                                     for k in kinds]
+        lines.append(f"| {Path(d).name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, required=True, help="processed synthetic dataset (siu3r prepare synthetic)")
+    ap.add_argument("--data", type=Path, required=False, help="processed synthetic dataset (siu3r prepare synthetic)")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--pairs-per-scene", type=int, default=None, help="keep at most this many val pairs per scene")
     ap.add_argument("--no-module-checkpoint", type=Path, default=None,
                     help="also write --checkpoint (default: the bundled model) here without its text module")
     ap.add_argument("--checkpoint", type=Path, default=None)
+    ap.add_argument("--report", type=Path, nargs="+", default=None,
+                    help="siu3r eval --out directories run on --out: per-kind text mIoU (builds nothing)")
     args = ap.parse_args(argv)
+    if args.data is None and not args.report:
+        print("error: --data is required (except with --report)", file=sys.stderr)
+        return 2
     if args.pairs_per_scene is not None and args.pairs_per_scene < 1:
         print("error: --pairs-per-scene must be >= 1", file=sys.stderr)
         return 2
     from siu3r_core.errors import Siu3rError
 
     try:
+        if args.report:
+            print(kind_report(args.out, args.report))
+            return 0
         summary = build(args.data, args.out, args.pairs_per_scene)
         if args.no_module_checkpoint is not None:
             summary["no_module_checkpoint"] = write_without_text_module(args.checkpoint, args.no_module_checkpoint)

@@ -85,3 +85,29 @@ def test_checkpoint_without_text_module(tmp_path):
         assert kept == {k for k in a.keys() if not k.startswith("text_referral.")}
         for k in sorted(kept)[:: max(1, len(kept) // 20)]:
             assert (a.get_tensor(k) == b.get_tensor(k)).all(), k
+
+
+def test_kind_report_reads_the_evaluation_cache(synth31, tmp_path):
+    """Per-kind context / novel text mIoU from a `siu3r eval --out` cache (one record per referral pair, in
+    order); a cache of another set or an unfinished one is refused."""
+    from siu3r_core.errors import BadInputError
+
+    mod = _module()
+    refeval = tmp_path / "refeval"
+    mod.build(synth31, refeval, pairs_per_scene=1)
+    refer = json.loads((refeval / "val_refer_pair.json").read_text())
+    cache = tmp_path / "ev" / "cache" / "0123"
+    cache.mkdir(parents=True)
+    (cache / "fingerprint.json").write_text("{}")
+    for i, r in enumerate(refer):  # context IoU 1/2 for the first sentence, 0 for the others; novel 1/4 / none
+        rec = {"text": r["text"], "intersection": 1 if i == 0 else 0, "union": 2,
+               "target_intersection": 1 if i == 0 else 0, "target_union": 4 if i == 0 else 0}
+        (cache / f"text_{i:05d}_{r['scene_name']}.json").write_text(json.dumps(rec))
+    rows = mod.kind_report(refeval, [tmp_path / "ev"]).splitlines()
+    assert rows[0].startswith("| eval | all | ") and len(rows) == 3
+    n = len(refer)
+    assert rows[2].split(" | ")[1] == f"{100 * 0.5 / n:.1f} / 25.0 n={n}"
+    rec = json.loads((cache / f"text_00000_{refer[0]['scene_name']}.json").read_text())
+    (cache / f"text_00000_{refer[0]['scene_name']}.json").write_text(json.dumps({**rec, "text": "the lamp"}))
+    with pytest.raises(BadInputError, match="another set"):
+        mod.kind_report(refeval, [tmp_path / "ev"])
