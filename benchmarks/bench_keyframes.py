@@ -71,8 +71,27 @@ def _pair_quality(predictor, frames, depths, sems, k, i: int, j: int) -> tuple[f
     return absrel, float(np.mean(ious)) if ious else 0.0
 
 
+def _selection_table(path) -> tuple[list[int], dict[tuple[int, int], dict]]:
+    """What ``select_keyframes`` sees of a video: the frame indices of its matched pool and, per pair of them
+    (frame indices), the ``PairStats`` fields at full precision (overlap, parallax, flow, matches)."""
+    from siu3r_core import keyframes
+
+    _, cands, _ = keyframes.analyse(path)
+    pool, stats = keyframes.pool_pairs(cands, 2, path)
+    idx = [c.frame.index for c in pool]
+    return idx, {(idx[i], idx[j]): {"overlap": s.overlap, "parallax": s.parallax, "flow": s.flow,
+                                    "matches": s.matches} for (i, j), s in stats.items()}
+
+
+def _write_json(path: Path, obj) -> None:
+    from siu3r_core.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, default=float))
+
+
 def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: int, fps: float,
-            first: int = 0) -> dict:
+            first: int = 0, pairs_log: Path | None = None) -> dict:
     import numpy as np
 
     from siu3r_core.data.pairs import pairwise_iou
@@ -86,6 +105,7 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
     rows = {"chosen": [], "random": [], "best_depth": [], "best_labels": []}
     per_video = []
     select_s = []
+    log = {"frames_per_video": frames_per_video, "fps": fps, "pool_step": pool_step, "size": SIZE, "videos": []}
     with tempfile.TemporaryDirectory() as tmp:
         for v in range(first, first + n_videos):
             scene = generate_room(1000 + v, f"walk{v}", frames_per_video)
@@ -103,6 +123,7 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
                 print("VIDEO " + json.dumps(per_video[-1]), file=sys.stderr, flush=True)
                 continue
             select_s.append(time.perf_counter() - t)
+            sel_pool, sel = _selection_table(path)
             # what the model sees: the decoded (lossy) video frames
             import cv2
 
@@ -115,11 +136,15 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
                 frames.append(bgr[:, :, ::-1].copy())
             cap.release()
             sems = [r.semantic for r in rendered]
+            done: dict[tuple[int, int], dict] = {}
 
             def stats(i, j):
-                a, s = _pair_quality(predictor, frames, depths, sems, k, i, j)
-                base = float(np.linalg.norm(scene.extrinsics[i][:3, 3] - scene.extrinsics[j][:3, 3]))
-                return {"pair": [i, j], "iou": float(iou[i, j]), "baseline_m": base, "absrel": a, "miou": s}
+                if (i, j) not in done:  # the same pair gives the same scene: infer it once
+                    a, s = _pair_quality(predictor, frames, depths, sems, k, i, j)
+                    base = float(np.linalg.norm(scene.extrinsics[i][:3, 3] - scene.extrinsics[j][:3, 3]))
+                    done[i, j] = {"pair": [i, j], "iou": float(iou[i, j]), "baseline_m": base, "absrel": a,
+                                  "miou": s}
+                return dict(done[i, j])
 
             a, b = (f.index for f in kf.frames)
             chosen = stats(a, b)
@@ -141,6 +166,14 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
             print(f"video {v}: chosen {chosen['pair']} iou {chosen['iou']:.2f} absrel {chosen['absrel']:.3f} "
                   f"miou {chosen['miou']:.3f} | best absrel {rows['best_depth'][-1]['absrel']:.3f} "
                   f"best miou {rows['best_labels'][-1]['miou']:.3f}", file=sys.stderr, flush=True)
+            if pairs_log is not None:
+                # every pair the selector scored and/or the model was run on: offline re-scoring needs both
+                keys = sorted(set(sel) | set(done))
+                log["videos"].append({"video": v, "seed": 1000 + v, "frames": n, "chosen_online": [a, b],
+                                      "selector_pool": sel_pool,
+                                      "pairs": [{"pair": list(key), **(sel.get(key) or {}), **(done.get(key) or {})}
+                                                for key in keys]})
+                _write_json(pairs_log, log)
 
     return {"frames_per_video": frames_per_video, "fps": fps, "pool_step": pool_step, **summarize(per_video)}
 
@@ -162,6 +195,116 @@ def summarize(per_video: list[dict]) -> dict:
             "chosen_rank_labels_median": statistics.median(p["chosen_rank_labels"] for p in done) if done else None,
             "pool_pairs": done[0]["pool_pairs"] if done else None,
             **{kind: stats(rs) for kind, rs in rows.items()}}
+
+
+def old_rule(s) -> float:
+    """The pair score of main at a752b29 (before issue #29's tuning): ``overlap * min(1, flow / 0.15)``."""
+    return s.overlap * min(1.0, s.flow / 0.15) if s.valid else 0.0
+
+
+def rules() -> dict:
+    """The rules ``--rescore`` compares: the old one and the module's current ``PairStats.score``."""
+    from siu3r_core import keyframes
+
+    return {"old (a752b29)": old_rule, "current (keyframes.PairStats.score)": keyframes.PairStats.score}
+
+
+def load_pairs_logs(paths) -> list[dict]:
+    """The videos of ``--pairs-log`` files, by video index (a video in two logs: the later file wins)."""
+    videos = {}
+    for p in paths:
+        for v in json.loads(Path(p).read_text())["videos"]:
+            videos[v["video"]] = v
+    return [videos[k] for k in sorted(videos)]
+
+
+def choose_logged(video: dict, score) -> tuple[int, int] | None:
+    """The pair (frame indices) that ``keyframes.pick`` chooses by ``score`` from a logged video's selection
+    statistics (the same pool and pair order as ``select_keyframes``); None when the rule refuses the video."""
+    from siu3r_core import keyframes
+    from siu3r_core.errors import BadInputError
+
+    pool = video["selector_pool"]
+    at = {f: i for i, f in enumerate(pool)}
+    stats = {}
+    for r in video["pairs"]:
+        if "overlap" in r:
+            i, j = (at[f] for f in r["pair"])
+            stats[i, j] = keyframes.PairStats(r["overlap"], r["parallax"], r["flow"], r["matches"])
+    stats = dict(sorted(stats.items()))
+    try:
+        chosen = keyframes.pick(stats, len(pool), 2, video.get("video"), score)
+    except BadInputError:
+        return None
+    a, b = sorted(pool[i] for i in chosen)
+    return a, b
+
+
+def rescore(videos: list[dict], rule_fns: dict) -> dict:
+    """Each rule's chosen pair on the logged videos against every pair of each video (= a uniformly random
+    pair), the logged random pairs and the best pair in hindsight; plus, per rule, the median share of its
+    video's pairs the chosen pair beats (0.5: no better than random)."""
+    keys = ("iou", "baseline_m", "absrel", "miou")
+
+    def stats(rs):
+        return {key: {"median": statistics.median(r[key] for r in rs), "mean": statistics.fmean(r[key] for r in rs)}
+                for key in keys} if rs else {}
+
+    every_rows, best_d, best_l = [], [], []
+    out: dict = {"videos": [v["video"] for v in videos], "rules": {}}
+    table = []
+    for v in videos:
+        q = {tuple(r["pair"]): r for r in v["pairs"] if "absrel" in r}
+        table.append(q)
+        every_rows += q.values()
+        best_d.append(min(q.values(), key=lambda r: r["absrel"]))
+        best_l.append(max(q.values(), key=lambda r: r["miou"]))
+    for name, fn in rule_fns.items():
+        chosen, beats_d, beats_l, refused, pairs = [], [], [], [], []
+        for v, q in zip(videos, table):
+            pair = choose_logged(v, fn)
+            pairs.append(pair)
+            if pair is None:
+                refused.append(v["video"])
+                continue
+            if pair not in q:
+                raise SystemExit(f"video {v['video']}: pair {pair} has no quality in the log (use --pool-step 1)")
+            c = q[pair]
+            chosen.append(c)
+            beats_d.append(statistics.fmean(r["absrel"] > c["absrel"] for r in q.values()))
+            beats_l.append(statistics.fmean(r["miou"] < c["miou"] for r in q.values()))
+        out["rules"][name] = {"refused": refused, "pairs": pairs, **stats(chosen),
+                              "share_beaten_absrel": {"median": statistics.median(beats_d),
+                                                      "mean": statistics.fmean(beats_d)} if beats_d else None,
+                              "share_beaten_miou": {"median": statistics.median(beats_l),
+                                                    "mean": statistics.fmean(beats_l)} if beats_l else None}
+    online = [tuple(v["chosen_online"]) == p for v, p in zip(videos, out["rules"][next(iter(rule_fns))]["pairs"])]
+    out["first_rule_matches_online_choice"] = f"{sum(online)}/{len(online)}"
+    out["every_pair"] = {"pairs": len(every_rows), **stats(every_rows)}
+    out["best_depth"] = stats(best_d)
+    out["best_labels"] = stats(best_l)
+    return out
+
+
+def markdown_table(res: dict) -> str:
+    """``rescore``'s result as the table of docs/PERFORMANCE.md: median / mean of each row."""
+    def cells(r):
+        return " | ".join(f"{r[k]['median']:.3f} / {r[k]['mean']:.3f}" for k in ("iou", "baseline_m", "absrel", "miou"))
+
+    lines = ["| pair | GT overlap (IoU) | baseline (m) | depth AbsRel | semantic mIoU | share of the video's pairs "
+             "beaten (AbsRel, mIoU) |", "|---|---|---|---|---|---|"]
+    for name, r in res["rules"].items():
+        if "iou" not in r:
+            lines.append(f"| chosen, rule {name} | every video refused | | | | |")
+            continue
+        shares = f"{r['share_beaten_absrel']['median']:.2f}, {r['share_beaten_miou']['median']:.2f}"
+        refused = f" ({len(r['refused'])} refused)" if r["refused"] else ""
+        lines.append(f"| chosen, rule {name}{refused} | {cells(r)} | {shares} |")
+    lines.append(f"| random (every pair of each video, {res['every_pair']['pairs']} pairs) | "
+                 f"{cells(res['every_pair'])} | 0.50, 0.50 (expected) |")
+    lines.append(f"| best by AbsRel in hindsight | {cells(res['best_depth'])} | 1.00, - |")
+    lines.append(f"| best by mIoU in hindsight | {cells(res['best_labels'])} | -, 1.00 |")
+    return "\n".join(lines)
 
 
 def _make_long_video(path: Path, seconds: float, fps: float = 30.0, size=(1920, 1080)) -> Path:
@@ -303,10 +446,24 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=8)
     ap.add_argument("--first", type=int, default=0, help="first video's index (to split the videos over processes)")
     ap.add_argument("--summarize", nargs="+", help="merge the VIDEO lines of these --quality logs and stop")
+    ap.add_argument("--pairs-log", type=Path, help="--quality: write every pair's selection statistics and quality "
+                                                   "(JSON) here, for --rescore")
+    ap.add_argument("--rescore", nargs="+", type=Path, help="re-score these --pairs-log files offline with the old "
+                                                             "and the current rule, and stop")
+    ap.add_argument("--rescore-videos", help="with --rescore: only videos A-B (inclusive)")
     ap.add_argument("--_decode-worker", dest="decode_worker")
     a = ap.parse_args()
     if a.decode_worker:
         return _decode_worker(a.decode_worker, a.threads)
+    if a.rescore:
+        videos = load_pairs_logs(a.rescore)
+        if a.rescore_videos:
+            lo, hi = (int(x) for x in a.rescore_videos.split("-"))
+            videos = [v for v in videos if lo <= v["video"] <= hi]
+        res = rescore(videos, rules())
+        print(json.dumps(res, indent=1, default=float))
+        print(markdown_table(res), file=sys.stderr)
+        return
     if a.summarize:
         rows = [json.loads(ln[6:]) for f in a.summarize for ln in Path(f).read_text().splitlines()
                 if ln.startswith("VIDEO ")]
@@ -315,7 +472,7 @@ def main() -> None:
     setup_threads(a.threads)
     out = {}
     if a.quality or not (a.decode or a.batch):
-        out["quality"] = quality(a.videos, a.frames, a.random_pairs, a.pool_step, a.fps, a.first)
+        out["quality"] = quality(a.videos, a.frames, a.random_pairs, a.pool_step, a.fps, a.first, a.pairs_log)
     if a.decode:
         out["decode"] = decode(a.threads, a.runs)
     if a.batch:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -210,8 +210,9 @@ def _spread(cands: list[Candidate], k: int) -> list[Candidate]:
     return [max((cands[i] for i in b), key=lambda c: c.sharpness) for b in bins if len(b)]
 
 
-def choose(cands: list[Candidate], n: int, path) -> tuple[list[int], list[PairStats]]:
-    """Pick ``n`` of the sharp candidates (indices into ``cands``, time order) and the stats of consecutive ones."""
+def pool_pairs(cands: list[Candidate], n: int, path) -> tuple[list[Candidate], dict[tuple[int, int], PairStats]]:
+    """The sharp candidates that are matched (at most ``MATCH_CANDIDATES``, time order) and the ``PairStats`` of
+    each pair of them (keys ``(i, j)``, ``i < j``, indices into the returned pool)."""
     sharp = np.array([c.sharpness for c in cands])
     usable = [i for i, s in enumerate(sharp) if s >= BLUR_THRESHOLD]
     if not usable:
@@ -229,12 +230,21 @@ def choose(cands: list[Candidate], n: int, path) -> tuple[list[int], list[PairSt
     for i in range(m):
         for j in range(i + 1, m):
             stats[i, j] = pair_stats(feats[i], feats[j], diag)
+    return pool, stats
+
+
+def pick(stats: dict[tuple[int, int], PairStats], m: int, n: int, path,
+         score: Callable[[PairStats], float] | None = None) -> list[int]:
+    """``n`` of ``m`` pooled frames (indices, unsorted) from their pairs' ``stats``: the best-scoring pair, then
+    greedily the frame whose best pair with a chosen one scores highest. ``score``: the rule (default
+    ``PairStats.score``; benchmarks re-score logged statistics with other rules)."""
+    score = score or PairStats.score
 
     def st(i: int, j: int) -> PairStats:
         return stats[min(i, j), max(i, j)]
 
-    best = max(stats, key=lambda k: stats[k].score())
-    if stats[best].score() <= 0.0:
+    best = max(stats, key=lambda k: score(stats[k]))
+    if score(stats[best]) <= 0.0:
         overlapping = [s for s in stats.values() if s.overlap >= MIN_OVERLAP]
         if not overlapping:
             top = max(s.overlap for s in stats.values())
@@ -249,14 +259,21 @@ def choose(cands: list[Candidate], n: int, path) -> tuple[list[int], list[PairSt
         def gain(c: int) -> float:
             if c in chosen or any(st(c, s).parallax < MIN_PARALLAX for s in chosen):
                 return 0.0
-            return max(st(c, s).score() for s in chosen)
+            return max(score(st(c, s)) for s in chosen)
         c = max(range(m), key=gain)
         if gain(c) <= 0.0:
             raise BadInputError(path, f"only {len(chosen)} frames overlap and move enough to be views of one scene; "
                                       f"{n} were asked for (ask for fewer frames)")
         chosen.append(c)
+    return chosen
+
+
+def choose(cands: list[Candidate], n: int, path) -> tuple[list[int], list[PairStats]]:
+    """Pick ``n`` of the sharp candidates (indices into ``cands``, time order) and the stats of consecutive ones."""
+    pool, stats = pool_pairs(cands, n, path)
+    chosen = pick(stats, len(pool), n, path)
     chosen.sort(key=lambda i: pool[i].frame.index)
-    pairs = [st(a, b) for a, b in zip(chosen, chosen[1:])]
+    pairs = [stats[a, b] for a, b in zip(chosen, chosen[1:])]
     index_of = {id(c): k for k, c in enumerate(cands)}
     return [index_of[id(pool[i])] for i in chosen], pairs
 
