@@ -133,3 +133,17 @@ def test_candidate_buffer_keeps_the_sharpest_per_bin():
         buf.add(kf.Candidate(kf.Frame(i, i / 10, np.zeros((1, 1), np.uint8)), float(s)))
     assert len(buf.items) <= 4
     assert [c.sharpness for c in buf.items] == [5.0, 9.0, 4.0]  # bins of 4 frames after one doubling
+
+
+def test_the_wider_of_two_valid_pairs_wins():
+    """Issue #29: the pair rule is overlap * flow, uncapped. The rule before it capped the flow at 0.15 of the
+    diagonal, so of two pairs that both moved past the cap the closer (more overlapping) one won."""
+    near = kf.PairStats(overlap=0.5, parallax=0.02, flow=0.16, matches=200)
+    wide = kf.PairStats(overlap=0.4, parallax=0.05, flow=0.30, matches=160)
+    barely = kf.PairStats(overlap=kf.MIN_OVERLAP / 2, parallax=0.2, flow=0.9, matches=30)  # too little overlap
+    stats = {(0, 1): near, (0, 2): wide, (0, 3): barely, (1, 2): near, (1, 3): barely, (2, 3): barely}
+    assert sorted(kf.pick(stats, 4, 2, "walk.mp4")) == [0, 2]
+    assert not barely.valid and barely.score() == 0.0
+    # overlap still counts: a faster pair that matches much less loses
+    faint = kf.PairStats(overlap=kf.MIN_OVERLAP, parallax=0.1, flow=0.5, matches=40)
+    assert wide.score() > faint.score() > 0.0

@@ -11,9 +11,12 @@ Two streaming passes over the file (``io.video_frames``), so memory does not gro
    distance between where the homography sends a point and where it really went, as a share of the image diagonal
    (a camera that only turns, or does not move, is explained by a homography: no parallax, no depth; a room's
    walls and floor are planes that fit one, so the percentile looks past the dominant plane).
-   Among the pairs with both above their minimum, the best maximises ``overlap * min(1, flow / TARGET_FLOW)``
-   (flow: the matches' median motion): enough of a viewpoint change, then as much overlap as possible (the
-   model is trained on pairs of IoU 0.3-0.8, not on near-duplicates); more views are added greedily.
+   Among the pairs with both above their minimum, the best maximises ``overlap * flow`` (flow: the matches'
+   median motion): overlap falls and flow grows as two frames get further apart, so the product peaks between
+   near-duplicates and barely-matching views, with no motion scale to tune per resolution (the model is trained
+   on pairs of IoU 0.3-0.8). Until issue #29 the flow was capped at 0.15 of the diagonal, which made the closer
+   of two fast-moving pairs win; docs/PERFORMANCE.md section 10 has the measurement. More views are added
+   greedily.
 3. the chosen frames alone are decoded at full size.
 
 Hand-picked times (``frames_at``) skip the analysis. Every failure is a ``BadInputError`` that says why: a single
@@ -47,8 +50,6 @@ MIN_OVERLAP = 0.12
 MIN_MATCHES = 20
 MIN_PARALLAX = 0.006
 """90th-percentile homography transfer error (share of the image diagonal) below which a pair has no usable parallax."""
-TARGET_FLOW = 0.15
-"""Median feature motion (share of the image diagonal) beyond which more motion is not preferred over overlap."""
 ORB_FEATURES = 1000
 
 
@@ -106,7 +107,8 @@ class PairStats:
         return self.overlap >= MIN_OVERLAP and self.parallax >= MIN_PARALLAX
 
     def score(self) -> float:
-        return self.overlap * min(1.0, self.flow / TARGET_FLOW) if self.valid else 0.0
+        """The pair rule: ``overlap * flow`` for a valid pair, else 0 (see the module docstring)."""
+        return self.overlap * self.flow if self.valid else 0.0
 
     def to_json(self) -> dict:
         return {"overlap": round(self.overlap, 4), "parallax": round(self.parallax, 5), "flow": round(self.flow, 5),
