@@ -278,7 +278,16 @@ def rescore(videos: list[dict], rule_fns: dict) -> dict:
                                                       "mean": statistics.fmean(beats_d)} if beats_d else None,
                               "share_beaten_miou": {"median": statistics.median(beats_l),
                                                     "mean": statistics.fmean(beats_l)} if beats_l else None}
-    online = [tuple(v["chosen_online"]) == p for v, p in zip(videos, out["rules"][next(iter(rule_fns))]["pairs"])]
+    first = out["rules"][next(iter(rule_fns))]["pairs"]
+    for name in list(rule_fns)[1:]:  # the same videos, pair by pair: how often the other rule does better
+        both = [(q[a], q[b]) for q, a, b in zip(table, first, out["rules"][name]["pairs"]) if a and b]
+        out["rules"][name]["vs_first_rule"] = {
+            "same_pair": sum(x is y for x, y in both),
+            "better_absrel": sum(y["absrel"] < x["absrel"] for x, y in both),
+            "worse_absrel": sum(y["absrel"] > x["absrel"] for x, y in both),
+            "better_miou": sum(y["miou"] > x["miou"] for x, y in both),
+            "worse_miou": sum(y["miou"] < x["miou"] for x, y in both)}
+    online = [tuple(v["chosen_online"]) == p for v, p in zip(videos, first)]
     out["first_rule_matches_online_choice"] = f"{sum(online)}/{len(online)}"
     out["every_pair"] = {"pairs": len(every_rows), **stats(every_rows)}
     out["best_depth"] = stats(best_d)
@@ -297,11 +306,18 @@ def markdown_table(res: dict) -> str:
         if "iou" not in r:
             lines.append(f"| chosen, rule {name} | every video refused | | | | |")
             continue
-        shares = f"{r['share_beaten_absrel']['median']:.2f}, {r['share_beaten_miou']['median']:.2f}"
+        shares = (f"{r['share_beaten_absrel']['median']:.2f} / {r['share_beaten_absrel']['mean']:.2f}, "
+                  f"{r['share_beaten_miou']['median']:.2f} / {r['share_beaten_miou']['mean']:.2f}")
         refused = f" ({len(r['refused'])} refused)" if r["refused"] else ""
         lines.append(f"| chosen, rule {name}{refused} | {cells(r)} | {shares} |")
+    for name, r in res["rules"].items():
+        if "vs_first_rule" in r:
+            c = r["vs_first_rule"]
+            lines.append(f"| rule {name} vs the first rule, video by video | same pair in {c['same_pair']} | | "
+                         f"better in {c['better_absrel']}, worse in {c['worse_absrel']} | better in "
+                         f"{c['better_miou']}, worse in {c['worse_miou']} | |")
     lines.append(f"| random (every pair of each video, {res['every_pair']['pairs']} pairs) | "
-                 f"{cells(res['every_pair'])} | 0.50, 0.50 (expected) |")
+                 f"{cells(res['every_pair'])} | about 0.5, 0.5 (expected) |")
     lines.append(f"| best by AbsRel in hindsight | {cells(res['best_depth'])} | 1.00, - |")
     lines.append(f"| best by mIoU in hindsight | {cells(res['best_labels'])} | -, 1.00 |")
     return "\n".join(lines)
