@@ -8,6 +8,13 @@ the ground-truth overlap (the paper's IoU, ``data.pairs.pairwise_iou``) and base
 two views against the rendered depth (after one median scale per scene: the tiny model's scale is not the
 point), and semantic mIoU of the two views' labels against the rendered labels.
 
+``--pairs-log FILE`` (with ``--quality``): per video, every pair of the selector's pool with its selection
+statistics exactly as ``keyframes.pool_pairs`` computes them (overlap, parallax, flow, matches) and every pair of
+the quality pool with its quality (IoU, baseline, AbsRel, mIoU), rewritten atomically after each video. With
+``--pool-step 1`` every pair has both, and ``--rescore FILE... [--rescore-videos A-B]`` re-scores the videos offline
+(no model): the pair ``keyframes.pick`` chooses by the old rule and by the module's current rule, against every
+pair of the video (a uniformly random pair) and the best pair in hindsight.
+
 ``--decode``: decode + selection time and peak memory of ``select_keyframes`` on a 60 s 1080p 30 fps video (and a
 15 s one, to show memory does not grow with length), each in its own process on ``--threads`` cores.
 
@@ -15,7 +22,7 @@ point), and semantic mIoU of the two views' labels against the rendered labels.
 ``torchrun --nproc-per-node 2`` (1 thread each), on the same scene list, alternating, in the same run.
 
 Usage: OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_keyframes.py [--quality --videos 20] [--decode]
-       [--batch --scenes 8] [--first K] | --summarize LOG...
+       [--batch --scenes 8] [--first K] [--pairs-log FILE] | --summarize LOG... | --rescore FILE...
 """
 from __future__ import annotations
 
