@@ -12,7 +12,8 @@ point), and semantic mIoU of the two views' labels against the rendered labels.
 statistics exactly as ``keyframes.pool_pairs`` computes them (overlap, parallax, flow, matches) and every pair of
 the quality pool with its quality (IoU, baseline, AbsRel, mIoU), rewritten atomically after each video. With
 ``--pool-step 1`` every pair has both, and ``--rescore FILE... [--rescore-videos A-B]`` re-scores the videos offline
-(no model): the pair ``keyframes.pick`` chooses by the old rule and by the module's current rule, against every
+(no model): the pair ``keyframes.pick`` chooses by each rule of ``rules()`` (the old one, the module's current
+one, a candidate), against every
 pair of the video (a uniformly random pair) and the best pair in hindsight.
 
 ``--decode``: decode + selection time and peak memory of ``select_keyframes`` on a 60 s 1080p 30 fps video (and a
@@ -209,11 +210,18 @@ def old_rule(s) -> float:
     return s.overlap * min(1.0, s.flow / 0.15) if s.valid else 0.0
 
 
+def widest_parallax_rule(s) -> float:
+    """A candidate rule (issue #29, not adopted: picked after looking at held-out videos 10-31, so tested on videos
+    32-53 only): the valid pair with the largest homography-transfer parallax."""
+    return s.parallax if s.valid else 0.0
+
+
 def rules() -> dict:
-    """The rules ``--rescore`` compares: the old one and the module's current ``PairStats.score``."""
+    """The rules ``--rescore`` compares: the old one, the module's current ``PairStats.score``, a candidate."""
     from siu3r_core import keyframes
 
-    return {"old (a752b29)": old_rule, "current (keyframes.PairStats.score)": keyframes.PairStats.score}
+    return {"old (a752b29)": old_rule, "current (keyframes.PairStats.score)": keyframes.PairStats.score,
+            "widest parallax (candidate)": widest_parallax_rule}
 
 
 def load_pairs_logs(paths) -> list[dict]:
@@ -294,8 +302,9 @@ def rescore(videos: list[dict], rule_fns: dict) -> dict:
             "worse_absrel": sum(y["absrel"] > x["absrel"] for x, y in both),
             "better_miou": sum(y["miou"] > x["miou"] for x, y in both),
             "worse_miou": sum(y["miou"] < x["miou"] for x, y in both)}
-    online = [tuple(v["chosen_online"]) == p for v, p in zip(videos, first)]
-    out["first_rule_matches_online_choice"] = f"{sum(online)}/{len(online)}"
+    # the run's own select_keyframes choice: the rule of the code that ran reproduces it on every video
+    out["matches_online_choice"] = {name: f"{sum(tuple(v['chosen_online']) == p for v, p in zip(videos, r['pairs']))}"
+                                          f"/{len(videos)}" for name, r in out["rules"].items()}
     out["every_pair"] = {"pairs": len(every_rows), **stats(every_rows)}
     out["best_depth"] = stats(best_d)
     out["best_labels"] = stats(best_l)
