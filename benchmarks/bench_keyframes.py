@@ -224,6 +224,55 @@ def rules() -> dict:
             "widest parallax (candidate)": widest_parallax_rule}
 
 
+def grid_rules() -> dict:
+    """The rules tried while tuning issue #29's rule on videos 0-9 (``--rescore ... --grid``)."""
+    from siu3r_core import keyframes
+
+    def valid(s, floor=keyframes.MIN_OVERLAP):
+        return s.overlap >= floor and s.parallax >= keyframes.MIN_PARALLAX
+
+    r = {"old": old_rule}
+    for t in (0.02, 0.03, 0.05, 0.08):
+        r[f"prod T{t}"] = lambda s, t=t: s.overlap * min(1, s.flow / t) if s.valid else 0.0
+    for fl in (0.12, 0.15, 0.2, 0.25, 0.3):
+        r[f"maxflow ov>={fl}"] = lambda s, fl=fl: s.flow if valid(s, fl) else 0.0
+        r[f"maxpar ov>={fl}"] = lambda s, fl=fl: s.parallax if valid(s, fl) else 0.0
+    for m in (20, 30, 40, 60, 80):
+        r[f"maxflow m>={m}"] = lambda s, m=m: s.flow if s.valid and s.matches >= m else 0.0
+    for a in (0.5, 1.0, 2.0):
+        r[f"ov^{a}*flow"] = lambda s, a=a: s.overlap ** a * s.flow if s.valid else 0.0
+    r["maxov"] = lambda s: s.overlap if s.valid else 0.0
+    r["maxmatches"] = lambda s: s.matches if s.valid else 0.0
+    for f1, f2 in ((0.01, 0.03), (0.02, 0.05), (0.03, 0.08), (0.05, 0.12)):
+        r[f"ov, flow {f1}-{f2}"] = lambda s, f1=f1, f2=f2: (s.overlap * (1 if f1 <= s.flow <= f2 else 0.01)
+                                                            if s.valid else 0.0)
+    for fl in (0.03, 0.05, 0.08):
+        r[f"maxov flow>={fl}"] = lambda s, fl=fl: s.overlap * (1 if s.flow >= fl else 0.01) if s.valid else 0.0
+    for pl in (0.01, 0.02, 0.04):
+        r[f"maxov par>={pl}"] = lambda s, pl=pl: s.overlap * (1 if s.parallax >= pl else 0.01) if s.valid else 0.0
+    return r
+
+
+def grid_table(res: dict) -> str:
+    """One line per rule: refusals, median IoU / baseline, AbsRel and mIoU (median/mean), shares beaten."""
+    lines = [f"{'rule':22s} refused iou   base  absrel      miou        beaten absrel  beaten miou"]
+    for name, r in res["rules"].items():
+        if "iou" not in r:
+            lines.append(f"{name:22s} all refused")
+            continue
+        lines.append(f"{name:22s} {len(r['refused']):4d}   {r['iou']['median']:.3f} {r['baseline_m']['median']:.2f}  "
+                     f"{r['absrel']['median']:.3f}/{r['absrel']['mean']:.3f} {r['miou']['median']:.3f}/"
+                     f"{r['miou']['mean']:.3f} {r['share_beaten_absrel']['median']:.2f}/"
+                     f"{r['share_beaten_absrel']['mean']:.2f}      {r['share_beaten_miou']['median']:.2f}/"
+                     f"{r['share_beaten_miou']['mean']:.2f}")
+    for k in ("every_pair", "best_depth", "best_labels"):
+        r = res[k]
+        lines.append(f"{k:22s}        {r['iou']['median']:.3f} {r['baseline_m']['median']:.2f}  "
+                     f"{r['absrel']['median']:.3f}/{r['absrel']['mean']:.3f} {r['miou']['median']:.3f}/"
+                     f"{r['miou']['mean']:.3f}")
+    return "\n".join(lines)
+
+
 def load_pairs_logs(paths) -> list[dict]:
     """The videos of ``--pairs-log`` files, by video index (a video in two logs: the later file wins)."""
     videos = {}
@@ -483,6 +532,7 @@ def main() -> None:
     ap.add_argument("--rescore", nargs="+", type=Path, help="re-score these --pairs-log files offline with the old "
                                                              "and the current rule, and stop")
     ap.add_argument("--rescore-videos", help="with --rescore: only videos A-B (inclusive)")
+    ap.add_argument("--grid", action="store_true", help="with --rescore: every rule tried while tuning, one line each")
     ap.add_argument("--_decode-worker", dest="decode_worker")
     a = ap.parse_args()
     if a.decode_worker:
@@ -492,6 +542,9 @@ def main() -> None:
         if a.rescore_videos:
             lo, hi = (int(x) for x in a.rescore_videos.split("-"))
             videos = [v for v in videos if lo <= v["video"] <= hi]
+        if a.grid:
+            print(grid_table(rescore(videos, grid_rules())))
+            return
         res = rescore(videos, rules())
         print(json.dumps(res, indent=1, default=float))
         print(markdown_table(res), file=sys.stderr)
