@@ -378,7 +378,8 @@ def markdown_table(res: dict) -> str:
     for name, r in res["rules"].items():
         if "vs_first_rule" in r:
             c = r["vs_first_rule"]
-            lines.append(f"| rule {name} vs the first rule, video by video | same pair in {c['same_pair']} | | "
+            lines.append(f"| rule {name} vs rule {next(iter(res['rules']))}, video by video | same pair in "
+                         f"{c['same_pair']} | | "
                          f"better in {c['better_absrel']}, worse in {c['worse_absrel']} | better in "
                          f"{c['better_miou']}, worse in {c['worse_miou']} | |")
     lines.append(f"| random (every pair of each video, {res['every_pair']['pairs']} pairs) | "
