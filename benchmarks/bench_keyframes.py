@@ -273,6 +273,59 @@ def grid_table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def bands(videos: list[dict], frames_per_video: int, fps: float) -> str:
+    """What a rule could exploit, over the logged videos: (1) per ground-truth IoU band, the mean AbsRel and mIoU of
+    the pairs relative to their video's median pair; (2) per video, the share of the pairs' AbsRel / mIoU variance a
+    sum of per-frame terms explains (least squares), and the rank correlation of those terms with per-frame
+    statistics the selector could compute (sharpness, ORB features, grey contrast; the videos are re-rendered)."""
+    import tempfile
+
+    import numpy as np
+    from scipy.stats import spearmanr
+
+    from siu3r_core import keyframes
+    from siu3r_core.data.synthetic.generate import render_scene
+    from siu3r_core.data.synthetic.room import generate_room
+
+    rows = []
+    for v in videos:
+        q = [r for r in v["pairs"] if "absrel" in r]
+        ma, mm = statistics.median(r["absrel"] for r in q), statistics.median(r["miou"] for r in q)
+        rows += [(r["iou"], r["absrel"] - ma, r["miou"] - mm) for r in q]
+    out = ["GT IoU band   pairs  AbsRel - video median  mIoU - video median"]
+    edges = [0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.01]
+    for lo, hi in zip(edges, edges[1:]):
+        sel = [r for r in rows if lo <= r[0] < hi]
+        if sel:
+            out.append(f"{lo:.2f}-{min(hi, 1):.2f}  {len(sel):6d}  {statistics.fmean(r[1] for r in sel):+.3f}"
+                       f"                 {statistics.fmean(r[2] for r in sel):+.3f}")
+    out.append("video  R2 per-frame (AbsRel, mIoU)  rank corr. of AbsRel terms with sharpness, ORB features, contrast")
+    with tempfile.TemporaryDirectory() as tmp:
+        for v in videos:
+            q = [r for r in v["pairs"] if "absrel" in r]
+            n = v["frames"]
+            x = np.zeros((len(q), n))
+            for k, r in enumerate(q):
+                x[k, r["pair"]] = 1.0
+            r2, terms = [], None
+            for key in ("absrel", "miou"):
+                y = np.array([r[key] for r in q])
+                coef = np.linalg.lstsq(x, y, rcond=None)[0]
+                r2.append(1 - np.var(y - x @ coef) / np.var(y))
+                terms = coef if key == "absrel" else terms
+            scene = generate_room(v["seed"], f"walk{v['video']}", frames_per_video)
+            path = _write_video(Path(tmp) / "v.mp4", [r.rgb for r in render_scene(scene, SIZE)], fps)
+            _, cands, _ = keyframes.analyse(path)
+            if len(cands) != n:
+                out.append(f"{v['video']:5d}  {r2[0]:.2f}, {r2[1]:.2f}  (candidates are not all frames)")
+                continue
+            feats = ([c.sharpness for c in cands], [len(keyframes._orb(c.frame.pixels)[0]) for c in cands],
+                     [float(c.frame.pixels.std()) for c in cands])
+            corr = ", ".join(f"{spearmanr(f, terms)[0]:+.2f}" for f in feats)
+            out.append(f"{v['video']:5d}  {r2[0]:.2f}, {r2[1]:.2f}                   {corr}")
+    return "\n".join(out)
+
+
 def load_pairs_logs(paths) -> list[dict]:
     """The videos of ``--pairs-log`` files, by video index (a video in two logs: the later file wins)."""
     videos = {}
@@ -533,6 +586,8 @@ def main() -> None:
     ap.add_argument("--rescore", nargs="+", type=Path, help="re-score these --pairs-log files offline with the old "
                                                              "and the current rule, and stop")
     ap.add_argument("--rescore-videos", help="with --rescore: only videos A-B (inclusive)")
+    ap.add_argument("--bands", action="store_true", help="with --rescore: how pair quality varies with overlap, "
+                                                         "and per frame")
     ap.add_argument("--grid", action="store_true", help="with --rescore: every rule tried while tuning, one line each")
     ap.add_argument("--_decode-worker", dest="decode_worker")
     a = ap.parse_args()
@@ -543,6 +598,10 @@ def main() -> None:
         if a.rescore_videos:
             lo, hi = (int(x) for x in a.rescore_videos.split("-"))
             videos = [v for v in videos if lo <= v["video"] <= hi]
+        if a.bands:
+            log = json.loads(Path(a.rescore[0]).read_text())
+            print(bands(videos, log["frames_per_video"], log["fps"]))
+            return
         if a.grid:
             print(grid_table(rescore(videos, grid_rules())))
             return
