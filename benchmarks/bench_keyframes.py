@@ -299,6 +299,17 @@ def bands(videos: list[dict], frames_per_video: int, fps: float) -> str:
         if sel:
             out.append(f"{lo:.2f}-{min(hi, 1):.2f}  {len(sel):6d}  {statistics.fmean(r[1] for r in sel):+.3f}"
                        f"                 {statistics.fmean(r[2] for r in sel):+.3f}")
+    out.append("among each video's valid pairs (keyframes.MIN_OVERLAP, MIN_PARALLAX): median over the videos of the rank "
+               "correlation of AbsRel / mIoU with")
+    for stat in ("overlap", "flow", "parallax", "matches"):
+        corr = {key: [] for key in ("absrel", "miou")}
+        for v in videos:
+            q = [r for r in v["pairs"] if "absrel" in r and r.get("overlap", 0) >= keyframes.MIN_OVERLAP
+                 and r.get("parallax", 0) >= keyframes.MIN_PARALLAX]
+            for key in corr:
+                if len(q) >= 6 and len({r[stat] for r in q}) > 1:
+                    corr[key].append(spearmanr([r[stat] for r in q], [r[key] for r in q])[0])
+        out.append(f"  {stat:9s} " + ", ".join(f"{statistics.median(c):+.2f} ({len(c)} videos)" for c in corr.values()))
     out.append("video  R2 per-frame (AbsRel, mIoU)  rank corr. of AbsRel terms with sharpness, ORB features, contrast")
     with tempfile.TemporaryDirectory() as tmp:
         for v in videos:
