@@ -8,6 +8,14 @@ the ground-truth overlap (the paper's IoU, ``data.pairs.pairwise_iou``) and base
 two views against the rendered depth (after one median scale per scene: the tiny model's scale is not the
 point), and semantic mIoU of the two views' labels against the rendered labels.
 
+``--pairs-log FILE`` (with ``--quality``): per video, every pair of the selector's pool with its selection
+statistics exactly as ``keyframes.pool_pairs`` computes them (overlap, parallax, flow, matches) and every pair of
+the quality pool with its quality (IoU, baseline, AbsRel, mIoU), rewritten atomically after each video. With
+``--pool-step 1`` every pair has both, and ``--rescore FILE... [--rescore-videos A-B]`` re-scores the videos offline
+(no model): the pair ``keyframes.pick`` chooses by each rule of ``rules()`` (the old one, the module's current
+one, a candidate), against every
+pair of the video (a uniformly random pair) and the best pair in hindsight.
+
 ``--decode``: decode + selection time and peak memory of ``select_keyframes`` on a 60 s 1080p 30 fps video (and a
 15 s one, to show memory does not grow with length), each in its own process on ``--threads`` cores.
 
@@ -15,7 +23,7 @@ point), and semantic mIoU of the two views' labels against the rendered labels.
 ``torchrun --nproc-per-node 2`` (1 thread each), on the same scene list, alternating, in the same run.
 
 Usage: OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_keyframes.py [--quality --videos 20] [--decode]
-       [--batch --scenes 8] [--first K] | --summarize LOG...
+       [--batch --scenes 8] [--first K] [--pairs-log FILE] | --summarize LOG... | --rescore FILE...
 """
 from __future__ import annotations
 
@@ -71,8 +79,27 @@ def _pair_quality(predictor, frames, depths, sems, k, i: int, j: int) -> tuple[f
     return absrel, float(np.mean(ious)) if ious else 0.0
 
 
+def _selection_table(path) -> tuple[list[int], dict[tuple[int, int], dict]]:
+    """What ``select_keyframes`` sees of a video: the frame indices of its matched pool and, per pair of them
+    (frame indices), the ``PairStats`` fields at full precision (overlap, parallax, flow, matches)."""
+    from siu3r_core import keyframes
+
+    _, cands, _ = keyframes.analyse(path)
+    pool, stats = keyframes.pool_pairs(cands, 2, path)
+    idx = [c.frame.index for c in pool]
+    return idx, {(idx[i], idx[j]): {"overlap": s.overlap, "parallax": s.parallax, "flow": s.flow,
+                                    "matches": s.matches} for (i, j), s in stats.items()}
+
+
+def _write_json(path: Path, obj) -> None:
+    from siu3r_core.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, default=float))
+
+
 def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: int, fps: float,
-            first: int = 0) -> dict:
+            first: int = 0, pairs_log: Path | None = None) -> dict:
     import numpy as np
 
     from siu3r_core.data.pairs import pairwise_iou
@@ -86,6 +113,7 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
     rows = {"chosen": [], "random": [], "best_depth": [], "best_labels": []}
     per_video = []
     select_s = []
+    log = {"frames_per_video": frames_per_video, "fps": fps, "pool_step": pool_step, "size": SIZE, "videos": []}
     with tempfile.TemporaryDirectory() as tmp:
         for v in range(first, first + n_videos):
             scene = generate_room(1000 + v, f"walk{v}", frames_per_video)
@@ -103,6 +131,7 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
                 print("VIDEO " + json.dumps(per_video[-1]), file=sys.stderr, flush=True)
                 continue
             select_s.append(time.perf_counter() - t)
+            sel_pool, sel = _selection_table(path)
             # what the model sees: the decoded (lossy) video frames
             import cv2
 
@@ -115,11 +144,15 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
                 frames.append(bgr[:, :, ::-1].copy())
             cap.release()
             sems = [r.semantic for r in rendered]
+            done: dict[tuple[int, int], dict] = {}
 
             def stats(i, j):
-                a, s = _pair_quality(predictor, frames, depths, sems, k, i, j)
-                base = float(np.linalg.norm(scene.extrinsics[i][:3, 3] - scene.extrinsics[j][:3, 3]))
-                return {"pair": [i, j], "iou": float(iou[i, j]), "baseline_m": base, "absrel": a, "miou": s}
+                if (i, j) not in done:  # the same pair gives the same scene: infer it once
+                    a, s = _pair_quality(predictor, frames, depths, sems, k, i, j)
+                    base = float(np.linalg.norm(scene.extrinsics[i][:3, 3] - scene.extrinsics[j][:3, 3]))
+                    done[i, j] = {"pair": [i, j], "iou": float(iou[i, j]), "baseline_m": base, "absrel": a,
+                                  "miou": s}
+                return dict(done[i, j])
 
             a, b = (f.index for f in kf.frames)
             chosen = stats(a, b)
@@ -141,6 +174,14 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
             print(f"video {v}: chosen {chosen['pair']} iou {chosen['iou']:.2f} absrel {chosen['absrel']:.3f} "
                   f"miou {chosen['miou']:.3f} | best absrel {rows['best_depth'][-1]['absrel']:.3f} "
                   f"best miou {rows['best_labels'][-1]['miou']:.3f}", file=sys.stderr, flush=True)
+            if pairs_log is not None:
+                # every pair the selector scored and/or the model was run on: offline re-scoring needs both
+                keys = sorted(set(sel) | set(done))
+                log["videos"].append({"video": v, "seed": 1000 + v, "frames": n, "chosen_online": [a, b],
+                                      "selector_pool": sel_pool,
+                                      "pairs": [{"pair": list(key), **(sel.get(key) or {}), **(done.get(key) or {})}
+                                                for key in keys]})
+                _write_json(pairs_log, log)
 
     return {"frames_per_video": frames_per_video, "fps": fps, "pool_step": pool_step, **summarize(per_video)}
 
@@ -162,6 +203,254 @@ def summarize(per_video: list[dict]) -> dict:
             "chosen_rank_labels_median": statistics.median(p["chosen_rank_labels"] for p in done) if done else None,
             "pool_pairs": done[0]["pool_pairs"] if done else None,
             **{kind: stats(rs) for kind, rs in rows.items()}}
+
+
+def old_rule(s) -> float:
+    """The pair score of main at a752b29 (before issue #29's tuning): ``overlap * min(1, flow / 0.15)``."""
+    return s.overlap * min(1.0, s.flow / 0.15) if s.valid else 0.0
+
+
+def widest_parallax_rule(s) -> float:
+    """A candidate rule (issue #29, not adopted: picked after looking at held-out videos 10-31, so tested on videos
+    32-53 only): the valid pair with the largest homography-transfer parallax."""
+    return s.parallax if s.valid else 0.0
+
+
+def rules() -> dict:
+    """The rules ``--rescore`` compares: the old one, the module's current ``PairStats.score``, a candidate."""
+    from siu3r_core import keyframes
+
+    return {"old (a752b29)": old_rule, "current (keyframes.PairStats.score)": keyframes.PairStats.score,
+            "widest parallax (candidate)": widest_parallax_rule}
+
+
+def grid_rules() -> dict:
+    """The rules tried while tuning issue #29's rule on videos 0-9 (``--rescore ... --grid``)."""
+    from siu3r_core import keyframes
+
+    def valid(s, floor=keyframes.MIN_OVERLAP):
+        return s.overlap >= floor and s.parallax >= keyframes.MIN_PARALLAX
+
+    r = {"old": old_rule}
+    for t in (0.02, 0.03, 0.05, 0.08):
+        r[f"prod T{t}"] = lambda s, t=t: s.overlap * min(1, s.flow / t) if s.valid else 0.0
+    for fl in (0.12, 0.15, 0.2, 0.25, 0.3):
+        r[f"maxflow ov>={fl}"] = lambda s, fl=fl: s.flow if valid(s, fl) else 0.0
+        r[f"maxpar ov>={fl}"] = lambda s, fl=fl: s.parallax if valid(s, fl) else 0.0
+    for m in (20, 30, 40, 60, 80):
+        r[f"maxflow m>={m}"] = lambda s, m=m: s.flow if s.valid and s.matches >= m else 0.0
+    for a in (0.5, 1.0, 2.0):
+        r[f"ov^{a}*flow"] = lambda s, a=a: s.overlap ** a * s.flow if s.valid else 0.0
+    r["maxov"] = lambda s: s.overlap if s.valid else 0.0
+    r["maxmatches"] = lambda s: s.matches if s.valid else 0.0
+    for f1, f2 in ((0.01, 0.03), (0.02, 0.05), (0.03, 0.08), (0.05, 0.12)):
+        r[f"ov, flow {f1}-{f2}"] = lambda s, f1=f1, f2=f2: (s.overlap * (1 if f1 <= s.flow <= f2 else 0.01)
+                                                            if s.valid else 0.0)
+    for fl in (0.03, 0.05, 0.08):
+        r[f"maxov flow>={fl}"] = lambda s, fl=fl: s.overlap * (1 if s.flow >= fl else 0.01) if s.valid else 0.0
+    for pl in (0.01, 0.02, 0.04):
+        r[f"maxov par>={pl}"] = lambda s, pl=pl: s.overlap * (1 if s.parallax >= pl else 0.01) if s.valid else 0.0
+    return r
+
+
+def grid_table(res: dict) -> str:
+    """One line per rule: refusals, median IoU / baseline, AbsRel and mIoU (median/mean), shares beaten."""
+    lines = [f"{'rule':22s} refused iou   base  absrel      miou        beaten absrel  beaten miou"]
+    for name, r in res["rules"].items():
+        if "iou" not in r:
+            lines.append(f"{name:22s} all refused")
+            continue
+        lines.append(f"{name:22s} {len(r['refused']):4d}   {r['iou']['median']:.3f} {r['baseline_m']['median']:.2f}  "
+                     f"{r['absrel']['median']:.3f}/{r['absrel']['mean']:.3f} {r['miou']['median']:.3f}/"
+                     f"{r['miou']['mean']:.3f} {r['share_beaten_absrel']['median']:.2f}/"
+                     f"{r['share_beaten_absrel']['mean']:.2f}      {r['share_beaten_miou']['median']:.2f}/"
+                     f"{r['share_beaten_miou']['mean']:.2f}")
+    for k in ("every_pair", "best_depth", "best_labels"):
+        r = res[k]
+        lines.append(f"{k:22s}        {r['iou']['median']:.3f} {r['baseline_m']['median']:.2f}  "
+                     f"{r['absrel']['median']:.3f}/{r['absrel']['mean']:.3f} {r['miou']['median']:.3f}/"
+                     f"{r['miou']['mean']:.3f}")
+    return "\n".join(lines)
+
+
+def bands(videos: list[dict], frames_per_video: int, fps: float) -> str:
+    """What a rule could exploit, over the logged videos: (1) per ground-truth IoU band, the mean AbsRel and mIoU of
+    the pairs relative to their video's median pair; (2) per video, the share of the pairs' AbsRel / mIoU variance a
+    sum of per-frame terms explains (least squares), and the rank correlation of those terms with per-frame
+    statistics the selector could compute (sharpness, ORB features, grey contrast; the videos are re-rendered)."""
+    import tempfile
+
+    import numpy as np
+    from scipy.stats import spearmanr
+
+    from siu3r_core import keyframes
+    from siu3r_core.data.synthetic.generate import render_scene
+    from siu3r_core.data.synthetic.room import generate_room
+
+    rows = []
+    for v in videos:
+        q = [r for r in v["pairs"] if "absrel" in r]
+        ma, mm = statistics.median(r["absrel"] for r in q), statistics.median(r["miou"] for r in q)
+        rows += [(r["iou"], r["absrel"] - ma, r["miou"] - mm) for r in q]
+    out = ["GT IoU band   pairs  AbsRel - video median  mIoU - video median"]
+    edges = [0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.01]
+    for lo, hi in zip(edges, edges[1:]):
+        sel = [r for r in rows if lo <= r[0] < hi]
+        if sel:
+            out.append(f"{lo:.2f}-{min(hi, 1):.2f}  {len(sel):6d}  {statistics.fmean(r[1] for r in sel):+.3f}"
+                       f"                 {statistics.fmean(r[2] for r in sel):+.3f}")
+    out.append("among each video's valid pairs (keyframes.MIN_OVERLAP, MIN_PARALLAX): median over the videos of the rank "
+               "correlation of AbsRel / mIoU with")
+    for stat in ("overlap", "flow", "parallax", "matches"):
+        corr = {key: [] for key in ("absrel", "miou")}
+        for v in videos:
+            q = [r for r in v["pairs"] if "absrel" in r and r.get("overlap", 0) >= keyframes.MIN_OVERLAP
+                 and r.get("parallax", 0) >= keyframes.MIN_PARALLAX]
+            for key in corr:
+                if len(q) >= 6 and len({r[stat] for r in q}) > 1:
+                    corr[key].append(spearmanr([r[stat] for r in q], [r[key] for r in q])[0])
+        out.append(f"  {stat:9s} " + ", ".join(f"{statistics.median(c):+.2f} ({len(c)} videos)" for c in corr.values()))
+    out.append("video  R2 per-frame (AbsRel, mIoU)  rank corr. of AbsRel terms with sharpness, ORB features, contrast")
+    with tempfile.TemporaryDirectory() as tmp:
+        for v in videos:
+            q = [r for r in v["pairs"] if "absrel" in r]
+            n = v["frames"]
+            x = np.zeros((len(q), n))
+            for k, r in enumerate(q):
+                x[k, r["pair"]] = 1.0
+            r2, terms = [], None
+            for key in ("absrel", "miou"):
+                y = np.array([r[key] for r in q])
+                coef = np.linalg.lstsq(x, y, rcond=None)[0]
+                r2.append(1 - np.var(y - x @ coef) / np.var(y))
+                terms = coef if key == "absrel" else terms
+            scene = generate_room(v["seed"], f"walk{v['video']}", frames_per_video)
+            path = _write_video(Path(tmp) / "v.mp4", [r.rgb for r in render_scene(scene, SIZE)], fps)
+            _, cands, _ = keyframes.analyse(path)
+            if len(cands) != n:
+                out.append(f"{v['video']:5d}  {r2[0]:.2f}, {r2[1]:.2f}  (candidates are not all frames)")
+                continue
+            feats = ([c.sharpness for c in cands], [len(keyframes._orb(c.frame.pixels)[0]) for c in cands],
+                     [float(c.frame.pixels.std()) for c in cands])
+            corr = ", ".join(f"{spearmanr(f, terms)[0]:+.2f}" for f in feats)
+            out.append(f"{v['video']:5d}  {r2[0]:.2f}, {r2[1]:.2f}                   {corr}")
+    return "\n".join(out)
+
+
+def load_pairs_logs(paths) -> list[dict]:
+    """The videos of ``--pairs-log`` files, by video index (a video in two logs: the later file wins)."""
+    videos = {}
+    for p in paths:
+        for v in json.loads(Path(p).read_text())["videos"]:
+            videos[v["video"]] = v
+    return [videos[k] for k in sorted(videos)]
+
+
+def choose_logged(video: dict, score) -> tuple[int, int] | None:
+    """The pair (frame indices) that ``keyframes.pick`` chooses by ``score`` from a logged video's selection
+    statistics (the same pool and pair order as ``select_keyframes``); None when the rule refuses the video."""
+    from siu3r_core import keyframes
+    from siu3r_core.errors import BadInputError
+
+    pool = video["selector_pool"]
+    at = {f: i for i, f in enumerate(pool)}
+    stats = {}
+    for r in video["pairs"]:
+        if "overlap" in r:
+            i, j = (at[f] for f in r["pair"])
+            stats[i, j] = keyframes.PairStats(r["overlap"], r["parallax"], r["flow"], r["matches"])
+    stats = dict(sorted(stats.items()))
+    try:
+        chosen = keyframes.pick(stats, len(pool), 2, video.get("video"), score)
+    except BadInputError:
+        return None
+    a, b = sorted(pool[i] for i in chosen)
+    return a, b
+
+
+def rescore(videos: list[dict], rule_fns: dict) -> dict:
+    """Each rule's chosen pair on the logged videos against every pair of each video (= a uniformly random
+    pair), the logged random pairs and the best pair in hindsight; plus, per rule, the median share of its
+    video's pairs the chosen pair beats (0.5: no better than random)."""
+    keys = ("iou", "baseline_m", "absrel", "miou")
+
+    def stats(rs):
+        return {key: {"median": statistics.median(r[key] for r in rs), "mean": statistics.fmean(r[key] for r in rs)}
+                for key in keys} if rs else {}
+
+    every_rows, best_d, best_l = [], [], []
+    out: dict = {"videos": [v["video"] for v in videos], "rules": {}}
+    table = []
+    for v in videos:
+        q = {tuple(r["pair"]): r for r in v["pairs"] if "absrel" in r}
+        table.append(q)
+        every_rows += q.values()
+        best_d.append(min(q.values(), key=lambda r: r["absrel"]))
+        best_l.append(max(q.values(), key=lambda r: r["miou"]))
+    for name, fn in rule_fns.items():
+        chosen, beats_d, beats_l, refused, pairs = [], [], [], [], []
+        for v, q in zip(videos, table):
+            pair = choose_logged(v, fn)
+            pairs.append(pair)
+            if pair is None:
+                refused.append(v["video"])
+                continue
+            if pair not in q:
+                raise SystemExit(f"video {v['video']}: pair {pair} has no quality in the log (use --pool-step 1)")
+            c = q[pair]
+            chosen.append(c)
+            beats_d.append(statistics.fmean(r["absrel"] > c["absrel"] for r in q.values()))
+            beats_l.append(statistics.fmean(r["miou"] < c["miou"] for r in q.values()))
+        out["rules"][name] = {"refused": refused, "pairs": pairs, **stats(chosen),
+                              "share_beaten_absrel": {"median": statistics.median(beats_d),
+                                                      "mean": statistics.fmean(beats_d)} if beats_d else None,
+                              "share_beaten_miou": {"median": statistics.median(beats_l),
+                                                    "mean": statistics.fmean(beats_l)} if beats_l else None}
+    first = out["rules"][next(iter(rule_fns))]["pairs"]
+    for name in list(rule_fns)[1:]:  # the same videos, pair by pair: how often the other rule does better
+        both = [(q[a], q[b]) for q, a, b in zip(table, first, out["rules"][name]["pairs"]) if a and b]
+        out["rules"][name]["vs_first_rule"] = {
+            "same_pair": sum(x is y for x, y in both),
+            "better_absrel": sum(y["absrel"] < x["absrel"] for x, y in both),
+            "worse_absrel": sum(y["absrel"] > x["absrel"] for x, y in both),
+            "better_miou": sum(y["miou"] > x["miou"] for x, y in both),
+            "worse_miou": sum(y["miou"] < x["miou"] for x, y in both)}
+    # the run's own select_keyframes choice: the rule of the code that ran reproduces it on every video
+    out["matches_online_choice"] = {name: f"{sum(tuple(v['chosen_online']) == p for v, p in zip(videos, r['pairs']))}"
+                                          f"/{len(videos)}" for name, r in out["rules"].items()}
+    out["every_pair"] = {"pairs": len(every_rows), **stats(every_rows)}
+    out["best_depth"] = stats(best_d)
+    out["best_labels"] = stats(best_l)
+    return out
+
+
+def markdown_table(res: dict) -> str:
+    """``rescore``'s result as the table of docs/PERFORMANCE.md: median / mean of each row."""
+    def cells(r):
+        return " | ".join(f"{r[k]['median']:.3f} / {r[k]['mean']:.3f}" for k in ("iou", "baseline_m", "absrel", "miou"))
+
+    lines = ["| pair | GT overlap (IoU) | baseline (m) | depth AbsRel | semantic mIoU | share of the video's pairs "
+             "beaten (AbsRel, mIoU) |", "|---|---|---|---|---|---|"]
+    for name, r in res["rules"].items():
+        if "iou" not in r:
+            lines.append(f"| chosen, rule {name} | every video refused | | | | |")
+            continue
+        shares = (f"{r['share_beaten_absrel']['median']:.2f} / {r['share_beaten_absrel']['mean']:.2f}, "
+                  f"{r['share_beaten_miou']['median']:.2f} / {r['share_beaten_miou']['mean']:.2f}")
+        refused = f" ({len(r['refused'])} refused)" if r["refused"] else ""
+        lines.append(f"| chosen, rule {name}{refused} | {cells(r)} | {shares} |")
+    for name, r in res["rules"].items():
+        if "vs_first_rule" in r:
+            c = r["vs_first_rule"]
+            lines.append(f"| rule {name} vs rule {next(iter(res['rules']))}, video by video | same pair in "
+                         f"{c['same_pair']} | | "
+                         f"better in {c['better_absrel']}, worse in {c['worse_absrel']} | better in "
+                         f"{c['better_miou']}, worse in {c['worse_miou']} | |")
+    lines.append(f"| random (every pair of each video, {res['every_pair']['pairs']} pairs) | "
+                 f"{cells(res['every_pair'])} | about 0.5, 0.5 (expected) |")
+    lines.append(f"| best by AbsRel in hindsight | {cells(res['best_depth'])} | 1.00, - |")
+    lines.append(f"| best by mIoU in hindsight | {cells(res['best_labels'])} | -, 1.00 |")
+    return "\n".join(lines)
 
 
 def _make_long_video(path: Path, seconds: float, fps: float = 30.0, size=(1920, 1080)) -> Path:
@@ -303,10 +592,34 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=8)
     ap.add_argument("--first", type=int, default=0, help="first video's index (to split the videos over processes)")
     ap.add_argument("--summarize", nargs="+", help="merge the VIDEO lines of these --quality logs and stop")
+    ap.add_argument("--pairs-log", type=Path, help="--quality: write every pair's selection statistics and quality "
+                                                   "(JSON) here, for --rescore")
+    ap.add_argument("--rescore", nargs="+", type=Path, help="re-score these --pairs-log files offline with the old "
+                                                             "and the current rule, and stop")
+    ap.add_argument("--rescore-videos", help="with --rescore: only videos A-B (inclusive)")
+    ap.add_argument("--bands", action="store_true", help="with --rescore: how pair quality varies with overlap, "
+                                                         "and per frame")
+    ap.add_argument("--grid", action="store_true", help="with --rescore: every rule tried while tuning, one line each")
     ap.add_argument("--_decode-worker", dest="decode_worker")
     a = ap.parse_args()
     if a.decode_worker:
         return _decode_worker(a.decode_worker, a.threads)
+    if a.rescore:
+        videos = load_pairs_logs(a.rescore)
+        if a.rescore_videos:
+            lo, hi = (int(x) for x in a.rescore_videos.split("-"))
+            videos = [v for v in videos if lo <= v["video"] <= hi]
+        if a.bands:
+            log = json.loads(Path(a.rescore[0]).read_text())
+            print(bands(videos, log["frames_per_video"], log["fps"]))
+            return
+        if a.grid:
+            print(grid_table(rescore(videos, grid_rules())))
+            return
+        res = rescore(videos, rules())
+        print(json.dumps(res, indent=1, default=float))
+        print(markdown_table(res), file=sys.stderr)
+        return
     if a.summarize:
         rows = [json.loads(ln[6:]) for f in a.summarize for ln in Path(f).read_text().splitlines()
                 if ln.startswith("VIDEO ")]
@@ -315,7 +628,7 @@ def main() -> None:
     setup_threads(a.threads)
     out = {}
     if a.quality or not (a.decode or a.batch):
-        out["quality"] = quality(a.videos, a.frames, a.random_pairs, a.pool_step, a.fps, a.first)
+        out["quality"] = quality(a.videos, a.frames, a.random_pairs, a.pool_step, a.fps, a.first, a.pairs_log)
     if a.decode:
         out["decode"] = decode(a.threads, a.runs)
     if a.batch:

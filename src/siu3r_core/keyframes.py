@@ -11,9 +11,12 @@ Two streaming passes over the file (``io.video_frames``), so memory does not gro
    distance between where the homography sends a point and where it really went, as a share of the image diagonal
    (a camera that only turns, or does not move, is explained by a homography: no parallax, no depth; a room's
    walls and floor are planes that fit one, so the percentile looks past the dominant plane).
-   Among the pairs with both above their minimum, the best maximises ``overlap * min(1, flow / TARGET_FLOW)``
-   (flow: the matches' median motion): enough of a viewpoint change, then as much overlap as possible (the
-   model is trained on pairs of IoU 0.3-0.8, not on near-duplicates); more views are added greedily.
+   Among the pairs with both above their minimum, the best maximises ``overlap * flow`` (flow: the matches'
+   median motion): overlap falls and flow grows as two frames get further apart, so the product peaks between
+   near-duplicates and barely-matching views, with no motion scale to tune per resolution (the model is trained
+   on pairs of IoU 0.3-0.8). Until issue #29 the flow was capped at 0.15 of the diagonal, which made the closer
+   of two fast-moving pairs win; docs/PERFORMANCE.md section 10 has the measurement. More views are added
+   greedily.
 3. the chosen frames alone are decoded at full size.
 
 Hand-picked times (``frames_at``) skip the analysis. Every failure is a ``BadInputError`` that says why: a single
@@ -23,7 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -47,8 +50,6 @@ MIN_OVERLAP = 0.12
 MIN_MATCHES = 20
 MIN_PARALLAX = 0.006
 """90th-percentile homography transfer error (share of the image diagonal) below which a pair has no usable parallax."""
-TARGET_FLOW = 0.15
-"""Median feature motion (share of the image diagonal) beyond which more motion is not preferred over overlap."""
 ORB_FEATURES = 1000
 
 
@@ -106,7 +107,8 @@ class PairStats:
         return self.overlap >= MIN_OVERLAP and self.parallax >= MIN_PARALLAX
 
     def score(self) -> float:
-        return self.overlap * min(1.0, self.flow / TARGET_FLOW) if self.valid else 0.0
+        """The pair rule: ``overlap * flow`` for a valid pair, else 0 (see the module docstring)."""
+        return self.overlap * self.flow if self.valid else 0.0
 
     def to_json(self) -> dict:
         return {"overlap": round(self.overlap, 4), "parallax": round(self.parallax, 5), "flow": round(self.flow, 5),
@@ -210,8 +212,9 @@ def _spread(cands: list[Candidate], k: int) -> list[Candidate]:
     return [max((cands[i] for i in b), key=lambda c: c.sharpness) for b in bins if len(b)]
 
 
-def choose(cands: list[Candidate], n: int, path) -> tuple[list[int], list[PairStats]]:
-    """Pick ``n`` of the sharp candidates (indices into ``cands``, time order) and the stats of consecutive ones."""
+def pool_pairs(cands: list[Candidate], n: int, path) -> tuple[list[Candidate], dict[tuple[int, int], PairStats]]:
+    """The sharp candidates that are matched (at most ``MATCH_CANDIDATES``, time order) and the ``PairStats`` of
+    each pair of them (keys ``(i, j)``, ``i < j``, indices into the returned pool)."""
     sharp = np.array([c.sharpness for c in cands])
     usable = [i for i, s in enumerate(sharp) if s >= BLUR_THRESHOLD]
     if not usable:
@@ -229,12 +232,21 @@ def choose(cands: list[Candidate], n: int, path) -> tuple[list[int], list[PairSt
     for i in range(m):
         for j in range(i + 1, m):
             stats[i, j] = pair_stats(feats[i], feats[j], diag)
+    return pool, stats
+
+
+def pick(stats: dict[tuple[int, int], PairStats], m: int, n: int, path,
+         score: Callable[[PairStats], float] | None = None) -> list[int]:
+    """``n`` of ``m`` pooled frames (indices, unsorted) from their pairs' ``stats``: the best-scoring pair, then
+    greedily the frame whose best pair with a chosen one scores highest. ``score``: the rule (default
+    ``PairStats.score``; benchmarks re-score logged statistics with other rules)."""
+    score = score or PairStats.score
 
     def st(i: int, j: int) -> PairStats:
         return stats[min(i, j), max(i, j)]
 
-    best = max(stats, key=lambda k: stats[k].score())
-    if stats[best].score() <= 0.0:
+    best = max(stats, key=lambda k: score(stats[k]))
+    if score(stats[best]) <= 0.0:
         overlapping = [s for s in stats.values() if s.overlap >= MIN_OVERLAP]
         if not overlapping:
             top = max(s.overlap for s in stats.values())
@@ -249,14 +261,21 @@ def choose(cands: list[Candidate], n: int, path) -> tuple[list[int], list[PairSt
         def gain(c: int) -> float:
             if c in chosen or any(st(c, s).parallax < MIN_PARALLAX for s in chosen):
                 return 0.0
-            return max(st(c, s).score() for s in chosen)
+            return max(score(st(c, s)) for s in chosen)
         c = max(range(m), key=gain)
         if gain(c) <= 0.0:
             raise BadInputError(path, f"only {len(chosen)} frames overlap and move enough to be views of one scene; "
                                       f"{n} were asked for (ask for fewer frames)")
         chosen.append(c)
+    return chosen
+
+
+def choose(cands: list[Candidate], n: int, path) -> tuple[list[int], list[PairStats]]:
+    """Pick ``n`` of the sharp candidates (indices into ``cands``, time order) and the stats of consecutive ones."""
+    pool, stats = pool_pairs(cands, n, path)
+    chosen = pick(stats, len(pool), n, path)
     chosen.sort(key=lambda i: pool[i].frame.index)
-    pairs = [st(a, b) for a, b in zip(chosen, chosen[1:])]
+    pairs = [stats[a, b] for a, b in zip(chosen, chosen[1:])]
     index_of = {id(c): k for k, c in enumerate(cands)}
     return [index_of[id(pool[i])] for i in chosen], pairs
 
