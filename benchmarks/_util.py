@@ -1,4 +1,5 @@
 """Shared benchmark helpers: thread setup, min/median timing, peak RSS."""
+
 from __future__ import annotations
 
 import os

@@ -7,6 +7,7 @@ both ways are compared byte for byte.
 
 Usage: OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_bundle_write.py [--megapixels 12] [--runs 3] [--threads 2]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,8 +26,9 @@ from _util import peak_rss_mb, setup_threads  # noqa: E402
 
 def _same_tree(a: Path, b: Path) -> bool:
     files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != "scene.json")
-    return files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != "scene.json") and \
-        all(filecmp.cmp(a / f, b / f, shallow=False) for f in files)
+    return files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != "scene.json") and all(
+        filecmp.cmp(a / f, b / f, shallow=False) for f in files
+    )
 
 
 def main() -> None:
@@ -67,15 +69,27 @@ def main() -> None:
         bundle.MAX_WRITE_THREADS = default
         same = _same_tree(tmp / "serial0", tmp / "parallel0")
     med = {k: statistics.median(v) for k, v in times.items()}
-    print(json.dumps({
-        "photo_size": [w, h], "views_written": len(scene.views), "threads": args.threads,
-        "write_threads": max(1, min(len(scene.views), default, os.cpu_count() or 1)), "runs": args.runs,
-        "times_s": {k: [round(x, 3) for x in v] for k, v in times.items()},
-        "median_s": {k: round(v, 3) for k, v in med.items()},
-        "min_s": {k: round(min(v), 3) for k, v in times.items()},
-        "parallel_over_serial": {"median": round(med["parallel"] / med["serial"], 3),
-                                 "min": round(min(times["parallel"]) / min(times["serial"]), 3)},
-        "identical_files": same, "peak_rss_mb": round(peak_rss_mb(), 1)}, indent=1))
+    print(
+        json.dumps(
+            {
+                "photo_size": [w, h],
+                "views_written": len(scene.views),
+                "threads": args.threads,
+                "write_threads": max(1, min(len(scene.views), default, os.cpu_count() or 1)),
+                "runs": args.runs,
+                "times_s": {k: [round(x, 3) for x in v] for k, v in times.items()},
+                "median_s": {k: round(v, 3) for k, v in med.items()},
+                "min_s": {k: round(min(v), 3) for k, v in times.items()},
+                "parallel_over_serial": {
+                    "median": round(med["parallel"] / med["serial"], 3),
+                    "min": round(min(times["parallel"]) / min(times["serial"]), 3),
+                },
+                "identical_files": same,
+                "peak_rss_mb": round(peak_rss_mb(), 1),
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

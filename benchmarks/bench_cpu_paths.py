@@ -26,6 +26,7 @@ To see an AVX2-only CPU's figures on an AVX-512 machine, run with ``ATEN_CPU_CAP
 ONEDNN_MAX_CPU_ISA=AVX2`` (the printed capability line shows whether they took effect). Numbers are reported,
 never asserted.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -63,8 +64,9 @@ def tiny_model_and_inputs():
     from siu3r_core.predictor import BUNDLED_MODEL, Predictor
 
     room = Path(__file__).resolve().parents[1] / "examples" / "room1"
-    prep = Predictor(precision="exact").prepare(sorted(room.glob("view*.jpg")),
-                                                IntrinsicsSpec(file=room / "intrinsics.json"))
+    prep = Predictor(precision="exact").prepare(
+        sorted(room.glob("view*.jpg")), IntrinsicsSpec(file=room / "intrinsics.json")
+    )
     k = prep.K_model.clone()
     h, w = prep.images.shape[-2:]
     k[:, 0] /= w
@@ -88,8 +90,9 @@ def build_variants(names, build) -> tuple[dict, dict]:
             variants[name] = functools.partial(run_ours, base, fast=True)
         elif name == "channels_last":
             nhwc = build()
-            nhwc.run_heads = (lambda bb, im, mf=None, m=nhwc:  # forward passes a format: NHWC regardless
-                              type(m).run_heads(m, bb, im, torch.channels_last))
+            nhwc.run_heads = lambda bb, im, mf=None, m=nhwc: (  # forward passes a format: NHWC regardless
+                type(m).run_heads(m, bb, im, torch.channels_last)
+            )
             variants[name] = functools.partial(run_ours, nhwc, fast=False)
         elif name == "int8_linear":
             q = build()
@@ -110,8 +113,9 @@ def build_variants(names, build) -> tuple[dict, dict]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--fixture", type=Path, default=FIXTURE)
-    ap.add_argument("--variants", nargs="+", default=["exact", "channels_last", "int8_linear", "compiled_heads"],
-                    choices=VARIANTS)
+    ap.add_argument(
+        "--variants", nargs="+", default=["exact", "channels_last", "int8_linear", "compiled_heads"], choices=VARIANTS
+    )
     ap.add_argument("--views", type=int, default=2, choices=[2, 3])
     ap.add_argument("--tiny", action="store_true", help="the bundled tiny model on examples/room1 instead")
     ap.add_argument("--repeats", type=int, default=3)
@@ -124,8 +128,12 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     names = ["exact"] + [n for n in args.variants if n != "exact"]
-    result: dict = {"cpu": cpu_line(), "threads": args.threads, "torch": torch.__version__,
-                    "load_average_before": os.getloadavg()}
+    result: dict = {
+        "cpu": cpu_line(),
+        "threads": args.threads,
+        "torch": torch.__version__,
+        "load_average_before": os.getloadavg(),
+    }
     if args.tiny:
         build, images, k = tiny_model_and_inputs()
         result["model"] = "tiny (bundled), examples/room1"
@@ -153,12 +161,23 @@ def main(argv: list[str] | None = None) -> int:
                 outs[name] = fn(images, k)
                 times[name].append(time.perf_counter() - t)
     times = {n: t for n, t in times.items() if t}
-    result.update(views=args.views, repeats=args.repeats, times_s=times, warmup_s=warm, notes=notes,
-                  min_s={n: min(t) for n, t in times.items()},
-                  median_s={n: statistics.median(t) for n, t in times.items()})
-    result["ratios_to_exact"] = {n: {"min": result["min_s"][n] / result["min_s"]["exact"],
-                                     "median": result["median_s"][n] / result["median_s"]["exact"]}
-                                 for n in times if n != "exact"}
+    result.update(
+        views=args.views,
+        repeats=args.repeats,
+        times_s=times,
+        warmup_s=warm,
+        notes=notes,
+        min_s={n: min(t) for n, t in times.items()},
+        median_s={n: statistics.median(t) for n, t in times.items()},
+    )
+    result["ratios_to_exact"] = {
+        n: {
+            "min": result["min_s"][n] / result["min_s"]["exact"],
+            "median": result["median_s"][n] / result["median_s"]["exact"],
+        }
+        for n in times
+        if n != "exact"
+    }
     result["agreement_with_exact"] = {n: agreement(outs[n], outs["exact"]) for n in times if n != "exact"}
     result["load_average_after"] = os.getloadavg()
     result["peak_rss_mb"] = peak_rss_mb()
@@ -167,17 +186,29 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     cpu = result["cpu"]
     print(f"cpu: {cpu}")
-    print(f"{result['model']}, threads {args.threads}, torch {result['torch']}, load average before "
-          f"{result['load_average_before'][0]:.2f} after {result['load_average_after'][0]:.2f}, "
-          f"peak RSS {result['peak_rss_mb']:.0f} MB")
+    print(
+        f"{result['model']}, threads {args.threads}, torch {result['torch']}, load average before "
+        f"{result['load_average_before'][0]:.2f} after {result['load_average_after'][0]:.2f}, "
+        f"peak RSS {result['peak_rss_mb']:.0f} MB"
+    )
     for n, t in times.items():
-        ratio = "" if n == "exact" else (f"  / exact: min {result['ratios_to_exact'][n]['min']:.3f}x, median "
-                                         f"{result['ratios_to_exact'][n]['median']:.3f}x")
-        print(f"  {n:15s} min {min(t):7.3f} s  median {statistics.median(t):7.3f} s  (warm-up {warm[n]:.1f} s)"
-              f"{ratio}  [{cpu}]")
+        ratio = (
+            ""
+            if n == "exact"
+            else (
+                f"  / exact: min {result['ratios_to_exact'][n]['min']:.3f}x, median "
+                f"{result['ratios_to_exact'][n]['median']:.3f}x"
+            )
+        )
+        print(
+            f"  {n:15s} min {min(t):7.3f} s  median {statistics.median(t):7.3f} s  (warm-up {warm[n]:.1f} s)"
+            f"{ratio}  [{cpu}]"
+        )
     for n, a in result["agreement_with_exact"].items():
-        print(f"  {n} vs exact: " + ", ".join(f"{key} {v:.6g}" if isinstance(v, float) else f"{key} {v}"
-                                             for key, v in a.items()))
+        print(
+            f"  {n} vs exact: "
+            + ", ".join(f"{key} {v:.6g}" if isinstance(v, float) else f"{key} {v}" for key, v in a.items())
+        )
     for key, v in notes.items():
         print(f"  note {key}: {v}")
     return 0

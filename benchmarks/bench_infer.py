@@ -23,6 +23,7 @@ alternating for ``--runs`` rounds; ratios are this code over the baseline, from 
 ``predict`` on the example scene, and prints the medians of each step and of that call's stages: where a new
 process's time goes before and after the model's own work.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -72,9 +73,13 @@ def bench(config: str, ckpt: Path | None, images: list[Path], runs: int, tmp: Pa
         tmin, tmed, _ = timed(run, runs)
         t = res["p"].timings
         key = "agg" if agg else "2d"
-        out[key] = {"total_min_s": round(tmin, 3), "total_median_s": round(tmed, 3),
-                    **{f"{k}_s": round(v, 3) for k, v in t.items()}, "load_s": round(pred.load_seconds, 3),
-                    "kept_queries": int(len(res["p"].lift_result.kept_queries))}
+        out[key] = {
+            "total_min_s": round(tmin, 3),
+            "total_median_s": round(tmed, 3),
+            **{f"{k}_s": round(v, 3) for k, v in t.items()},
+            "load_s": round(pred.load_seconds, 3),
+            "kept_queries": int(len(res["p"].lift_result.kept_queries)),
+        }
     return out
 
 
@@ -98,8 +103,13 @@ def whole_process(runs: int, threads: int, baseline_src: Path | None) -> dict:
         tmp = Path(d)
         for i in range(runs + 1):  # the first round warms the caches and is not counted
             for name, (src, cache) in variants.items():
-                env = {**os.environ, "PYTHONPATH": str(src), "OMP_WAIT_POLICY": "PASSIVE",
-                       "OMP_NUM_THREADS": str(threads), "NUMBA_NUM_THREADS": str(threads)}
+                env = {
+                    **os.environ,
+                    "PYTHONPATH": str(src),
+                    "OMP_WAIT_POLICY": "PASSIVE",
+                    "OMP_NUM_THREADS": str(threads),
+                    "NUMBA_NUM_THREADS": str(threads),
+                }
                 if cache == "fresh":
                     env["NUMBA_CACHE_DIR"] = str(tmp / f"numba-{name}-{i}")
                 cmd = [exe, "infer", *map(str, images)] + (["--intrinsics", str(intr)] if intr.exists() else [])
@@ -108,12 +118,15 @@ def whole_process(runs: int, threads: int, baseline_src: Path | None) -> dict:
                 subprocess.run(cmd, env=env, check=True, capture_output=True)
                 if i:
                     times[name].append(time.perf_counter() - t)
-    return {"command": "siu3r infer " + " ".join(str(p) for p in images) + " --intrinsics ... -o ... --quiet",
-            "runs": runs, "threads": threads,
-            "median_s": {k: round(statistics.median(v), 3) for k, v in times.items()},
-            "min_s": {k: round(min(v), 3) for k, v in times.items()},
-            "times_s": {k: [round(x, 3) for x in v] for k, v in times.items()},
-            "load_average": os.getloadavg()}
+    return {
+        "command": "siu3r infer " + " ".join(str(p) for p in images) + " --intrinsics ... -o ... --quiet",
+        "runs": runs,
+        "threads": threads,
+        "median_s": {k: round(statistics.median(v), 3) for k, v in times.items()},
+        "min_s": {k: round(min(v), 3) for k, v in times.items()},
+        "times_s": {k: [round(x, 3) for x in v] for k, v in times.items()},
+        "load_average": os.getloadavg(),
+    }
 
 
 def orbit_worker(n: int, runs: int, data: Path) -> dict:
@@ -152,12 +165,18 @@ def orbit_worker(n: int, runs: int, data: Path) -> dict:
 
     pairs = json.loads((data / "val_pair.json").read_text())
     pair = pairs[0]
-    eval_t, eval_c = counted(lambda: predict_pair(pred, data / "val" / pair["scan"], pair["context_ids"],
-                                                  pair["target_ids"]))
-    return {"orbit_s": orbit_t, "orbit_rasterizer": orbit_c, "eval_pair_s": eval_t, "eval_pair_rasterizer": eval_c,
-            "kept_queries": int(len(p.lift_result.kept_queries)),
-            "eval_views": {"context": len(pair["context_ids"]), "target": len(pair["target_ids"])},
-            "median_orbit_s": statistics.median(orbit_t)}
+    eval_t, eval_c = counted(
+        lambda: predict_pair(pred, data / "val" / pair["scan"], pair["context_ids"], pair["target_ids"])
+    )
+    return {
+        "orbit_s": orbit_t,
+        "orbit_rasterizer": orbit_c,
+        "eval_pair_s": eval_t,
+        "eval_pair_rasterizer": eval_c,
+        "kept_queries": int(len(p.lift_result.kept_queries)),
+        "eval_views": {"context": len(pair["context_ids"]), "target": len(pair["target_ids"])},
+        "median_orbit_s": statistics.median(orbit_t),
+    }
 
 
 def render_orbit_compare(n: int, runs: int, threads: int, baseline_src: Path | None) -> dict:
@@ -172,14 +191,29 @@ def render_orbit_compare(n: int, runs: int, threads: int, baseline_src: Path | N
     with tempfile.TemporaryDirectory() as d:
         data = Path(d) / "data"
         env = {**os.environ, "PYTHONPATH": str(here), "OMP_WAIT_POLICY": "PASSIVE"}
-        subprocess.run([sys.executable, "-c", "import sys; from pathlib import Path; "
-                        "from siu3r_core.data.synthetic.generate import SyntheticConfig, generate_dataset; "
-                        "generate_dataset(Path(sys.argv[1]), SyntheticConfig(num_scenes=2, seed=5, size=256, "
-                        "frames=24, val_scenes=1))", str(data)], env=env, check=True, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "import sys; from pathlib import Path; "
+                "from siu3r_core.data.synthetic.generate import SyntheticConfig, generate_dataset; "
+                "generate_dataset(Path(sys.argv[1]), SyntheticConfig(num_scenes=2, seed=5, size=256, "
+                "frames=24, val_scenes=1))",
+                str(data),
+            ],
+            env=env,
+            check=True,
+            capture_output=True,
+        )
         for _ in range(runs):
             for name, src in variants.items():
-                env = {**os.environ, "PYTHONPATH": str(src), "OMP_WAIT_POLICY": "PASSIVE",
-                       "OMP_NUM_THREADS": str(threads), "NUMBA_NUM_THREADS": str(threads)}
+                env = {
+                    **os.environ,
+                    "PYTHONPATH": str(src),
+                    "OMP_WAIT_POLICY": "PASSIVE",
+                    "OMP_NUM_THREADS": str(threads),
+                    "NUMBA_NUM_THREADS": str(threads),
+                }
                 cmd = [sys.executable, __file__, "--_orbit-worker", str(n), "--_data", str(data), "--runs", "2"]
                 r = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
                 got = json.loads(r.stdout.strip().splitlines()[-1])
@@ -191,18 +225,23 @@ def render_orbit_compare(n: int, runs: int, threads: int, baseline_src: Path | N
     out = {"orbit_views": n, "threads": threads, "rounds": runs, "load_average": os.getloadavg()}
     for name, acc in results.items():
         out[name] = {
-            "orbit_min_s": round(min(acc["orbit_s"]), 3), "orbit_median_s": round(statistics.median(acc["orbit_s"]), 3),
+            "orbit_min_s": round(min(acc["orbit_s"]), 3),
+            "orbit_median_s": round(statistics.median(acc["orbit_s"]), 3),
             "eval_pair_min_s": round(min(acc["eval_pair_s"]), 3),
             "eval_pair_median_s": round(statistics.median(acc["eval_pair_s"]), 3),
-            "orbit_rasterizer": acc["orbit_rasterizer"], "eval_pair_rasterizer": acc["eval_pair_rasterizer"],
-            "kept_queries": acc["kept_queries"], "eval_views": acc["eval_views"]}
+            "orbit_rasterizer": acc["orbit_rasterizer"],
+            "eval_pair_rasterizer": acc["eval_pair_rasterizer"],
+            "kept_queries": acc["kept_queries"],
+            "eval_views": acc["eval_views"],
+        }
     if "baseline" in out:
         b, t = out["baseline"], out["this"]
         out["ratio_this_over_baseline"] = {
             "orbit_median": round(t["orbit_median_s"] / b["orbit_median_s"], 3),
             "orbit_min": round(t["orbit_min_s"] / b["orbit_min_s"], 3),
             "eval_pair_median": round(t["eval_pair_median_s"] / b["eval_pair_median_s"], 3),
-            "eval_pair_min": round(t["eval_pair_min_s"] / b["eval_pair_min_s"], 3)}
+            "eval_pair_min": round(t["eval_pair_min_s"] / b["eval_pair_min_s"], 3),
+        }
     return out
 
 
@@ -221,8 +260,13 @@ def first_call_worker() -> dict:
     p = pred.predict(_images())
     t4 = time.perf_counter()
     del torch
-    return {"import_torch_s": t1 - t0, "import_core_s": t2 - t1, "predictor_s": t3 - t2, "predict_s": t4 - t3,
-            **{f"{k}_s": v for k, v in p.timings.items()}}
+    return {
+        "import_torch_s": t1 - t0,
+        "import_core_s": t2 - t1,
+        "predictor_s": t3 - t2,
+        "predict_s": t4 - t3,
+        **{f"{k}_s": v for k, v in p.timings.items()},
+    }
 
 
 def first_call(runs: int, threads: int) -> dict:
@@ -231,33 +275,54 @@ def first_call(runs: int, threads: int) -> dict:
     import statistics
     import subprocess
 
-    env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": str(threads),
-           "NUMBA_NUM_THREADS": str(threads)}
+    env = {
+        **os.environ,
+        "OMP_WAIT_POLICY": "PASSIVE",
+        "OMP_NUM_THREADS": str(threads),
+        "NUMBA_NUM_THREADS": str(threads),
+    }
     rows = []
     for _ in range(runs + 1):  # the first one fills the caches
-        r = subprocess.run([sys.executable, __file__, "--_first-call-worker"], env=env, check=True,
-                           capture_output=True, text=True)
+        r = subprocess.run(
+            [sys.executable, __file__, "--_first-call-worker"], env=env, check=True, capture_output=True, text=True
+        )
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
     rows = rows[1:]
-    return {"runs": runs, "threads": threads, "load_average": os.getloadavg(),
-            "median_s": {k: round(statistics.median(r[k] for r in rows), 3) for k in rows[0]},
-            "min_s": {k: round(min(r[k] for r in rows), 3) for k in rows[0]}}
+    return {
+        "runs": runs,
+        "threads": threads,
+        "load_average": os.getloadavg(),
+        "median_s": {k: round(statistics.median(r[k] for r in rows), 3) for k in rows[0]},
+        "min_s": {k: round(min(r[k] for r in rows), 3) for k in rows[0]},
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--whole-process", action="store_true", help="time `siu3r infer` processes end to end")
-    ap.add_argument("--baseline-src", type=Path, default=None,
-                    help="with --whole-process or --render-orbit: another checkout's src/ to compare against")
+    ap.add_argument(
+        "--baseline-src",
+        type=Path,
+        default=None,
+        help="with --whole-process or --render-orbit: another checkout's src/ to compare against",
+    )
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--no-large", action="store_true")
     ap.add_argument("--tiny-checkpoint", type=Path, default=None)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--render-orbit", type=int, default=0, metavar="N",
-                    help="time an N-view orbit render and one eval pair (with --baseline-src: against that code)")
-    ap.add_argument("--first-call", action="store_true",
-                    help="fresh processes: import torch, Predictor(), first predict, stage by stage")
+    ap.add_argument(
+        "--render-orbit",
+        type=int,
+        default=0,
+        metavar="N",
+        help="time an N-view orbit render and one eval pair (with --baseline-src: against that code)",
+    )
+    ap.add_argument(
+        "--first-call",
+        action="store_true",
+        help="fresh processes: import torch, Predictor(), first predict, stage by stage",
+    )
     ap.add_argument("--_first-call-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_orbit-worker", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--_data", type=Path, default=None, help=argparse.SUPPRESS)
@@ -276,8 +341,7 @@ def main() -> None:
         print(json.dumps(orbit_worker(args._orbit_worker, args.runs, args._data)))
         return
     if args.render_orbit:
-        print(json.dumps(render_orbit_compare(args.render_orbit, args.runs, args.threads, args.baseline_src),
-                         indent=1))
+        print(json.dumps(render_orbit_compare(args.render_orbit, args.runs, args.threads, args.baseline_src), indent=1))
         return
     if args.whole_process:
         print(json.dumps(whole_process(args.runs, args.threads, args.baseline_src), indent=1))
@@ -295,16 +359,26 @@ def main() -> None:
         if not args.no_large:
             res["large"] = bench("large", None, images, max(1, args.runs - 1), tmp)
     tiny = res["tiny"]["agg"]
-    summary = {"tiny_total_s": tiny["total_median_s"], "tiny_forward_s": tiny["forward_s"],
-               "peak_rss_mb": round(peak_rss_mb(), 1), "threads": args.threads}
+    summary = {
+        "tiny_total_s": tiny["total_median_s"],
+        "tiny_forward_s": tiny["forward_s"],
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+        "threads": args.threads,
+    }
     if "large" in res:
         large = res["large"]["agg"]
         agg_cost = large["lifting_s"] - res["large"]["2d"]["lifting_s"]
-        summary.update({"large_total_s": large["total_median_s"], "forward_s": large["forward_s"],
-                        "aggregation_s": round(large["lifting_s"], 3),
-                        "aggregation_extra_over_2d_s": round(agg_cost, 3),
-                        "post_forward_over_forward": round((large["total_median_s"] - large["forward_s"])
-                                                           / large["forward_s"], 3)})
+        summary.update(
+            {
+                "large_total_s": large["total_median_s"],
+                "forward_s": large["forward_s"],
+                "aggregation_s": round(large["lifting_s"], 3),
+                "aggregation_extra_over_2d_s": round(agg_cost, 3),
+                "post_forward_over_forward": round(
+                    (large["total_median_s"] - large["forward_s"]) / large["forward_s"], 3
+                ),
+            }
+        )
     else:
         summary.update({"forward_s": tiny["forward_s"], "aggregation_s": tiny["lifting_s"]})
     if args.json:

@@ -25,6 +25,7 @@ pair of the video (a uniformly random pair) and the best pair in hindsight.
 Usage: OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_keyframes.py [--quality --videos 20] [--decode]
        [--batch --scenes 8] [--first K] [--pairs-log FILE] | --summarize LOG... | --rescore FILE...
 """
+
 from __future__ import annotations
 
 import argparse
@@ -87,8 +88,10 @@ def _selection_table(path) -> tuple[list[int], dict[tuple[int, int], dict]]:
     _, cands, _ = keyframes.analyse(path)
     pool, stats = keyframes.pool_pairs(cands, 2, path)
     idx = [c.frame.index for c in pool]
-    return idx, {(idx[i], idx[j]): {"overlap": s.overlap, "parallax": s.parallax, "flow": s.flow,
-                                    "matches": s.matches} for (i, j), s in stats.items()}
+    return idx, {
+        (idx[i], idx[j]): {"overlap": s.overlap, "parallax": s.parallax, "flow": s.flow, "matches": s.matches}
+        for (i, j), s in stats.items()
+    }
 
 
 def _write_json(path: Path, obj) -> None:
@@ -98,8 +101,15 @@ def _write_json(path: Path, obj) -> None:
         tmp.write_text(json.dumps(obj, default=float))
 
 
-def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: int, fps: float,
-            first: int = 0, pairs_log: Path | None = None) -> dict:
+def quality(
+    n_videos: int,
+    frames_per_video: int,
+    random_pairs: int,
+    pool_step: int,
+    fps: float,
+    first: int = 0,
+    pairs_log: Path | None = None,
+) -> dict:
     import numpy as np
 
     from siu3r_core.data.pairs import pairwise_iou
@@ -150,8 +160,7 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
                 if (i, j) not in done:  # the same pair gives the same scene: infer it once
                     a, s = _pair_quality(predictor, frames, depths, sems, k, i, j)
                     base = float(np.linalg.norm(scene.extrinsics[i][:3, 3] - scene.extrinsics[j][:3, 3]))
-                    done[i, j] = {"pair": [i, j], "iou": float(iou[i, j]), "baseline_m": base, "absrel": a,
-                                  "miou": s}
+                    done[i, j] = {"pair": [i, j], "iou": float(iou[i, j]), "baseline_m": base, "absrel": a, "miou": s}
                 return dict(done[i, j])
 
             a, b = (f.index for f in kf.frames)
@@ -162,25 +171,43 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
                 i, j = sorted(rng.choice(n, 2, replace=False).tolist())
                 rows["random"].append(stats(i, j))
             pool = list(range(0, n, pool_step))
-            every = [stats(i, j) for ii, i in enumerate(pool) for j in pool[ii + 1:]]
+            every = [stats(i, j) for ii, i in enumerate(pool) for j in pool[ii + 1 :]]
             rows["best_depth"].append(min(every, key=lambda r: r["absrel"]))
             rows["best_labels"].append(max(every, key=lambda r: r["miou"]))
-            per_video.append({"video": v, "chosen": chosen, "pool_pairs": len(every),
-                              "chosen_rank_depth": 1 + sum(r["absrel"] < chosen["absrel"] for r in every),
-                              "chosen_rank_labels": 1 + sum(r["miou"] > chosen["miou"] for r in every),
-                              "random": rows["random"][-random_pairs:], "best_depth": rows["best_depth"][-1],
-                              "best_labels": rows["best_labels"][-1], "select_s": select_s[-1]})
+            per_video.append(
+                {
+                    "video": v,
+                    "chosen": chosen,
+                    "pool_pairs": len(every),
+                    "chosen_rank_depth": 1 + sum(r["absrel"] < chosen["absrel"] for r in every),
+                    "chosen_rank_labels": 1 + sum(r["miou"] > chosen["miou"] for r in every),
+                    "random": rows["random"][-random_pairs:],
+                    "best_depth": rows["best_depth"][-1],
+                    "best_labels": rows["best_labels"][-1],
+                    "select_s": select_s[-1],
+                }
+            )
             print("VIDEO " + json.dumps(per_video[-1], default=float), file=sys.stderr, flush=True)
-            print(f"video {v}: chosen {chosen['pair']} iou {chosen['iou']:.2f} absrel {chosen['absrel']:.3f} "
-                  f"miou {chosen['miou']:.3f} | best absrel {rows['best_depth'][-1]['absrel']:.3f} "
-                  f"best miou {rows['best_labels'][-1]['miou']:.3f}", file=sys.stderr, flush=True)
+            print(
+                f"video {v}: chosen {chosen['pair']} iou {chosen['iou']:.2f} absrel {chosen['absrel']:.3f} "
+                f"miou {chosen['miou']:.3f} | best absrel {rows['best_depth'][-1]['absrel']:.3f} "
+                f"best miou {rows['best_labels'][-1]['miou']:.3f}",
+                file=sys.stderr,
+                flush=True,
+            )
             if pairs_log is not None:
                 # every pair the selector scored and/or the model was run on: offline re-scoring needs both
                 keys = sorted(set(sel) | set(done))
-                log["videos"].append({"video": v, "seed": 1000 + v, "frames": n, "chosen_online": [a, b],
-                                      "selector_pool": sel_pool,
-                                      "pairs": [{"pair": list(key), **(sel.get(key) or {}), **(done.get(key) or {})}
-                                                for key in keys]})
+                log["videos"].append(
+                    {
+                        "video": v,
+                        "seed": 1000 + v,
+                        "frames": n,
+                        "chosen_online": [a, b],
+                        "selector_pool": sel_pool,
+                        "pairs": [{"pair": list(key), **(sel.get(key) or {}), **(done.get(key) or {})} for key in keys],
+                    }
+                )
                 _write_json(pairs_log, log)
 
     return {"frames_per_video": frames_per_video, "fps": fps, "pool_step": pool_step, **summarize(per_video)}
@@ -189,20 +216,33 @@ def quality(n_videos: int, frames_per_video: int, random_pairs: int, pool_step: 
 def summarize(per_video: list[dict]) -> dict:
     """Median / mean of each pair kind's overlap, baseline, AbsRel and mIoU over the videos (from their rows)."""
     done = [p for p in per_video if "chosen" in p]
-    rows = {"chosen": [p["chosen"] for p in done], "random": [r for p in done for r in p["random"]],
-            "best_depth": [p["best_depth"] for p in done], "best_labels": [p["best_labels"] for p in done]}
+    rows = {
+        "chosen": [p["chosen"] for p in done],
+        "random": [r for p in done for r in p["random"]],
+        "best_depth": [p["best_depth"] for p in done],
+        "best_labels": [p["best_labels"] for p in done],
+    }
 
     def stats(rs):
-        return {key: {"median": statistics.median(r[key] for r in rs), "mean": statistics.fmean(r[key] for r in rs)}
-                for key in ("iou", "baseline_m", "absrel", "miou")} if rs else {}
+        return (
+            {
+                key: {"median": statistics.median(r[key] for r in rs), "mean": statistics.fmean(r[key] for r in rs)}
+                for key in ("iou", "baseline_m", "absrel", "miou")
+            }
+            if rs
+            else {}
+        )
 
-    return {"videos": len(per_video), "refused": len(per_video) - len(done),
-            "refusals": [p["refused"] for p in per_video if "refused" in p],
-            "select_s_median": statistics.median(p["select_s"] for p in done) if done else None,
-            "chosen_rank_depth_median": statistics.median(p["chosen_rank_depth"] for p in done) if done else None,
-            "chosen_rank_labels_median": statistics.median(p["chosen_rank_labels"] for p in done) if done else None,
-            "pool_pairs": done[0]["pool_pairs"] if done else None,
-            **{kind: stats(rs) for kind, rs in rows.items()}}
+    return {
+        "videos": len(per_video),
+        "refused": len(per_video) - len(done),
+        "refusals": [p["refused"] for p in per_video if "refused" in p],
+        "select_s_median": statistics.median(p["select_s"] for p in done) if done else None,
+        "chosen_rank_depth_median": statistics.median(p["chosen_rank_depth"] for p in done) if done else None,
+        "chosen_rank_labels_median": statistics.median(p["chosen_rank_labels"] for p in done) if done else None,
+        "pool_pairs": done[0]["pool_pairs"] if done else None,
+        **{kind: stats(rs) for kind, rs in rows.items()},
+    }
 
 
 def old_rule(s) -> float:
@@ -220,8 +260,11 @@ def rules() -> dict:
     """The rules ``--rescore`` compares: the old one, the module's current ``PairStats.score``, a candidate."""
     from siu3r_core import keyframes
 
-    return {"old (a752b29)": old_rule, "current (keyframes.PairStats.score)": keyframes.PairStats.score,
-            "widest parallax (candidate)": widest_parallax_rule}
+    return {
+        "old (a752b29)": old_rule,
+        "current (keyframes.PairStats.score)": keyframes.PairStats.score,
+        "widest parallax (candidate)": widest_parallax_rule,
+    }
 
 
 def grid_rules() -> dict:
@@ -240,12 +283,13 @@ def grid_rules() -> dict:
     for m in (20, 30, 40, 60, 80):
         r[f"maxflow m>={m}"] = lambda s, m=m: s.flow if s.valid and s.matches >= m else 0.0
     for a in (0.5, 1.0, 2.0):
-        r[f"ov^{a}*flow"] = lambda s, a=a: s.overlap ** a * s.flow if s.valid else 0.0
+        r[f"ov^{a}*flow"] = lambda s, a=a: s.overlap**a * s.flow if s.valid else 0.0
     r["maxov"] = lambda s: s.overlap if s.valid else 0.0
     r["maxmatches"] = lambda s: s.matches if s.valid else 0.0
     for f1, f2 in ((0.01, 0.03), (0.02, 0.05), (0.03, 0.08), (0.05, 0.12)):
-        r[f"ov, flow {f1}-{f2}"] = lambda s, f1=f1, f2=f2: (s.overlap * (1 if f1 <= s.flow <= f2 else 0.01)
-                                                            if s.valid else 0.0)
+        r[f"ov, flow {f1}-{f2}"] = lambda s, f1=f1, f2=f2: (
+            s.overlap * (1 if f1 <= s.flow <= f2 else 0.01) if s.valid else 0.0
+        )
     for fl in (0.03, 0.05, 0.08):
         r[f"maxov flow>={fl}"] = lambda s, fl=fl: s.overlap * (1 if s.flow >= fl else 0.01) if s.valid else 0.0
     for pl in (0.01, 0.02, 0.04):
@@ -260,16 +304,20 @@ def grid_table(res: dict) -> str:
         if "iou" not in r:
             lines.append(f"{name:22s} all refused")
             continue
-        lines.append(f"{name:22s} {len(r['refused']):4d}   {r['iou']['median']:.3f} {r['baseline_m']['median']:.2f}  "
-                     f"{r['absrel']['median']:.3f}/{r['absrel']['mean']:.3f} {r['miou']['median']:.3f}/"
-                     f"{r['miou']['mean']:.3f} {r['share_beaten_absrel']['median']:.2f}/"
-                     f"{r['share_beaten_absrel']['mean']:.2f}      {r['share_beaten_miou']['median']:.2f}/"
-                     f"{r['share_beaten_miou']['mean']:.2f}")
+        lines.append(
+            f"{name:22s} {len(r['refused']):4d}   {r['iou']['median']:.3f} {r['baseline_m']['median']:.2f}  "
+            f"{r['absrel']['median']:.3f}/{r['absrel']['mean']:.3f} {r['miou']['median']:.3f}/"
+            f"{r['miou']['mean']:.3f} {r['share_beaten_absrel']['median']:.2f}/"
+            f"{r['share_beaten_absrel']['mean']:.2f}      {r['share_beaten_miou']['median']:.2f}/"
+            f"{r['share_beaten_miou']['mean']:.2f}"
+        )
     for k in ("every_pair", "best_depth", "best_labels"):
         r = res[k]
-        lines.append(f"{k:22s}        {r['iou']['median']:.3f} {r['baseline_m']['median']:.2f}  "
-                     f"{r['absrel']['median']:.3f}/{r['absrel']['mean']:.3f} {r['miou']['median']:.3f}/"
-                     f"{r['miou']['mean']:.3f}")
+        lines.append(
+            f"{k:22s}        {r['iou']['median']:.3f} {r['baseline_m']['median']:.2f}  "
+            f"{r['absrel']['median']:.3f}/{r['absrel']['mean']:.3f} {r['miou']['median']:.3f}/"
+            f"{r['miou']['mean']:.3f}"
+        )
     return "\n".join(lines)
 
 
@@ -297,15 +345,24 @@ def bands(videos: list[dict], frames_per_video: int, fps: float) -> str:
     for lo, hi in zip(edges, edges[1:]):
         sel = [r for r in rows if lo <= r[0] < hi]
         if sel:
-            out.append(f"{lo:.2f}-{min(hi, 1):.2f}  {len(sel):6d}  {statistics.fmean(r[1] for r in sel):+.3f}"
-                       f"                 {statistics.fmean(r[2] for r in sel):+.3f}")
-    out.append("among each video's valid pairs (keyframes.MIN_OVERLAP, MIN_PARALLAX): median over the videos of the rank "
-               "correlation of AbsRel / mIoU with")
+            out.append(
+                f"{lo:.2f}-{min(hi, 1):.2f}  {len(sel):6d}  {statistics.fmean(r[1] for r in sel):+.3f}"
+                f"                 {statistics.fmean(r[2] for r in sel):+.3f}"
+            )
+    out.append(
+        "among each video's valid pairs (keyframes.MIN_OVERLAP, MIN_PARALLAX): median over the videos of the rank "
+        "correlation of AbsRel / mIoU with"
+    )
     for stat in ("overlap", "flow", "parallax", "matches"):
         corr = {key: [] for key in ("absrel", "miou")}
         for v in videos:
-            q = [r for r in v["pairs"] if "absrel" in r and r.get("overlap", 0) >= keyframes.MIN_OVERLAP
-                 and r.get("parallax", 0) >= keyframes.MIN_PARALLAX]
+            q = [
+                r
+                for r in v["pairs"]
+                if "absrel" in r
+                and r.get("overlap", 0) >= keyframes.MIN_OVERLAP
+                and r.get("parallax", 0) >= keyframes.MIN_PARALLAX
+            ]
             for key in corr:
                 if len(q) >= 6 and len({r[stat] for r in q}) > 1:
                     corr[key].append(spearmanr([r[stat] for r in q], [r[key] for r in q])[0])
@@ -330,8 +387,11 @@ def bands(videos: list[dict], frames_per_video: int, fps: float) -> str:
             if len(cands) != n:
                 out.append(f"{v['video']:5d}  {r2[0]:.2f}, {r2[1]:.2f}  (candidates are not all frames)")
                 continue
-            feats = ([c.sharpness for c in cands], [len(keyframes._orb(c.frame.pixels)[0]) for c in cands],
-                     [float(c.frame.pixels.std()) for c in cands])
+            feats = (
+                [c.sharpness for c in cands],
+                [len(keyframes._orb(c.frame.pixels)[0]) for c in cands],
+                [float(c.frame.pixels.std()) for c in cands],
+            )
             corr = ", ".join(f"{spearmanr(f, terms)[0]:+.2f}" for f in feats)
             out.append(f"{v['video']:5d}  {r2[0]:.2f}, {r2[1]:.2f}                   {corr}")
     return "\n".join(out)
@@ -375,8 +435,14 @@ def rescore(videos: list[dict], rule_fns: dict) -> dict:
     keys = ("iou", "baseline_m", "absrel", "miou")
 
     def stats(rs):
-        return {key: {"median": statistics.median(r[key] for r in rs), "mean": statistics.fmean(r[key] for r in rs)}
-                for key in keys} if rs else {}
+        return (
+            {
+                key: {"median": statistics.median(r[key] for r in rs), "mean": statistics.fmean(r[key] for r in rs)}
+                for key in keys
+            }
+            if rs
+            else {}
+        )
 
     every_rows, best_d, best_l = [], [], []
     out: dict = {"videos": [v["video"] for v in videos], "rules": {}}
@@ -401,11 +467,17 @@ def rescore(videos: list[dict], rule_fns: dict) -> dict:
             chosen.append(c)
             beats_d.append(statistics.fmean(r["absrel"] > c["absrel"] for r in q.values()))
             beats_l.append(statistics.fmean(r["miou"] < c["miou"] for r in q.values()))
-        out["rules"][name] = {"refused": refused, "pairs": pairs, **stats(chosen),
-                              "share_beaten_absrel": {"median": statistics.median(beats_d),
-                                                      "mean": statistics.fmean(beats_d)} if beats_d else None,
-                              "share_beaten_miou": {"median": statistics.median(beats_l),
-                                                    "mean": statistics.fmean(beats_l)} if beats_l else None}
+        out["rules"][name] = {
+            "refused": refused,
+            "pairs": pairs,
+            **stats(chosen),
+            "share_beaten_absrel": {"median": statistics.median(beats_d), "mean": statistics.fmean(beats_d)}
+            if beats_d
+            else None,
+            "share_beaten_miou": {"median": statistics.median(beats_l), "mean": statistics.fmean(beats_l)}
+            if beats_l
+            else None,
+        }
     first = out["rules"][next(iter(rule_fns))]["pairs"]
     for name in list(rule_fns)[1:]:  # the same videos, pair by pair: how often the other rule does better
         both = [(q[a], q[b]) for q, a, b in zip(table, first, out["rules"][name]["pairs"]) if a and b]
@@ -414,10 +486,13 @@ def rescore(videos: list[dict], rule_fns: dict) -> dict:
             "better_absrel": sum(y["absrel"] < x["absrel"] for x, y in both),
             "worse_absrel": sum(y["absrel"] > x["absrel"] for x, y in both),
             "better_miou": sum(y["miou"] > x["miou"] for x, y in both),
-            "worse_miou": sum(y["miou"] < x["miou"] for x, y in both)}
+            "worse_miou": sum(y["miou"] < x["miou"] for x, y in both),
+        }
     # the run's own select_keyframes choice: the rule of the code that ran reproduces it on every video
-    out["matches_online_choice"] = {name: f"{sum(tuple(v['chosen_online']) == p for v, p in zip(videos, r['pairs']))}"
-                                          f"/{len(videos)}" for name, r in out["rules"].items()}
+    out["matches_online_choice"] = {
+        name: f"{sum(tuple(v['chosen_online']) == p for v, p in zip(videos, r['pairs']))}/{len(videos)}"
+        for name, r in out["rules"].items()
+    }
     out["every_pair"] = {"pairs": len(every_rows), **stats(every_rows)}
     out["best_depth"] = stats(best_d)
     out["best_labels"] = stats(best_l)
@@ -426,28 +501,38 @@ def rescore(videos: list[dict], rule_fns: dict) -> dict:
 
 def markdown_table(res: dict) -> str:
     """``rescore``'s result as the table of docs/PERFORMANCE.md: median / mean of each row."""
+
     def cells(r):
         return " | ".join(f"{r[k]['median']:.3f} / {r[k]['mean']:.3f}" for k in ("iou", "baseline_m", "absrel", "miou"))
 
-    lines = ["| pair | GT overlap (IoU) | baseline (m) | depth AbsRel | semantic mIoU | share of the video's pairs "
-             "beaten (AbsRel, mIoU) |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| pair | GT overlap (IoU) | baseline (m) | depth AbsRel | semantic mIoU | share of the video's pairs "
+        "beaten (AbsRel, mIoU) |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, r in res["rules"].items():
         if "iou" not in r:
             lines.append(f"| chosen, rule {name} | every video refused | | | | |")
             continue
-        shares = (f"{r['share_beaten_absrel']['median']:.2f} / {r['share_beaten_absrel']['mean']:.2f}, "
-                  f"{r['share_beaten_miou']['median']:.2f} / {r['share_beaten_miou']['mean']:.2f}")
+        shares = (
+            f"{r['share_beaten_absrel']['median']:.2f} / {r['share_beaten_absrel']['mean']:.2f}, "
+            f"{r['share_beaten_miou']['median']:.2f} / {r['share_beaten_miou']['mean']:.2f}"
+        )
         refused = f" ({len(r['refused'])} refused)" if r["refused"] else ""
         lines.append(f"| chosen, rule {name}{refused} | {cells(r)} | {shares} |")
     for name, r in res["rules"].items():
         if "vs_first_rule" in r:
             c = r["vs_first_rule"]
-            lines.append(f"| rule {name} vs rule {next(iter(res['rules']))}, video by video | same pair in "
-                         f"{c['same_pair']} | | "
-                         f"better in {c['better_absrel']}, worse in {c['worse_absrel']} | better in "
-                         f"{c['better_miou']}, worse in {c['worse_miou']} | |")
-    lines.append(f"| random (every pair of each video, {res['every_pair']['pairs']} pairs) | "
-                 f"{cells(res['every_pair'])} | about 0.5, 0.5 (expected) |")
+            lines.append(
+                f"| rule {name} vs rule {next(iter(res['rules']))}, video by video | same pair in "
+                f"{c['same_pair']} | | "
+                f"better in {c['better_absrel']}, worse in {c['worse_absrel']} | better in "
+                f"{c['better_miou']}, worse in {c['worse_miou']} | |"
+            )
+    lines.append(
+        f"| random (every pair of each video, {res['every_pair']['pairs']} pairs) | "
+        f"{cells(res['every_pair'])} | about 0.5, 0.5 (expected) |"
+    )
     lines.append(f"| best by AbsRel in hindsight | {cells(res['best_depth'])} | 1.00, - |")
     lines.append(f"| best by mIoU in hindsight | {cells(res['best_labels'])} | -, 1.00 |")
     return "\n".join(lines)
@@ -495,9 +580,18 @@ def _decode_worker(path: str, threads: int) -> None:
     t = time.perf_counter()
     kf = select_keyframes(path, 2)
     dt = time.perf_counter() - t
-    print(json.dumps({"seconds": dt, "peak_rss_mb": peak_rss_mb(), "rss_after_import_mb": base,
-                      "decoded_frames": kf.decoded_frames, "chosen": [f.index for f in kf.frames],
-                      "candidates": kf.candidates}))
+    print(
+        json.dumps(
+            {
+                "seconds": dt,
+                "peak_rss_mb": peak_rss_mb(),
+                "rss_after_import_mb": base,
+                "decoded_frames": kf.decoded_frames,
+                "chosen": [f.index for f in kf.frames],
+                "candidates": kf.candidates,
+            }
+        )
+    )
 
 
 def decode(threads: int, runs: int) -> dict:
@@ -510,16 +604,35 @@ def decode(threads: int, runs: int) -> dict:
             res = []
             for _ in range(runs):
                 env = {**os.environ, "OMP_NUM_THREADS": str(threads), "OMP_WAIT_POLICY": "PASSIVE"}
-                p = subprocess.run(["taskset", "-c", ",".join(str(c) for c in range(threads)), sys.executable,
-                                    __file__, "--_decode-worker", str(path), "--threads", str(threads)],
-                                   capture_output=True, text=True, env=env, check=True)
+                p = subprocess.run(
+                    [
+                        "taskset",
+                        "-c",
+                        ",".join(str(c) for c in range(threads)),
+                        sys.executable,
+                        __file__,
+                        "--_decode-worker",
+                        str(path),
+                        "--threads",
+                        str(threads),
+                    ],
+                    capture_output=True,
+                    text=True,
+                    env=env,
+                    check=True,
+                )
                 res.append(json.loads(p.stdout.strip().splitlines()[-1]))
             secs_ = [r["seconds"] for r in res]
-            out[f"{secs}s_1080p"] = {"file_mb": path.stat().st_size / 1e6, "make_s": made,
-                                     "select_s_min": min(secs_), "select_s_median": statistics.median(secs_),
-                                     "fps_decoded": res[0]["decoded_frames"] / statistics.median(secs_),
-                                     "peak_rss_mb": max(r["peak_rss_mb"] for r in res),
-                                     "rss_after_import_mb": res[0]["rss_after_import_mb"], "runs": res}
+            out[f"{secs}s_1080p"] = {
+                "file_mb": path.stat().st_size / 1e6,
+                "make_s": made,
+                "select_s_min": min(secs_),
+                "select_s_median": statistics.median(secs_),
+                "fps_decoded": res[0]["decoded_frames"] / statistics.median(secs_),
+                "peak_rss_mb": max(r["peak_rss_mb"] for r in res),
+                "rss_after_import_mb": res[0]["rss_after_import_mb"],
+                "runs": res,
+            }
     return out
 
 
@@ -560,9 +673,23 @@ def batch(scenes: int, rounds: int) -> dict:
                     cmd = [str(bindir / "siu3r"), "infer", "--batch", str(tmp / "list.txt"), "--json"]
                     e = {**env, "OMP_NUM_THREADS": "2"}
                 else:
-                    cmd = [str(bindir / "torchrun"), "--nnodes", "1", "--nproc-per-node", "2", "--master-addr",
-                           "127.0.0.1", "--master-port", str(_free_port()), "-m", "siu3r_cli", "infer", "--batch",
-                           str(tmp / "list.txt"), "--json"]
+                    cmd = [
+                        str(bindir / "torchrun"),
+                        "--nnodes",
+                        "1",
+                        "--nproc-per-node",
+                        "2",
+                        "--master-addr",
+                        "127.0.0.1",
+                        "--master-port",
+                        str(_free_port()),
+                        "-m",
+                        "siu3r_cli",
+                        "infer",
+                        "--batch",
+                        str(tmp / "list.txt"),
+                        "--json",
+                    ]
                     e = {**env, "OMP_NUM_THREADS": "1", "SIU3R_THREADS": "1"}
                 t = time.perf_counter()
                 p = subprocess.run(cmd, capture_output=True, text=True, env=e)
@@ -572,9 +699,13 @@ def batch(scenes: int, rounds: int) -> dict:
                 assert json.loads(p.stdout)["ok"] == scenes
                 res[kind].append(dt)
     one, two = (statistics.median(res[k]) for k in res)
-    return {"scenes": scenes, "rounds": rounds, "wall_s": res,
-            "scenes_per_min": {k: 60 * scenes / statistics.median(v) for k, v in res.items()},
-            "ratio_two_over_one_throughput": one / two}
+    return {
+        "scenes": scenes,
+        "rounds": rounds,
+        "wall_s": res,
+        "scenes_per_min": {k: 60 * scenes / statistics.median(v) for k, v in res.items()},
+        "ratio_two_over_one_throughput": one / two,
+    }
 
 
 def main() -> None:
@@ -592,13 +723,21 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=8)
     ap.add_argument("--first", type=int, default=0, help="first video's index (to split the videos over processes)")
     ap.add_argument("--summarize", nargs="+", help="merge the VIDEO lines of these --quality logs and stop")
-    ap.add_argument("--pairs-log", type=Path, help="--quality: write every pair's selection statistics and quality "
-                                                   "(JSON) here, for --rescore")
-    ap.add_argument("--rescore", nargs="+", type=Path, help="re-score these --pairs-log files offline with the old "
-                                                             "and the current rule, and stop")
+    ap.add_argument(
+        "--pairs-log",
+        type=Path,
+        help="--quality: write every pair's selection statistics and quality (JSON) here, for --rescore",
+    )
+    ap.add_argument(
+        "--rescore",
+        nargs="+",
+        type=Path,
+        help="re-score these --pairs-log files offline with the old and the current rule, and stop",
+    )
     ap.add_argument("--rescore-videos", help="with --rescore: only videos A-B (inclusive)")
-    ap.add_argument("--bands", action="store_true", help="with --rescore: how pair quality varies with overlap, "
-                                                         "and per frame")
+    ap.add_argument(
+        "--bands", action="store_true", help="with --rescore: how pair quality varies with overlap, and per frame"
+    )
     ap.add_argument("--grid", action="store_true", help="with --rescore: every rule tried while tuning, one line each")
     ap.add_argument("--_decode-worker", dest="decode_worker")
     a = ap.parse_args()
@@ -621,8 +760,12 @@ def main() -> None:
         print(markdown_table(res), file=sys.stderr)
         return
     if a.summarize:
-        rows = [json.loads(ln[6:]) for f in a.summarize for ln in Path(f).read_text().splitlines()
-                if ln.startswith("VIDEO ")]
+        rows = [
+            json.loads(ln[6:])
+            for f in a.summarize
+            for ln in Path(f).read_text().splitlines()
+            if ln.startswith("VIDEO ")
+        ]
         print(json.dumps(summarize(sorted(rows, key=lambda r: r["video"])), indent=1))
         return
     setup_threads(a.threads)

@@ -17,6 +17,7 @@ Quality, per synthetic room (src/siu3r_core/data/synthetic, two 256x256 views 3 
 Timing: wall and CPU seconds and peak RSS of one scene mesh of a 2-view 256x256 bundle, each voxel size in a fresh
   process (peak RSS is per process), min and median of --repeats runs; ratios against the default voxel size.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -175,15 +176,25 @@ def oracle_scene(room, rendered, K: np.ndarray, c2w_world: np.ndarray):
     n = sum(len(m) for m in means)
     sh = torch.zeros(n, 1, 3)
     sh[:, 0] = rgb_to_sh0(torch.from_numpy(np.concatenate(cols)).float())
-    g = Gaussians(means=torch.from_numpy(np.concatenate(means)).float(),
-                  quats=rotmat_to_quat(torch.from_numpy(np.concatenate(rots))).float(),
-                  scales=torch.from_numpy(np.concatenate(scales)).float(), opacities=torch.full((n,), 0.99), sh=sh,
-                  semantic_label=torch.from_numpy(np.concatenate(sem)).int(),
-                  instance_label=torch.from_numpy(np.concatenate(ins)).int())
+    g = Gaussians(
+        means=torch.from_numpy(np.concatenate(means)).float(),
+        quats=rotmat_to_quat(torch.from_numpy(np.concatenate(rots))).float(),
+        scales=torch.from_numpy(np.concatenate(scales)).float(),
+        opacities=torch.full((n,), 0.99),
+        sh=sh,
+        semantic_label=torch.from_numpy(np.concatenate(sem)).int(),
+        instance_label=torch.from_numpy(np.concatenate(ins)).int(),
+    )
     cams = Cameras.from_pixel_intrinsics(torch.from_numpy(rel).float(), torch.from_numpy(K).float(), w, h)
     views = [ViewMaps(f"view{i}", r.rgb / 255.0, r.depth, r.semantic, r.instance) for i, r in enumerate(rendered)]
-    return Scene(gaussians=g, cameras=cams, instances=summarize_instances(g), views=views,
-                 view_names=[v.name for v in views], provenance={"model": "oracle (ground-truth depth)"}), rel
+    return Scene(
+        gaussians=g,
+        cameras=cams,
+        instances=summarize_instances(g),
+        views=views,
+        view_names=[v.name for v in views],
+        provenance={"model": "oracle (ground-truth depth)"},
+    ), rel
 
 
 def predicted_scene(predictor, rendered, K: np.ndarray, rel: np.ndarray):
@@ -203,15 +214,20 @@ def chamfer_f(mesh_pts: np.ndarray, gt_pts: np.ndarray, tau: float = F_TAU) -> d
     d_m, _ = cKDTree(gt_pts).query(mesh_pts)
     d_g, _ = cKDTree(mesh_pts).query(gt_pts)
     p, r = float((d_m < tau).mean()), float((d_g < tau).mean())
-    return {"chamfer": round(float(0.5 * (d_m.mean() + d_g.mean())), 4), "precision": round(p, 4),
-            "recall": round(r, 4), "fscore": round(2 * p * r / max(p + r, 1e-12), 4)}
+    return {
+        "chamfer": round(float(0.5 * (d_m.mean() + d_g.mean())), 4),
+        "precision": round(p, 4),
+        "recall": round(r, 4),
+        "fscore": round(2 * p * r / max(p + r, 1e-12), 4),
+    }
 
 
 DIST_BINS = (0.0, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, math.inf)
 
 
-def error_breakdown(mesh_pts: np.ndarray, gt_pts: np.ndarray, gt_ins: np.ndarray, names: dict,
-                    tau: float = F_TAU) -> dict:
+def error_breakdown(
+    mesh_pts: np.ndarray, gt_pts: np.ndarray, gt_ins: np.ndarray, names: dict, tau: float = F_TAU
+) -> dict:
     """Where the scene mesh's errors are: histograms of both directions' distances (bins ``DIST_BINS``, m) and,
     per ground-truth segment (a mesh sample counts for the segment of its nearest ground-truth point), the
     points, the misses (ground truth farther than ``tau`` from the mesh), the mesh samples and the bad ones
@@ -227,13 +243,27 @@ def error_breakdown(mesh_pts: np.ndarray, gt_pts: np.ndarray, gt_ins: np.ndarray
     rows = []
     for iid in np.unique(gt_ins):
         on_gt, on_mesh = gt_ins == iid, gt_ins[near] == iid
-        name = names.get(int(iid)) or {WALL_INSTANCE: "wall", FLOOR_INSTANCE: "floor"}.get(int(iid), "ceiling/unlabelled")
-        rows.append({"id": int(iid), "class": name, "gt": int(on_gt.sum()), "missed": int((d_g[on_gt] >= tau).sum()),
-                     "mesh": int(on_mesh.sum()), "bad": int((d_m[on_mesh] >= tau).sum())})
+        name = names.get(int(iid)) or {WALL_INSTANCE: "wall", FLOOR_INSTANCE: "floor"}.get(
+            int(iid), "ceiling/unlabelled"
+        )
+        rows.append(
+            {
+                "id": int(iid),
+                "class": name,
+                "gt": int(on_gt.sum()),
+                "missed": int((d_g[on_gt] >= tau).sum()),
+                "mesh": int(on_mesh.sum()),
+                "bad": int((d_m[on_mesh] >= tau).sum()),
+            }
+        )
     rows.sort(key=lambda r: -(r["missed"] + r["bad"]))
-    return {"bins_m": list(DIST_BINS[:-1]), "mesh_to_gt_hist": np.histogram(d_m, DIST_BINS)[0].tolist(),
-            "gt_to_mesh_hist": np.histogram(d_g, DIST_BINS)[0].tolist(),
-            "mesh_to_gt_median": round(float(np.median(d_m)), 4), "per_segment": rows}
+    return {
+        "bins_m": list(DIST_BINS[:-1]),
+        "mesh_to_gt_hist": np.histogram(d_m, DIST_BINS)[0].tolist(),
+        "gt_to_mesh_hist": np.histogram(d_g, DIST_BINS)[0].tolist(),
+        "mesh_to_gt_median": round(float(np.median(d_m)), 4),
+        "per_segment": rows,
+    }
 
 
 def surface_points(mesh, n: int = 200_000, seed: int = 0) -> np.ndarray:
@@ -258,8 +288,10 @@ def label_accuracy(mesh, gt_pts, gt_sem, gt_ins, map_instances: bool) -> dict:
             vals, counts = np.unique(t_ins[ins == i], return_counts=True)
             mapped[ins == i] = vals[np.argmax(counts)] if i > 0 else 0
         ins = mapped
-    return {"semantic_acc": round(float((sem == t_sem).mean()), 4),
-            "instance_acc": round(float((ins == t_ins).mean()), 4)}
+    return {
+        "semantic_acc": round(float((sem == t_sem).mean()), 4),
+        "instance_acc": round(float((ins == t_ins).mean()), 4),
+    }
 
 
 def evaluate_scene(scene, gt_pts, gt_sem, gt_ins, scale: float, predicted: bool, cls_names: dict) -> dict:
@@ -270,10 +302,14 @@ def evaluate_scene(scene, gt_pts, gt_sem, gt_ins, scale: float, predicted: bool,
     t_scene = time.perf_counter() - t0
     mesh.vertices = np.asarray(mesh.vertices) * scale
     samples = surface_points(mesh)
-    res = {"scene": chamfer_f(samples, gt_pts), "errors": error_breakdown(samples, gt_pts, gt_ins, cls_names),
-           "vertices": len(mesh.vertices),
-           "voxel_size": mesh.metadata["siu3r"]["voxel_size"] * scale, "mesh_s": round(t_scene, 2),
-           **label_accuracy(mesh, gt_pts, gt_sem, gt_ins, predicted)}
+    res = {
+        "scene": chamfer_f(samples, gt_pts),
+        "errors": error_breakdown(samples, gt_pts, gt_ins, cls_names),
+        "vertices": len(mesh.vertices),
+        "voxel_size": mesh.metadata["siu3r"]["voxel_size"] * scale,
+        "mesh_s": round(t_scene, 2),
+        **label_accuracy(mesh, gt_pts, gt_sem, gt_ins, predicted),
+    }
     t0 = time.perf_counter()
     parts, skipped = siu3r.export.instance_meshes(scene)
     res["instance_meshes_s"] = round(time.perf_counter() - t0, 2)
@@ -291,8 +327,15 @@ def evaluate_scene(scene, gt_pts, gt_sem, gt_ins, scale: float, predicted: bool,
             continue
         g = gt_pts[sel]
         size = float((g.max(0) - g.min(0)).max())
-        inst.append({"id": entry["id"], "gt_id": gid, "class": cls_names.get(gid, entry["class_name"]),
-                     "size_m": round(size, 3), **chamfer_f(surface_points(m, 50_000), g)})
+        inst.append(
+            {
+                "id": entry["id"],
+                "gt_id": gid,
+                "class": cls_names.get(gid, entry["class_name"]),
+                "size_m": round(size, 3),
+                **chamfer_f(surface_points(m, 50_000), g),
+            }
+        )
     res["instances"] = inst
     big = [i["fscore"] for i in inst if i["size_m"] > 0.3]
     res["instances_over_30cm_mean_f"] = round(float(np.mean(big)), 4) if big else None
@@ -332,8 +375,8 @@ def quality(rooms: int, seed: int, with_model: bool) -> list[dict]:
             print(json.dumps({"room": room.name, "oracle": row["oracle"]}), flush=True)
             d_pred = pred.views[0].depth
             gt_d = rendered[0].depth  # at the prediction's size (the model may run at a lower resolution)
-            gy = (np.arange(d_pred.shape[0]) * gt_d.shape[0] // d_pred.shape[0])
-            gx = (np.arange(d_pred.shape[1]) * gt_d.shape[1] // d_pred.shape[1])
+            gy = np.arange(d_pred.shape[0]) * gt_d.shape[0] // d_pred.shape[0]
+            gx = np.arange(d_pred.shape[1]) * gt_d.shape[1] // d_pred.shape[1]
             gt_d = gt_d[gy][:, gx]
             ok = (d_pred > 0) & (gt_d > 0)
             scale = float(np.median(gt_d[ok] / d_pred[ok])) if ok.any() else 1.0
@@ -359,9 +402,14 @@ def time_one(bundle: str, voxel: float | None, repeats: int) -> dict:
         walls.append(time.perf_counter() - t)
         cpus.append(time.process_time() - c)
         meta = m.metadata["siu3r"]
-    return {"voxel_size": meta["voxel_size"], "faces": len(m.faces), "wall_min_s": round(min(walls), 3),
-            "wall_median_s": round(statistics.median(walls), 3), "cpu_median_s": round(statistics.median(cpus), 3),
-            "peak_rss_mb": round(peak_rss_mb(), 1)}
+    return {
+        "voxel_size": meta["voxel_size"],
+        "faces": len(m.faces),
+        "wall_min_s": round(min(walls), 3),
+        "wall_median_s": round(statistics.median(walls), 3),
+        "cpu_median_s": round(statistics.median(cpus), 3),
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+    }
 
 
 def timing(bundle: str, factors: list[float], repeats: int) -> list[dict]:
@@ -421,10 +469,12 @@ def main() -> None:
                 results[f"{key}_summary"] = {
                     "scene_f_mean": round(float(np.mean([g["scene"]["fscore"] for g in got])), 4),
                     "scene_chamfer_mean": round(float(np.mean([g["scene"]["chamfer"] for g in got])), 4),
-                    "inst_over_30cm_f_mean": round(float(np.mean([g["instances_over_30cm_mean_f"] or 0
-                                                                  for g in got])), 4),
+                    "inst_over_30cm_f_mean": round(
+                        float(np.mean([g["instances_over_30cm_mean_f"] or 0 for g in got])), 4
+                    ),
                     "semantic_acc_mean": round(float(np.mean([g["semantic_acc"] for g in got])), 4),
-                    "instance_acc_mean": round(float(np.mean([g["instance_acc"] for g in got])), 4)}
+                    "instance_acc_mean": round(float(np.mean([g["instance_acc"] for g in got])), 4),
+                }
                 print(json.dumps({key: results[f"{key}_summary"]}))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))

@@ -9,6 +9,7 @@ its PYTHONPATH), fed the views through an .npz, so nothing of it is installed in
 views (input + virtual cameras) that ``siu3r_core.meshing`` renders, at the same voxel size and truncation; only the
 fusion and extraction are timed (min / median of --repeats), each in its own process for peak RSS.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _util import peak_rss_mb, setup_threads  # noqa: E402
 
-O3D_SCRIPT = r'''
+O3D_SCRIPT = r"""
 import json, resource, statistics, sys, time
 import numpy as np
 import open3d as o3d
@@ -56,7 +57,7 @@ for _ in range(repeats):
 np.savez(sys.argv[2], vertices=np.asarray(m.vertices), faces=np.asarray(m.triangles))
 print(json.dumps({"min_s": min(ts), "median_s": statistics.median(ts),
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
-'''
+"""
 
 
 def _views(room_index: int, seed: int):
@@ -78,10 +79,14 @@ def _views(room_index: int, seed: int):
     means = g.means.numpy().astype(np.float64)
     voxel = meshing.default_voxel_size(means)
     trunc = meshing.TRUNC_VOXELS * voxel
-    views = [meshing._render_views(g, scene.cameras, 2 * trunc),
-             meshing._render_views(g, meshing.covering_cameras(scene.cameras, np.median(means, 0),
-                                                               meshing.VIRTUAL_VIEWS, meshing.SCENE_CAP_DEG),
-                                   2 * trunc)]
+    views = [
+        meshing._render_views(g, scene.cameras, 2 * trunc),
+        meshing._render_views(
+            g,
+            meshing.covering_cameras(scene.cameras, np.median(means, 0), meshing.VIRTUAL_VIEWS, meshing.SCENE_CAP_DEG),
+            2 * trunc,
+        ),
+    ]
     pts, sem, ins = room_surface_samples(room, seed=room_index)
     w2c0 = np.linalg.inv(c2w[0])
     pts = pts @ w2c0[:3, :3].T + w2c0[:3, 3]
@@ -138,31 +143,59 @@ def main() -> None:
             from siu3r_core.meshing import _surface_points
 
             surf = np.concatenate([_surface_points(v) for v in views])
-            np.savez(npz, **cat, lo=surf.min(0), hi=surf.max(0), sem=np.concatenate([v.semantic for v in views]),
-                     ins=np.concatenate([v.instance for v in views]), voxel=voxel, trunc=trunc)
+            np.savez(
+                npz,
+                **cat,
+                lo=surf.min(0),
+                hi=surf.max(0),
+                sem=np.concatenate([v.semantic for v in views]),
+                ins=np.concatenate([v.instance for v in views]),
+                voxel=voxel,
+                trunc=trunc,
+            )
             row = {"room": i, "voxel_size": round(voxel, 5), "views": int(len(cat["depth"]))}
-            r = subprocess.run([sys.executable, __file__, "--ours-only", npz, "--repeats", str(args.repeats),
-                                "--threads", str(args.threads)], capture_output=True, text=True, check=True)
+            r = subprocess.run(
+                [
+                    sys.executable,
+                    __file__,
+                    "--ours-only",
+                    npz,
+                    "--repeats",
+                    str(args.repeats),
+                    "--threads",
+                    str(args.threads),
+                ],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             t = json.loads(r.stdout.strip().splitlines()[-1])
             o = np.load(npz + ".out.npz")
             row["open3d_note"] = "UniformTSDFVolume over the surface's bounding cube; marching cubes inside Open3D"
             m = trimesh.Trimesh(o["vertices"], o["faces"], process=False)
-            row["ours"] = {**{k: round(v, 3) for k, v in t.items()}, "faces": len(m.faces),
-                           **chamfer_f(np.asarray(trimesh.sample.sample_surface(m, 200_000, seed=0)[0]), gt)}
+            row["ours"] = {
+                **{k: round(v, 3) for k, v in t.items()},
+                "faces": len(m.faces),
+                **chamfer_f(np.asarray(trimesh.sample.sample_surface(m, 200_000, seed=0)[0]), gt),
+            }
             env = dict(os.environ, PYTHONPATH=args.open3d_path, LD_LIBRARY_PATH=args.ld_path)
             script = os.path.join(tmp, "o3d_fuse.py")
             Path(script).write_text(O3D_SCRIPT)
             out = os.path.join(tmp, "o3d.npz")
-            r = subprocess.run([args.open3d_python, script, npz, out, str(args.repeats)], env=env,
-                               capture_output=True, text=True)
+            r = subprocess.run(
+                [args.open3d_python, script, npz, out, str(args.repeats)], env=env, capture_output=True, text=True
+            )
             if r.returncode != 0:
                 row["open3d"] = {"error": r.stderr.strip().splitlines()[-1:]}
             else:
                 t = json.loads(r.stdout.strip().splitlines()[-1])
                 o = np.load(out)
                 m = trimesh.Trimesh(o["vertices"], o["faces"], process=False)
-                row["open3d"] = {**{k: round(v, 3) for k, v in t.items()}, "faces": len(m.faces),
-                                 **chamfer_f(np.asarray(trimesh.sample.sample_surface(m, 200_000, seed=0)[0]), gt)}
+                row["open3d"] = {
+                    **{k: round(v, 3) for k, v in t.items()},
+                    "faces": len(m.faces),
+                    **chamfer_f(np.asarray(trimesh.sample.sample_surface(m, 200_000, seed=0)[0]), gt),
+                }
         if "median_s" in row.get("open3d", {}):
             row["open3d_time_ratio_vs_ours"] = round(row["open3d"]["median_s"] / row["ours"]["median_s"], 3)
         rows.append(row)

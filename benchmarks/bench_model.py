@@ -20,6 +20,7 @@ then ``torch.profiler``'s operator table (self CPU time) and, with ``--flops``, 
 
 Numbers are reported, never asserted.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -113,8 +114,12 @@ def worker_large(checkpoint: str, mode: str, repeats: int, threads: int, fixture
             walls.append(time.perf_counter() - w)
             cpus.append(time.process_time() - c)
     return {
-        "load_s": load_s, "forward_min_s": min(walls), "forward_median_s": statistics.median(walls),
-        "cpu_min_s": min(cpus), "peak_rss_mb": _peak_rss_mb(), "fidelity": _fidelity(out, g),
+        "load_s": load_s,
+        "forward_min_s": min(walls),
+        "forward_median_s": statistics.median(walls),
+        "cpu_min_s": min(cpus),
+        "peak_rss_mb": _peak_rss_mb(),
+        "fidelity": _fidelity(out, g),
     }
 
 
@@ -133,8 +138,13 @@ def worker_tiny(repeats: int, threads: int, size: int) -> dict:
 
     def step() -> None:
         out = model(images, k)
-        loss = (out.means.square().mean() + out.opacities.mean() + out.sh.square().mean()
-                + out.class_logits.logsumexp(-1).mean() + out.mask_logits.sigmoid().mean())
+        loss = (
+            out.means.square().mean()
+            + out.opacities.mean()
+            + out.sh.square().mean()
+            + out.class_logits.logsumexp(-1).mean()
+            + out.mask_logits.sigmoid().mean()
+        )
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -153,8 +163,14 @@ def worker_tiny(repeats: int, threads: int, size: int) -> dict:
         t = time.perf_counter()
         step()
         stp.append(time.perf_counter() - t)
-    return {"params": n_params, "forward_min_s": min(fwd), "forward_median_s": statistics.median(fwd),
-            "step_min_s": min(stp), "step_median_s": statistics.median(stp), "peak_rss_mb": _peak_rss_mb()}
+    return {
+        "params": n_params,
+        "forward_min_s": min(fwd),
+        "forward_median_s": statistics.median(fwd),
+        "step_min_s": min(stp),
+        "step_median_s": statistics.median(stp),
+        "peak_rss_mb": _peak_rss_mb(),
+    }
 
 
 _STAGES = {
@@ -185,19 +201,23 @@ def profile_large(fixture: Path, fast: bool, views: int, flops: bool, ops: int, 
         model(images, k, fast=fast)  # warm-up
         for stage, mods in _STAGES.items():
             for mod in mods(model):
+
                 def pre(mod, inp):
                     mod._bench_t0 = time.perf_counter()
 
                 def post(mod, inp, out, stage=stage):
                     spent[stage] += time.perf_counter() - mod._bench_t0
+
                 hooks += [mod.register_forward_pre_hook(pre), mod.register_forward_hook(post)]
         t = time.perf_counter()
         model(images, k, fast=fast)
         total = time.perf_counter() - t
         for h in hooks:
             h.remove()
-        print(f"{'fast' if fast else 'exact'} forward, {views} views: {total:.3f} s "
-              f"(load average {os.getloadavg()[0]:.2f}) [{_cpu()}]")
+        print(
+            f"{'fast' if fast else 'exact'} forward, {views} views: {total:.3f} s "
+            f"(load average {os.getloadavg()[0]:.2f}) [{_cpu()}]"
+        )
         for stage, v in spent.items():
             print(f"  {stage:20s} {v:7.3f} s  {100 * v / total:5.1f} %")
         print(f"  {'rest':20s} {total - sum(spent.values()):7.3f} s")
@@ -220,8 +240,7 @@ def profile_large(fixture: Path, fast: bool, views: int, flops: bool, ops: int, 
 # ----------------------------------------------------------------------------- driver
 def _run_worker(args: list[str], timeout: int = 1800) -> dict:
     env = {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
-    proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, env=env,
-                          timeout=timeout)
+    proc = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, env=env, timeout=timeout)
     if proc.returncode != 0:
         raise RuntimeError(f"worker {args} failed:\n{proc.stderr[-3000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -233,8 +252,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--checkpoint", help="release-style checkpoint (default: generated from the fixture)")
-    ap.add_argument("--fixture", default=str(FIXTURE),
-                    help="golden fixture directory (default: the shipped cut; the full one compares every Gaussian)")
+    ap.add_argument(
+        "--fixture",
+        default=str(FIXTURE),
+        help="golden fixture directory (default: the shipped cut; the full one compares every Gaussian)",
+    )
     ap.add_argument("--tiny-size", type=int, default=256)
     ap.add_argument("--skip-large", action="store_true")
     ap.add_argument("--skip-fast", action="store_true")
@@ -263,8 +285,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    result: dict = {"threads": args.threads, "cpu": _cpu(), "torch": torch.__version__,
-                    "nproc": os.cpu_count()}
+    result: dict = {"threads": args.threads, "cpu": _cpu(), "torch": torch.__version__, "nproc": os.cpu_count()}
     common = ["--threads", str(args.threads), "--repeats", str(args.repeats), "--fixture", str(fixture)]
     with tempfile.TemporaryDirectory(prefix="siu3r_bench_") as tmp:
         if not args.skip_large:
@@ -273,19 +294,33 @@ def main(argv: list[str] | None = None) -> int:
                 ckpt = str(Path(tmp) / "release_like.ckpt")
                 _run_worker(["--worker", "make-ckpt", "--checkpoint", ckpt, *common])
             exact = _run_worker(["--worker", "large", "--mode", "exact", "--checkpoint", ckpt, *common])
-            result.update(large_forward_s=exact["forward_min_s"], large_forward_median_s=exact["forward_median_s"],
-                          large_cpu_s=exact["cpu_min_s"], large_peak_rss_mb=exact["peak_rss_mb"],
-                          large_load_s=exact["load_s"], large_fidelity=exact["fidelity"])
+            result.update(
+                large_forward_s=exact["forward_min_s"],
+                large_forward_median_s=exact["forward_median_s"],
+                large_cpu_s=exact["cpu_min_s"],
+                large_peak_rss_mb=exact["peak_rss_mb"],
+                large_load_s=exact["load_s"],
+                large_fidelity=exact["fidelity"],
+            )
             if not args.skip_fast:
                 fast = _run_worker(["--worker", "large", "--mode", "fast", "--checkpoint", ckpt, *common])
-                result.update(fast_forward_s=fast["forward_min_s"], fast_forward_median_s=fast["forward_median_s"],
-                              fast_cpu_s=fast["cpu_min_s"], fast_peak_rss_mb=fast["peak_rss_mb"],
-                              fast_fidelity=fast["fidelity"],
-                              fast_vs_exact_time=fast["forward_min_s"] / exact["forward_min_s"])
+                result.update(
+                    fast_forward_s=fast["forward_min_s"],
+                    fast_forward_median_s=fast["forward_median_s"],
+                    fast_cpu_s=fast["cpu_min_s"],
+                    fast_peak_rss_mb=fast["peak_rss_mb"],
+                    fast_fidelity=fast["fidelity"],
+                    fast_vs_exact_time=fast["forward_min_s"] / exact["forward_min_s"],
+                )
     tiny = _run_worker(["--worker", "tiny", "--tiny-size", str(args.tiny_size), *common])
-    result.update(tiny_params=tiny["params"], tiny_forward_s=tiny["forward_min_s"],
-                  tiny_forward_median_s=tiny["forward_median_s"], tiny_step_s=tiny["step_min_s"],
-                  tiny_step_median_s=tiny["step_median_s"], tiny_size=args.tiny_size)
+    result.update(
+        tiny_params=tiny["params"],
+        tiny_forward_s=tiny["forward_min_s"],
+        tiny_forward_median_s=tiny["forward_median_s"],
+        tiny_step_s=tiny["step_min_s"],
+        tiny_step_median_s=tiny["step_median_s"],
+        tiny_size=args.tiny_size,
+    )
     try:
         result["load_average_1min"] = os.getloadavg()[0]
     except OSError:

@@ -12,6 +12,7 @@ Usage::
 
     OMP_NUM_THREADS=2 OMP_WAIT_POLICY=PASSIVE PYTHONPATH=src python benchmarks/bench_precision_labels.py [--json]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,10 +31,12 @@ def compare(exact, fast) -> dict:
     import numpy as np
 
     ge, gf = exact.scene.gaussians, fast.scene.gaussians
-    views_sem = [np.mean(a.semantic == b.semantic) for a, b in zip(exact.scene.views, fast.scene.views)
-                 if a.semantic is not None]
-    views_ins = [np.mean(a.instance == b.instance) for a, b in zip(exact.scene.views, fast.scene.views)
-                 if a.instance is not None]
+    views_sem = [
+        np.mean(a.semantic == b.semantic) for a, b in zip(exact.scene.views, fast.scene.views) if a.semantic is not None
+    ]
+    views_ins = [
+        np.mean(a.instance == b.instance) for a, b in zip(exact.scene.views, fast.scene.views) if a.instance is not None
+    ]
     return {
         "gaussian_semantic_agreement": float((ge.semantic_label == gf.semantic_label).double().mean()),
         "gaussian_instance_agreement": float((ge.instance_label == gf.instance_label).double().mean()),
@@ -79,22 +82,31 @@ def main(argv: list[str] | None = None) -> int:
                 if i:  # the first round warms up
                     times[name].append(preds[name].timings["forward"])
         r = compare(preds["exact"], preds["fast"])
-        r.update({f"{n}_forward_{s}_s": f(t) for n, t in times.items()
-                  for s, f in (("min", min), ("median", statistics.median))})
-        r["fast_over_exact"] = {"min": r["fast_forward_min_s"] / r["exact_forward_min_s"],
-                                "median": r["fast_forward_median_s"] / r["exact_forward_median_s"]}
+        r.update(
+            {
+                f"{n}_forward_{s}_s": f(t)
+                for n, t in times.items()
+                for s, f in (("min", min), ("median", statistics.median))
+            }
+        )
+        r["fast_over_exact"] = {
+            "min": r["fast_forward_min_s"] / r["exact_forward_min_s"],
+            "median": r["fast_forward_median_s"] / r["exact_forward_median_s"],
+        }
         result["scenes"][room.name] = r
     if args.json:
         print(json.dumps(result, indent=1))
         return 0
     print(f"cpu: {cpu}; model {result['model']}")
     for name, r in result["scenes"].items():
-        print(f"{name}: gaussians semantic {r['gaussian_semantic_agreement']:.4%} instance "
-              f"{r['gaussian_instance_agreement']:.4%}; views semantic {r['view_semantic_agreement']:.4%} instance "
-              f"{r['view_instance_agreement']:.4%}; instances {r['instances']}; means max |d| "
-              f"{r['means_max_abs_diff']:.3g}; forward exact {r['exact_forward_median_s']:.3f} s, fast "
-              f"{r['fast_forward_median_s']:.3f} s (fast/exact min {r['fast_over_exact']['min']:.2f}x, median "
-              f"{r['fast_over_exact']['median']:.2f}x)  [{cpu}]")
+        print(
+            f"{name}: gaussians semantic {r['gaussian_semantic_agreement']:.4%} instance "
+            f"{r['gaussian_instance_agreement']:.4%}; views semantic {r['view_semantic_agreement']:.4%} instance "
+            f"{r['view_instance_agreement']:.4%}; instances {r['instances']}; means max |d| "
+            f"{r['means_max_abs_diff']:.3g}; forward exact {r['exact_forward_median_s']:.3f} s, fast "
+            f"{r['fast_forward_median_s']:.3f} s (fast/exact min {r['fast_over_exact']['min']:.2f}x, median "
+            f"{r['fast_over_exact']['median']:.2f}x)  [{cpu}]"
+        )
     return 0
 
 

@@ -29,6 +29,7 @@ the authors' layout with the golden fixture's deterministic weights (``large``; 
     python tests/fixtures/official_siu3r/make_state_dict.py tests/fixtures/official_siu3r/manifest.json --out sd.pt
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/bench_referral.py --rooms 10 --threads 1 --checkpoint sd.pt
 """
+
 from __future__ import annotations
 
 import argparse
@@ -96,8 +97,11 @@ def room_sentences(scene, views, c2w0, size):
             out.append((f"the {nn} closest to the camera", "camera", [ds[0]]))
         if dist[ds[-1]] > 1.15 * dist[ds[-2]]:
             out.append((f"the {nn} farthest from the camera", "camera", [ds[-1]]))
-        for word, key, margin in (("biggest", lambda o: o.volume(), 0.2), ("smallest", lambda o: -o.volume(), 0.2),
-                                  ("tallest", lambda o: float(box(o)[1][2]), 0.15)):
+        for word, key, margin in (
+            ("biggest", lambda o: o.volume(), 0.2),
+            ("smallest", lambda o: -o.volume(), 0.2),
+            ("tallest", lambda o: float(box(o)[1][2]), 0.15),
+        ):
             vals = sorted(group, key=key, reverse=True)
             a, b = abs(key(vals[0])), abs(key(vals[1]))
             if (a > (1 + margin) * b) if word != "smallest" else (b > (1 + margin) * a):
@@ -107,7 +111,8 @@ def room_sentences(scene, views, c2w0, size):
                 continue
             for o in group:
                 if footprint_distance(o, anchor) <= 0.35 and all(
-                        footprint_distance(p, anchor) > 0.8 for p in group if p is not o):
+                    footprint_distance(p, anchor) > 0.8 for p in group if p is not o
+                ):
                     out.append((f"the {nn} next to the {noun(anchor.cls)}", "next to", [o.instance]))
         if len(group) == 2:
             out.append((f"the two {nn}s", "count", sorted(o.instance for o in group)))
@@ -154,17 +159,21 @@ def oracle_geometry(views, k_px, poses, classes):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rooms", type=int, default=40, help="rooms to try (those without a 2-4 instance class add "
-                                                          "no sentence)")
+    ap.add_argument(
+        "--rooms", type=int, default=40, help="rooms to try (those without a 2-4 instance class add no sentence)"
+    )
     ap.add_argument("--seed", type=int, default=31)
     ap.add_argument("--frames", type=str, default="0,5", help="the two context frames of each room's path")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None, help="also write the per-sentence records here")
-    ap.add_argument("--checkpoint", type=str, default=None,
-                    help="model file or name (default: the bundled tiny model); e.g. the authors' layout: the golden "
-                         "fixture's state dict saved by its make_state_dict.py --out")
-    ap.add_argument("--config", type=str, default=None, help="model config for checkpoints without one "
-                                                             "(default large)")
+    ap.add_argument(
+        "--checkpoint",
+        type=str,
+        default=None,
+        help="model file or name (default: the bundled tiny model); e.g. the authors' layout: the golden "
+        "fixture's state dict saved by its make_state_dict.py --out",
+    )
+    ap.add_argument("--config", type=str, default=None, help="model config for checkpoints without one (default large)")
     args = ap.parse_args()
     setup_threads(args.threads)
     import numpy as np
@@ -180,8 +189,12 @@ def main() -> None:
     pred = Predictor(args.checkpoint, config=args.config)
     h, w = pred.cfg.image_size
     frames = [int(f) for f in args.frames.split(",")]
-    methods = {"a_class_name": (False, False), "b_resolver": (False, True), "c_text_module": (True, False),
-               "d_module_resolver": (True, True)}
+    methods = {
+        "a_class_name": (False, False),
+        "b_resolver": (False, True),
+        "c_text_module": (True, False),
+        "d_module_resolver": (True, True),
+    }
     has_module = pred.text_module_trained
     records = []
     t0 = time.perf_counter()
@@ -203,16 +216,37 @@ def main() -> None:
         inst = np.stack([v.instance for v in views])
         cls_of = {o.instance: o.cls for o in scene.objects}
         oracle = oracle_geometry(views, k, poses, pred.class_table)
-        for (text, kind, ids) in sents:
+        for text, kind, ids in sents:
             ref = resolve_referral(text, oracle, pred.text_encoder, pred.class_table)
-            first = min(o.id for o in oracle.objects if o.class_id == (ref.class_id if ref else -1)) \
-                if ref is not None and ref.class_id is not None else -1
+            first = (
+                min(o.id for o in oracle.objects if o.class_id == (ref.class_id if ref else -1))
+                if ref is not None and ref.class_id is not None
+                else -1
+            )
             ok = bool(ref is not None and ref.instance_ids == ids)
-            records.append({"room": r, "text": text, "kind": kind, "method": "oracle_resolver",
-                            "correct": ok, "picked": ok, "iou": None,
-                            "note": ref.note if ref is not None else "plain"})
-            records.append({"room": r, "text": text, "kind": kind, "method": "oracle_first_of_class",
-                            "correct": ids == [first], "picked": ids == [first], "iou": None})
+            records.append(
+                {
+                    "room": r,
+                    "text": text,
+                    "kind": kind,
+                    "method": "oracle_resolver",
+                    "correct": ok,
+                    "picked": ok,
+                    "iou": None,
+                    "note": ref.note if ref is not None else "plain",
+                }
+            )
+            records.append(
+                {
+                    "room": r,
+                    "text": text,
+                    "kind": kind,
+                    "method": "oracle_first_of_class",
+                    "correct": ids == [first],
+                    "picked": ids == [first],
+                    "iou": None,
+                }
+            )
         for name, (module, relations) in methods.items():
             if module and not has_module:
                 continue
@@ -222,9 +256,19 @@ def main() -> None:
                 m = sel.masks.numpy().astype(bool)
                 inter, union = int((m & gt).sum()), int((m | gt).sum())
                 iou = inter / union if union else 0.0
-                records.append({"room": r, "text": text, "kind": kind, "method": name, "iou": iou,
-                                "correct": iou >= 0.5, "picked": picked_target(m, inst, ids, cls_of),
-                                "selected": int(sel.instance_id), "note": sel.note})
+                records.append(
+                    {
+                        "room": r,
+                        "text": text,
+                        "kind": kind,
+                        "method": name,
+                        "iou": iou,
+                        "correct": iou >= 0.5,
+                        "picked": picked_target(m, inst, ids, cls_of),
+                        "selected": int(sel.instance_id),
+                        "note": sel.note,
+                    }
+                )
         pred.text_module_trained = has_module
         print(f"room {r}: {len(sents)} sentences ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     rows = defaultdict(list)
@@ -234,8 +278,10 @@ def main() -> None:
     names = ["oracle_first_of_class", "oracle_resolver"] + [m for m in methods if (m[0] in "ab" or has_module)]
     kinds = ["all"] + sorted({rec["kind"] for rec in records})
     n = len({(rec["room"], rec["text"]) for rec in records})
-    print(f"{n} sentences in {len({rec['room'] for rec in records})} rooms; checkpoint {pred.checkpoint.name}; "
-          f"{time.perf_counter() - t0:.0f} s")
+    print(
+        f"{n} sentences in {len({rec['room'] for rec in records})} rooms; checkpoint {pred.checkpoint.name}; "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
     print("cells: picked the target among its class % / Acc@0.5 % / text mIoU (oracle rows: exact instance)")
     print("| method | " + " | ".join(kinds) + " |")
     print("|---|" + "---|" * len(kinds))

@@ -19,6 +19,7 @@ Usage: OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_render.py [--threads 2] [
 the 420-channel render through that file's compositor against this one's and one RGB render, alternated in one
 process, and checks that both give the same feature image.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -141,24 +142,68 @@ def build_phases(size: int, with_features: bool = True) -> tuple[dict, dict]:
 
     def forward(backend):
         with torch.no_grad():
-            return rasterize(scene["means"], scene["quats"], scene["scales"], scene["opacities"], scene["sh"],
-                             viewmats, Ks, size, size, backend=backend)
+            return rasterize(
+                scene["means"],
+                scene["quats"],
+                scene["scales"],
+                scene["opacities"],
+                scene["sh"],
+                viewmats,
+                Ks,
+                size,
+                size,
+                backend=backend,
+            )
 
     def forward_backward(backend):
-        out = rasterize(params["means"], params["quats"], params["scales"], params["opacities"], params["sh"],
-                        viewmats, Ks, size, size, backend=backend)
+        out = rasterize(
+            params["means"],
+            params["quats"],
+            params["scales"],
+            params["opacities"],
+            params["sh"],
+            viewmats,
+            Ks,
+            size,
+            size,
+            backend=backend,
+        )
         (out.rgb.square().sum() + out.depth.sum() + out.alpha.sum()).backward()
         for p in params.values():
             p.grad = None
 
     def features(backend):
         with torch.no_grad():
-            return rasterize(scene["means"], scene["quats"], scene["scales"], scene["opacities"], None,
-                             viewmats, Ks, size, size, features=feats, render_rgb=False, backend=backend)
+            return rasterize(
+                scene["means"],
+                scene["quats"],
+                scene["scales"],
+                scene["opacities"],
+                None,
+                viewmats,
+                Ks,
+                size,
+                size,
+                features=feats,
+                render_rgb=False,
+                backend=backend,
+            )
 
     def features_backward(backend):
-        out = rasterize(params["means"], params["quats"], params["scales"], params["opacities"], None,
-                        viewmats, Ks, size, size, features=feat_leaf, render_rgb=False, backend=backend)
+        out = rasterize(
+            params["means"],
+            params["quats"],
+            params["scales"],
+            params["opacities"],
+            None,
+            viewmats,
+            Ks,
+            size,
+            size,
+            features=feat_leaf,
+            render_rgb=False,
+            backend=backend,
+        )
         out.features.square().sum().backward()
         for p in list(params.values()) + [feat_leaf]:
             p.grad = None
@@ -170,8 +215,18 @@ def build_phases(size: int, with_features: bool = True) -> tuple[dict, dict]:
 def probe_memory(phase: str, backend: str, threads: int, size: int) -> dict:
     """In a fresh process: RSS after building the scene (features only for the feature phases), then the peak
     RSS of one call of ``phase``."""
-    cmd = [sys.executable, os.path.abspath(__file__), "--probe", phase, "--backend", backend,
-           "--threads", str(threads), "--size", str(size)]
+    cmd = [
+        sys.executable,
+        os.path.abspath(__file__),
+        "--probe",
+        phase,
+        "--backend",
+        backend,
+        "--threads",
+        str(threads),
+        "--size",
+        str(size),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -197,8 +252,13 @@ def run(threads: int, runs: int, baseline_runs: int, size: int, skip_baseline: b
     torch.set_num_threads(threads)
     phases, info = build_phases(size)
     scene, viewmats, Ks = info["scene"], info["viewmats"], info["Ks"]
-    result: dict = {"gaussians": scene["means"].shape[0], "size": size, "threads": threads, "runs": runs,
-                    "torch": torch.__version__}
+    result: dict = {
+        "gaussians": scene["means"].shape[0],
+        "size": size,
+        "threads": threads,
+        "runs": runs,
+        "torch": torch.__version__,
+    }
     t0 = time.perf_counter()
     out = phases["forward"]("auto")
     result["first_call_s"] = time.perf_counter() - t0  # includes numba compile or cache load
@@ -223,9 +283,12 @@ def run(threads: int, runs: int, baseline_runs: int, size: int, skip_baseline: b
     for _ in range(runs):
         rgb_t.append(_timeit(lambda: phases["forward"](backend), 1)[0])
         feat_t.append(_timeit(lambda: phases["features420"](backend), 1)[0])
-    result["features420_vs_rgb"] = {"min": min(feat_t) / min(rgb_t),
-                                    "median": statistics.median(feat_t) / statistics.median(rgb_t),
-                                    "rgb_s": rgb_t, "features420_s": feat_t}
+    result["features420_vs_rgb"] = {
+        "min": min(feat_t) / min(rgb_t),
+        "median": statistics.median(feat_t) / statistics.median(rgb_t),
+        "rgb_s": rgb_t,
+        "features420_s": feat_t,
+    }
     result["ns_per_tile_pair_forward"] = 1e9 * result["forward_min_s"] / result["tile_pairs"]
     result["ns_per_box_pair_forward"] = 1e9 * result["forward_min_s"] / result["box_pairs"]
     if memory:
@@ -247,8 +310,9 @@ def run(threads: int, runs: int, baseline_runs: int, size: int, skip_baseline: b
         result["speedup"] = {k: base[f"{k}_s"] / result[f"{k}_s"] for k in PHASES}
         result["speedup_min"] = {k: base[f"{k}_min_s"] / result[f"{k}_min_s"] for k in PHASES}
         if memory:
-            result["memory_ratio_fb"] = (result["forward_backward_peak_delta_mb"]
-                                         / base["forward_backward_peak_delta_mb"])
+            result["memory_ratio_fb"] = (
+                result["forward_backward_peak_delta_mb"] / base["forward_backward_peak_delta_mb"]
+            )
     return result
 
 
@@ -275,22 +339,30 @@ def compare_kernel(path: str, threads: int, runs: int, size: int) -> dict:
         finally:
             ours.composite_numba = mine
 
-    outs = {name: with_kernel(fn, "features420").features for name, fn in (("this", mine),
-                                                                          ("other", other.composite_numba))}
+    outs = {
+        name: with_kernel(fn, "features420").features for name, fn in (("this", mine), ("other", other.composite_numba))
+    }
     phases["forward"]("numba")
     t: dict[str, list[float]] = {"rgb": [], "features420_this": [], "features420_other": []}
     for _ in range(runs):
-        for name, fn, phase in (("rgb", mine, "forward"), ("features420_this", mine, "features420"),
-                                ("features420_other", other.composite_numba, "features420")):
+        for name, fn, phase in (
+            ("rgb", mine, "forward"),
+            ("features420_this", mine, "features420"),
+            ("features420_other", other.composite_numba, "features420"),
+        ):
             t0 = time.perf_counter()
             with_kernel(fn, phase)
             t[name].append(time.perf_counter() - t0)
     res = {k: {"min_s": min(v), "median_s": statistics.median(v)} for k, v in t.items()}
     for k in ("features420_this", "features420_other"):
-        res[f"{k}/rgb"] = {"min": min(t[k]) / min(t["rgb"]),
-                           "median": statistics.median(t[k]) / statistics.median(t["rgb"])}
-    res["this/other"] = {"min": min(t["features420_this"]) / min(t["features420_other"]),
-                         "median": statistics.median(t["features420_this"]) / statistics.median(t["features420_other"])}
+        res[f"{k}/rgb"] = {
+            "min": min(t[k]) / min(t["rgb"]),
+            "median": statistics.median(t[k]) / statistics.median(t["rgb"]),
+        }
+    res["this/other"] = {
+        "min": min(t["features420_this"]) / min(t["features420_other"]),
+        "median": statistics.median(t["features420_this"]) / statistics.median(t["features420_other"]),
+    }
     res["max_abs_diff_features"] = float((outs["this"] - outs["other"]).abs().max())
     res["load_average"] = os.getloadavg()
     return res
@@ -320,11 +392,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
         return 0
-    print(f"{res['gaussians']} Gaussians -> {res['size']}x{res['size']}, {res['threads']} threads, "
-          f"backend {res['backend']} (first call {res['first_call_s']:.2f} s), coverage {res['coverage']:.3f}")
+    print(
+        f"{res['gaussians']} Gaussians -> {res['size']}x{res['size']}, {res['threads']} threads, "
+        f"backend {res['backend']} (first call {res['first_call_s']:.2f} s), coverage {res['coverage']:.3f}"
+    )
     base = res.get("baseline_torch")
-    labels = {"forward": "forward", "forward_backward": "forward+backward", "features420": "features 420",
-              "features420_backward": "features 420 f+b"}
+    labels = {
+        "forward": "forward",
+        "forward_backward": "forward+backward",
+        "features420": "features 420",
+        "features420_backward": "features 420 f+b",
+    }
     for key in PHASES:
         line = f"{labels[key]:17s} min {res[key + '_min_s']:.3f} median {res[key + '_s']:.3f} s"
         if key + "_peak_rss_mb" in res:
@@ -338,12 +416,18 @@ def main(argv: list[str] | None = None) -> int:
     q = res["features420_vs_rgb"]
     print(f"features 420 / one RGB render (alternated): min {q['min']:.2f}x, median {q['median']:.2f}x")
     if "rss_scene_mb" in res:
-        print(f"(RSS with torch + scene loaded, before rendering: {res['rss_scene_mb']:.0f} MB, plus the [N, 420] "
-              "feature tables in the feature phases; '+' = above that)")
-    print(f"dense tile pairs {res['tile_pairs'] / 1e6:.1f} M: {res['ns_per_tile_pair_forward']:.2f} ns/pair forward"
-          + (f" (baseline {base['ns_per_tile_pair_forward']:.1f} ns/pair)" if base else ""))
-    print(f"3-sigma box pairs {res['box_pairs'] / 1e6:.2f} M: {res['ns_per_box_pair_forward']:.1f} ns/pair "
-          "(whole forward incl. projection and SH, over the pairs the kernel visits)")
+        print(
+            f"(RSS with torch + scene loaded, before rendering: {res['rss_scene_mb']:.0f} MB, plus the [N, 420] "
+            "feature tables in the feature phases; '+' = above that)"
+        )
+    print(
+        f"dense tile pairs {res['tile_pairs'] / 1e6:.1f} M: {res['ns_per_tile_pair_forward']:.2f} ns/pair forward"
+        + (f" (baseline {base['ns_per_tile_pair_forward']:.1f} ns/pair)" if base else "")
+    )
+    print(
+        f"3-sigma box pairs {res['box_pairs'] / 1e6:.2f} M: {res['ns_per_box_pair_forward']:.1f} ns/pair "
+        "(whole forward incl. projection and SH, over the pairs the kernel visits)"
+    )
     return 0
 
 

@@ -5,6 +5,7 @@
 Reports per scene: layout generation, rendering, writing (JPEG/PNG + IoU matrix) and total seconds.
 Target (issue 5): a 30-frame 256x256 scene in under 10 s on one core.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,15 +40,32 @@ def main() -> None:
             res = write_processed_scene(Path(tmp) / scene_name(i), scene, args.size)
             t2 = time.perf_counter()
             s = res["summary"]
-            rows.append({"scene": s["scene"], "room": s["room_type"], "objects": s["objects"],
-                         "parts": sum(len(o.parts) for o in scene.objects), "layout_s": round(t1 - t0, 3),
-                         "render_s": s["render_s"], "write_iou_s": round(s["total_s"] - s["render_s"], 3),
-                         "total_s": round(t2 - t0, 3)})
+            rows.append(
+                {
+                    "scene": s["scene"],
+                    "room": s["room_type"],
+                    "objects": s["objects"],
+                    "parts": sum(len(o.parts) for o in scene.objects),
+                    "layout_s": round(t1 - t0, 3),
+                    "render_s": s["render_s"],
+                    "write_iou_s": round(s["total_s"] - s["render_s"], 3),
+                    "total_s": round(t2 - t0, 3),
+                }
+            )
     for r in rows:
         print(json.dumps(r))
     tot = np.array([r["total_s"] for r in rows])
-    print(json.dumps({"size": args.size, "frames": args.frames, "scenes": args.scenes,
-                      "mean_total_s": round(float(tot.mean()), 3), "max_total_s": round(float(tot.max()), 3)}))
+    print(
+        json.dumps(
+            {
+                "size": args.size,
+                "frames": args.frames,
+                "scenes": args.scenes,
+                "mean_total_s": round(float(tot.mean()), 3),
+                "max_total_s": round(float(tot.max()), 3),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ Usage: OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_train.py [--threads 2] [-
        [--data DIR] [--no-ddp] [--json]
 Without --data a small synthetic dataset is generated in a temporary directory.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -49,18 +50,39 @@ def step_split(data: Path, size: int, steps: int, batch: int) -> dict:
         for k in ("forward", "render", "losses"):
             parts[k].append(so.timings[k])
     return {f"{k}_s": round(statistics.median(v), 4) for k, v in parts.items()} | {
-        "step_min_s": round(min(parts["step"]), 4)}
+        "step_min_s": round(min(parts["step"]), 4)
+    }
 
 
 def ddp_throughput(data: Path, size: int, steps: int, nproc: int, tmp: Path, threads: int) -> float:
     """Samples per second of ``siu3r train`` with ``nproc`` gloo processes (first step excluded)."""
     run = tmp / f"ddp{nproc}"
     exe = Path(sys.executable).parent
-    cmd = ([str(exe / "torchrun"), "--standalone", "--nproc_per_node", str(nproc), "-m", "siu3r_cli"]
-           if nproc > 1 else [sys.executable, "-m", "siu3r_cli"])
-    cmd += ["train", "--config", "tiny", "--data", str(data), "--out", str(run), "--steps", str(steps + 1),
-            "--batch-size", "1", "--set", f"image_size={size}", "--set", "val_every=0",
-            "--set", f"checkpoint_every={steps + 1}", "--quiet"]
+    cmd = (
+        [str(exe / "torchrun"), "--standalone", "--nproc_per_node", str(nproc), "-m", "siu3r_cli"]
+        if nproc > 1
+        else [sys.executable, "-m", "siu3r_cli"]
+    )
+    cmd += [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(data),
+        "--out",
+        str(run),
+        "--steps",
+        str(steps + 1),
+        "--batch-size",
+        "1",
+        "--set",
+        f"image_size={size}",
+        "--set",
+        "val_every=0",
+        "--set",
+        f"checkpoint_every={steps + 1}",
+        "--quiet",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": str(max(1, threads // nproc))}
     subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
@@ -91,13 +113,24 @@ def main() -> None:
             data = tmp / "data"
             generate_dataset(data, SyntheticConfig(num_scenes=3, seed=5, size=args.size, frames=24, val_scenes=1))
         res = step_split(data, args.size, args.steps, args.batch)
-        res = {"tiny_step_s": res["step_s"], **res, "batch": args.batch, "size": args.size,
-               "peak_rss_mb": round(peak_rss_mb(), 1), "threads": args.threads}
+        res = {
+            "tiny_step_s": res["step_s"],
+            **res,
+            "batch": args.batch,
+            "size": args.size,
+            "peak_rss_mb": round(peak_rss_mb(), 1),
+            "threads": args.threads,
+        }
         if not args.no_ddp:
             one = ddp_throughput(data, args.size, args.steps, 1, tmp, args.threads)
             two = ddp_throughput(data, args.size, args.steps, 2, tmp, args.threads)
-            res.update({"samples_per_s_1proc": round(one, 3), "samples_per_s_2proc": round(two, 3),
-                        "ddp_scaling_2_over_1": round(two / one, 3)})
+            res.update(
+                {
+                    "samples_per_s_1proc": round(one, 3),
+                    "samples_per_s_2proc": round(two, 3),
+                    "ddp_scaling_2_over_1": round(two / one, 3),
+                }
+            )
     if args.json:
         print(json.dumps(res, indent=1))
     else:

@@ -36,6 +36,7 @@ Usage::
 
 Numbers are reported, never asserted.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -108,9 +109,11 @@ def build_official(src: Path, sd: dict, views: int):
         model = Model(model_cfg)
     model.load_state_dict({k: sd[k] for k in keys}, strict=True, assign=True)
     ga = model.gaussian_adapter  # rebuild the one module with a non-persistent buffer, with their constructor
-    model.gaussian_adapter = type(ga)(model_cfg.gaussian_head.gaussian_scale_min,
-                                      model_cfg.gaussian_head.gaussian_scale_max,
-                                      sh_degree=model_cfg.gaussian_head.sh_degree)
+    model.gaussian_adapter = type(ga)(
+        model_cfg.gaussian_head.gaussian_scale_min,
+        model_cfg.gaussian_head.gaussian_scale_max,
+        sh_degree=model_cfg.gaussian_head.sh_degree,
+    )
     left = [n for n, t in list(model.named_parameters()) + list(model.named_buffers()) if t.is_meta]
     if left:
         raise RuntimeError(f"official model tensors left on meta: {left[:5]}")
@@ -119,10 +122,15 @@ def build_official(src: Path, sd: dict, views: int):
 
 def run_official(model, images, k) -> dict:
     g, seg_out, _masks, infos, _scores = model(images, k, enable_query_class_logit_lift=True)
-    return {"means": g.means, "opacities": g.opacities,
-            "class_logits": seg_out.class_queries_logits, "mask_logits": seg_out.masks_queries_logits,
-            "semantic": g.semantic_labels, "instance": g.instance_labels,
-            "segments": [[s["id"], s["label_id"]] for s in infos[0]]}
+    return {
+        "means": g.means,
+        "opacities": g.opacities,
+        "class_logits": seg_out.class_queries_logits,
+        "mask_logits": seg_out.masks_queries_logits,
+        "semantic": g.semantic_labels,
+        "instance": g.instance_labels,
+        "segments": [[s["id"], s["label_id"]] for s in infos[0]],
+    }
 
 
 # ----------------------------------------------------------------------------- ours
@@ -151,12 +159,19 @@ def run_ours(model, images, k, fast: bool, stages: tuple[str, ...] | None = None
         out = model(images, k, fast=fast)
     finally:
         model.fast_stages = saved
-    res = panoptic_postprocess(out.class_logits, out.mask_logits, target_size=out.image_size,
-                               with_query_class_probs=True)
+    res = panoptic_postprocess(
+        out.class_logits, out.mask_logits, target_size=out.image_size, with_query_class_probs=True
+    )
     sem, ins = gaussian_labels(res)
-    return {"means": out.means, "opacities": out.opacities, "class_logits": out.class_logits,
-            "mask_logits": out.mask_logits, "semantic": sem, "instance": ins,
-            "segments": [[s.id, s.label_id] for s in res[0].segments]}
+    return {
+        "means": out.means,
+        "opacities": out.opacities,
+        "class_logits": out.class_logits,
+        "mask_logits": out.mask_logits,
+        "semantic": sem,
+        "instance": ins,
+        "segments": [[s.id, s.label_id] for s in res[0].segments],
+    }
 
 
 # ----------------------------------------------------------------------------- comparison
@@ -188,14 +203,19 @@ def bench_views(views: int, variants: dict, fixture: Path, repeats: int, warmup:
                 t = time.perf_counter()
                 outs[name] = fn(images, k)
                 times[name].append(time.perf_counter() - t)
-    res: dict = {"views": views, "times_s": times,
-                 "min_s": {n: min(t) for n, t in times.items()},
-                 "median_s": {n: statistics.median(t) for n, t in times.items()}}
+    res: dict = {
+        "views": views,
+        "times_s": times,
+        "min_s": {n: min(t) for n, t in times.items()},
+        "median_s": {n: statistics.median(t) for n, t in times.items()},
+    }
     ratios = {}
     for a, b in (("exact", "official"), ("fast", "official"), ("fast", "exact")):
         if a in times and b in times:
-            ratios[f"{a}/{b}"] = {"min": res["min_s"][a] / res["min_s"][b],
-                                  "median": res["median_s"][a] / res["median_s"][b]}
+            ratios[f"{a}/{b}"] = {
+                "min": res["min_s"][a] / res["min_s"][b],
+                "median": res["median_s"][a] / res["median_s"][b],
+            }
     res["ratios"] = ratios
     agree = {}
     if "official" in outs:
@@ -206,8 +226,10 @@ def bench_views(views: int, variants: dict, fixture: Path, repeats: int, warmup:
         if name.startswith("fast") and "exact" in outs:
             agree[f"{name}_vs_exact"] = agreement(outs[name], outs["exact"])
             if name != "fast":
-                ratios[f"{name}/exact"] = {"min": res["min_s"][name] / res["min_s"]["exact"],
-                                           "median": res["median_s"][name] / res["median_s"]["exact"]}
+                ratios[f"{name}/exact"] = {
+                    "min": res["min_s"][name] / res["min_s"]["exact"],
+                    "median": res["median_s"][name] / res["median_s"]["exact"],
+                }
     res["agreement"] = agree
     return res
 
@@ -222,9 +244,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--skip-fast", action="store_true")
-    ap.add_argument("--fast-stages", nargs="*", default=[], metavar="STAGE,STAGE",
-                    help="extra fast-mode variants, each a comma-separated set of bf16 stages (e.g. "
-                         "encoder,decoder,adapter,query_decoder,heads), timed and compared with exact mode")
+    ap.add_argument(
+        "--fast-stages",
+        nargs="*",
+        default=[],
+        metavar="STAGE,STAGE",
+        help="extra fast-mode variants, each a comma-separated set of bf16 stages (e.g. "
+        "encoder,decoder,adapter,query_decoder,heads), timed and compared with exact mode",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     setup_threads(args.threads)
@@ -234,12 +261,17 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     if args.official_src is not None and not (args.official_src / "src" / "models" / "model.py").exists():
-        print(f"error: {args.official_src} is not a checkout of WU-CVGL/SIU3R (no src/models/model.py)",
-              file=sys.stderr)
+        print(
+            f"error: {args.official_src} is not a checkout of WU-CVGL/SIU3R (no src/models/model.py)", file=sys.stderr
+        )
         return 2
-    result: dict = {"threads": args.threads, "torch": torch.__version__, "cpu": cpu_line(),
-                    "load_average_before": os.getloadavg(),
-                    "official": str(args.official_src) if args.official_src else None}
+    result: dict = {
+        "threads": args.threads,
+        "torch": torch.__version__,
+        "cpu": cpu_line(),
+        "load_average_before": os.getloadavg(),
+        "official": str(args.official_src) if args.official_src else None,
+    }
     if args.official_src is None:
         result["note"] = "no --official-src given: our model alone, no comparison with the authors' code"
     t = time.perf_counter()
@@ -271,19 +303,24 @@ def main(argv: list[str] | None = None) -> int:
         print(result["note"])
     cpu = f"  [{result['cpu']}]"
     print(f"cpu: {result['cpu']}")
-    print(f"threads {args.threads}, torch {result['torch']}, load average before "
-          f"{result['load_average_before'][0]:.2f} after {result['load_average_after'][0]:.2f}, "
-          f"peak RSS {result['peak_rss_mb']:.0f} MB (whole process)")
+    print(
+        f"threads {args.threads}, torch {result['torch']}, load average before "
+        f"{result['load_average_before'][0]:.2f} after {result['load_average_after'][0]:.2f}, "
+        f"peak RSS {result['peak_rss_mb']:.0f} MB (whole process)"
+    )
     for r in runs:
         print(f"--- {r['views']} views, {args.repeats} alternating repeats after {args.warmup} warm-up")
         for name in r["min_s"]:
-            print(f"  {name:9s} min {r['min_s'][name]:7.3f} s  median {r['median_s'][name]:7.3f} s  "
-                  f"all {' '.join(f'{x:.2f}' for x in r['times_s'][name])}{cpu}")
+            print(
+                f"  {name:9s} min {r['min_s'][name]:7.3f} s  median {r['median_s'][name]:7.3f} s  "
+                f"all {' '.join(f'{x:.2f}' for x in r['times_s'][name])}{cpu}"
+            )
         for name, q in r["ratios"].items():
             print(f"  {name:14s} min {q['min']:.3f}x  median {q['median']:.3f}x{cpu}")
         for name, a in r["agreement"].items():
-            print(f"  {name}: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
-                                             for k, v in a.items()))
+            print(
+                f"  {name}: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in a.items())
+            )
     return 0
 
 

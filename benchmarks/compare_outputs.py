@@ -28,6 +28,7 @@ Normalised, because they differ between two runs of the same code (found by runn
     eval/cache/<hex>/ -> eval/cache/<key>/ (the fingerprint.json inside is compared, paths normalised).
 Everything else, images, PLY, safetensors and every other byte, is compared exactly.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -88,8 +89,10 @@ def normalised_bytes(path: Path, roots: Roots) -> bytes:
             pass
     if path.suffix == ".pt" and zipfile.is_zipfile(path):
         with zipfile.ZipFile(path) as z:
-            return b"".join(info.filename.split("/", 1)[-1].encode() + b"\0" + z.read(info)
-                            for info in sorted(z.infolist(), key=lambda i: i.filename))
+            return b"".join(
+                info.filename.split("/", 1)[-1].encode() + b"\0" + z.read(info)
+                for info in sorted(z.infolist(), key=lambda i: i.filename)
+            )
     if path.suffix in TEXT_SUFFIXES:
         try:
             return _normalise_str(data.decode(), roots).encode()
@@ -106,8 +109,14 @@ class Runner:
     def __init__(self, out: Path, src: Path | None):
         self.out = out
         self.roots = roots_of(out, src)
-        self.env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1", MKL_NUM_THREADS="1",
-                        OMP_WAIT_POLICY="PASSIVE", PYTHONHASHSEED="0")
+        self.env = dict(
+            os.environ,
+            OMP_NUM_THREADS="1",
+            NUMBA_NUM_THREADS="1",
+            MKL_NUM_THREADS="1",
+            OMP_WAIT_POLICY="PASSIVE",
+            PYTHONHASHSEED="0",
+        )
         if src is not None:  # another checkout's code first on the path (the editable install stays behind it)
             self.env["PYTHONPATH"] = os.pathsep.join([str(src), self.env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
         self.results: dict[str, dict] = {}
@@ -115,8 +124,7 @@ class Runner:
     def __call__(self, name: str, *args: str) -> dict:
         cmd = [sys.executable, "-m", "siu3r_cli", *args, "--json"]
         print(f"[{name}] siu3r {' '.join(args)}", file=sys.stderr, flush=True)
-        proc = subprocess.run(cmd, cwd=self.out, env=self.env, capture_output=True, text=True,
-                              stdin=subprocess.DEVNULL)
+        proc = subprocess.run(cmd, cwd=self.out, env=self.env, capture_output=True, text=True, stdin=subprocess.DEVNULL)
         if proc.returncode != 0:
             sys.exit(f"error: `siu3r {' '.join(args)}` exited {proc.returncode}:\n{proc.stderr[-3000:]}")
         result = json.loads(proc.stdout) if proc.stdout.strip() else None
@@ -136,10 +144,35 @@ def run_all(out: Path, src: Path | None) -> dict:
         shutil.rmtree(out)
     out.mkdir(parents=True)
     siu3r = Runner(out, src)
-    siu3r("prepare", "prepare", "synthetic", "--out", "data", "--scenes", "2", "--val-scenes", "1", "--size", "64",
-          "--frames", "12", "--seed", "3")
-    siu3r("infer", "infer", str(ROOM / "view1.jpg"), str(ROOM / "view2.jpg"), "--intrinsics",
-          str(ROOM / "intrinsics.json"), "--text", TEXT_QUERY, "--out", "room1")
+    siu3r(
+        "prepare",
+        "prepare",
+        "synthetic",
+        "--out",
+        "data",
+        "--scenes",
+        "2",
+        "--val-scenes",
+        "1",
+        "--size",
+        "64",
+        "--frames",
+        "12",
+        "--seed",
+        "3",
+    )
+    siu3r(
+        "infer",
+        "infer",
+        str(ROOM / "view1.jpg"),
+        str(ROOM / "view2.jpg"),
+        "--intrinsics",
+        str(ROOM / "intrinsics.json"),
+        "--text",
+        TEXT_QUERY,
+        "--out",
+        "room1",
+    )
     inst = str(largest_instance(out / "room1"))
     siu3r("edit-remove", "edit", "remove", "room1", "--id", inst, "--out", "remove")
     siu3r("edit-recolor", "edit", "recolor", "room1", "--id", inst, "--color", "#ff8000", "--out", "recolor")
@@ -148,10 +181,12 @@ def run_all(out: Path, src: Path | None) -> dict:
         target = f"export/{MESH_EXT[fmt]}" if fmt in MESH_EXT else f"export/{fmt}"
         extra = ("--views", "2") if fmt in ("mesh", "instance-meshes") else ()
         siu3r(f"export-{fmt}", "export", "room1", "--format", fmt, "--out", target, *extra)
-    siu3r("eval", "eval", "--data", "data", "--split", "val", "--limit", "1", "--precision", "exact", "--out",
-          "eval")
-    files = {manifest_key(p, out): hashlib.sha256(normalised_bytes(p, siu3r.roots)).hexdigest()
-             for p in sorted(out.rglob("*")) if p.is_file()}
+    siu3r("eval", "eval", "--data", "data", "--split", "val", "--limit", "1", "--precision", "exact", "--out", "eval")
+    files = {
+        manifest_key(p, out): hashlib.sha256(normalised_bytes(p, siu3r.roots)).hexdigest()
+        for p in sorted(out.rglob("*"))
+        if p.is_file()
+    }
     return {"files": files, "commands": siu3r.results}
 
 

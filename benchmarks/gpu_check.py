@@ -23,6 +23,7 @@ The figure keys then hold null + reason; what the dry run computed is under each
 
 Usage: python benchmarks/gpu_check.py OUTDIR [--dry-run] [--fixture DIR] [--budget-s 450]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -45,12 +46,21 @@ PAPER_INFER_VRAM_GB = 4.0
 TIGHT, LOOSE, LABEL_FRACTION = 1e-4, 1e-3, 0.005  # as tests/test_golden.py
 # rendering tolerances: gsplat as tests/test_render_gsplat.py (mean < tol/4, p99 < 4 tol: alpha clamp 0.999 and
 # whole-tile evaluation), the twin as tests/test_render.py (float32, atol 1e-5); gradients: relative L2 error
-RENDER_TOL = {"gsplat": {"rgb": 2e-2, "alpha": 2e-2, "depth_acc": 6e-2, "grad_rel_l2": 0.2},
-              "torch": {"rgb": 1e-5, "alpha": 1e-5, "depth_acc": 4e-5, "grad_rel_l2": 1e-3}}
-GOLDEN_KEYS = (("gauss_means_at_idx", TIGHT), ("gauss_scales_at_idx", TIGHT), ("gauss_rotations_at_idx", TIGHT),
-               ("gauss_opacities_at_idx", TIGHT), ("gauss_covariances_at_idx", LOOSE), ("gauss_harmonics_at_idx", TIGHT),
-               ("m2f_decoder_last_hidden_state", LOOSE), ("class_queries_logits", LOOSE),
-               ("masks_queries_logits", LOOSE))
+RENDER_TOL = {
+    "gsplat": {"rgb": 2e-2, "alpha": 2e-2, "depth_acc": 6e-2, "grad_rel_l2": 0.2},
+    "torch": {"rgb": 1e-5, "alpha": 1e-5, "depth_acc": 4e-5, "grad_rel_l2": 1e-3},
+}
+GOLDEN_KEYS = (
+    ("gauss_means_at_idx", TIGHT),
+    ("gauss_scales_at_idx", TIGHT),
+    ("gauss_rotations_at_idx", TIGHT),
+    ("gauss_opacities_at_idx", TIGHT),
+    ("gauss_covariances_at_idx", LOOSE),
+    ("gauss_harmonics_at_idx", TIGHT),
+    ("m2f_decoder_last_hidden_state", LOOSE),
+    ("class_queries_logits", LOOSE),
+    ("masks_queries_logits", LOOSE),
+)
 LABEL_KEYS = ("seg_segmentation", "semantic_labels", "instance_labels")
 TRAIN_ROWS_FULL = [(b, p) for b in (8, 16, 32) for p in ("float32", "bf16")]
 TRAIN_ROWS_DRY = [(b, p) for b in (1, 2) for p in ("float32", "bf16")]
@@ -106,19 +116,33 @@ def golden_arrays(out, gauss_idx) -> dict:
     from siu3r_core.postprocess import gaussian_labels, panoptic_postprocess
 
     gi = torch.as_tensor(gauss_idx, device=out.means.device)
-    arrs = {"gauss_means_at_idx": out.means[:, gi], "gauss_scales_at_idx": out.scales[:, gi],
-            "gauss_rotations_at_idx": out.quats[:, gi][..., [1, 2, 3, 0]],
-            "gauss_opacities_at_idx": out.opacities[:, gi], "gauss_covariances_at_idx": out.covariances[:, gi],
-            "gauss_harmonics_at_idx": out.sh[:, gi].transpose(-1, -2),
-            "m2f_decoder_last_hidden_state": out.query_states, "class_queries_logits": out.class_logits,
-            "masks_queries_logits": out.mask_logits}
+    arrs = {
+        "gauss_means_at_idx": out.means[:, gi],
+        "gauss_scales_at_idx": out.scales[:, gi],
+        "gauss_rotations_at_idx": out.quats[:, gi][..., [1, 2, 3, 0]],
+        "gauss_opacities_at_idx": out.opacities[:, gi],
+        "gauss_covariances_at_idx": out.covariances[:, gi],
+        "gauss_harmonics_at_idx": out.sh[:, gi].transpose(-1, -2),
+        "m2f_decoder_last_hidden_state": out.query_states,
+        "class_queries_logits": out.class_logits,
+        "masks_queries_logits": out.mask_logits,
+    }
     arrs = {k: v.detach().float().cpu().numpy() for k, v in arrs.items()}
     h, w = out.image_size
-    res = panoptic_postprocess(out.class_logits.detach().float().cpu(), out.mask_logits.detach().float().cpu(),
-                               target_size=(h, w), with_query_class_probs=True)
+    res = panoptic_postprocess(
+        out.class_logits.detach().float().cpu(),
+        out.mask_logits.detach().float().cpu(),
+        target_size=(h, w),
+        with_query_class_probs=True,
+    )
     sem, ins = gaussian_labels(res)
-    arrs.update({"seg_segmentation": res[0].segmentation.numpy(), "semantic_labels": sem.numpy(),
-                 "instance_labels": ins.numpy()})
+    arrs.update(
+        {
+            "seg_segmentation": res[0].segmentation.numpy(),
+            "semantic_labels": sem.numpy(),
+            "instance_labels": ins.numpy(),
+        }
+    )
     return arrs
 
 
@@ -139,8 +163,12 @@ def compare_golden(ours: dict, ref) -> dict:
         labels[name] = float((ours[name].reshape(r.shape) != r).mean())
         if labels[name] > LABEL_FRACTION:
             failures.append(f"{name}: {labels[name]:.3%} of pixels differ")
-    return {"passed": not failures, "max_rel_err": {k: float(f"{v:.3e}") for k, v in rel.items()},
-            "label_mismatch_fraction": labels, "failures": failures}
+    return {
+        "passed": not failures,
+        "max_rel_err": {k: float(f"{v:.3e}") for k, v in rel.items()},
+        "label_mismatch_fraction": labels,
+        "failures": failures,
+    }
 
 
 def label_agreement(ours: dict, ref) -> dict:
@@ -206,22 +234,27 @@ def section_golden(device: str, dry: bool, fixture: Path, state: dict) -> dict:
             ref = golden_arrays(_forward(model, images, intr, "cpu", False), gi)
             ours = golden_arrays(_forward(model, images, intr, device, False), gi)
             check[name] = compare_golden(ours, ref)
-            check[f"bf16_{name}"] = label_agreement(golden_arrays(_forward(model, images, intr, device, True), gi),
-                                                    ref)
-        return {**_nulls(keys, "dry run: no CUDA golden check (the fixture's large model runs only on a GPU)"),
-                "dry_run_check": check}
+            check[f"bf16_{name}"] = label_agreement(golden_arrays(_forward(model, images, intr, device, True), gi), ref)
+        return {
+            **_nulls(keys, "dry run: no CUDA golden check (the fixture's large model runs only on a GPU)"),
+            "dry_run_check": check,
+        }
     if not (fixture / "golden.npz").is_file():
         return _nulls(keys, f"golden fixture not found at {fixture} (pass --fixture)")
     t = time.perf_counter()
     model, report = build_golden_model(fixture, device)
-    res: dict = {"build_s": round(time.perf_counter() - t, 1), "loaded_tensors": len(report.loaded),
-                 "bf16_label_agreement": {}}
+    res: dict = {
+        "build_s": round(time.perf_counter() - t, 1),
+        "loaded_tensors": len(report.loaded),
+        "bf16_label_agreement": {},
+    }
     for name, npz in (("two_views", "golden.npz"), ("three_views", "golden_3view.npz")):
         g = np.load(fixture / npz)
         images, intr = torch.from_numpy(g["input_images"]), torch.from_numpy(g["input_intrinsics"])
         res[name] = compare_golden(golden_arrays(_forward(model, images, intr, device, False), g["gauss_idx"]), g)
         res["bf16_label_agreement"][name] = label_agreement(
-            golden_arrays(_forward(model, images, intr, device, True), g["gauss_idx"]), g)
+            golden_arrays(_forward(model, images, intr, device, True), g["gauss_idx"]), g
+        )
         log.info("golden %s: passed=%s %s", name, res[name]["passed"], res[name]["failures"])
     res["passed"] = res["two_views"]["passed"] and res["three_views"]["passed"]
     res["reason"] = None
@@ -236,8 +269,18 @@ def _render_all(backend: str, scene: dict, viewmats, Ks, size: int, device: str,
     from siu3r_core.render import rasterize
 
     params = {k: v.to(device).clone().requires_grad_() for k, v in scene.items()}
-    out = rasterize(params["means"], params["quats"], params["scales"], params["opacities"], params["sh"],
-                    viewmats.to(device), Ks.to(device), size, size, backend=backend)
+    out = rasterize(
+        params["means"],
+        params["quats"],
+        params["scales"],
+        params["opacities"],
+        params["sh"],
+        viewmats.to(device),
+        Ks.to(device),
+        size,
+        size,
+        backend=backend,
+    )
     loss = sum((getattr(out, k) * w.to(device)).sum() for k, w in weights.items())
     loss.backward()
     fwd = {k: getattr(out, k).detach().cpu() for k in ("rgb", "alpha", "depth_acc")}
@@ -275,11 +318,19 @@ def section_render(device: str, dry: bool, state: dict) -> dict:
     scene, viewmats, Ks = make_scene(size)
     n = scene["means"].shape[0]
     g = torch.Generator().manual_seed(3)
-    weights = {"rgb": torch.rand(1, size, size, 3, generator=g), "alpha": torch.rand(1, size, size, generator=g),
-               "depth_acc": 0.1 * torch.rand(1, size, size, generator=g)}
-    res: dict = {"gaussians": n, "size": size, "tolerance": RENDER_TOL,
-                 "parity": {"gsplat_vs_numba": None, "torch_vs_numba": None, "gsplat_vs_torch": None},
-                 "time_s": {"gsplat": None, "torch": None, "numba": None}, "reasons": {}}
+    weights = {
+        "rgb": torch.rand(1, size, size, 3, generator=g),
+        "alpha": torch.rand(1, size, size, generator=g),
+        "depth_acc": 0.1 * torch.rand(1, size, size, generator=g),
+    }
+    res: dict = {
+        "gaussians": n,
+        "size": size,
+        "tolerance": RENDER_TOL,
+        "parity": {"gsplat_vs_numba": None, "torch_vs_numba": None, "gsplat_vs_torch": None},
+        "time_s": {"gsplat": None, "torch": None, "numba": None},
+        "reasons": {},
+    }
     runs, warm = (2, 1) if dry else (5, 2)
     cuda = device.startswith("cuda")
     have_gsplat = cuda and gsplat_available()
@@ -307,8 +358,9 @@ def section_render(device: str, dry: bool, state: dict) -> dict:
         outs[backend] = (f, gr)
         res["parity"][f"{backend}_vs_numba"] = _agreement(f, ref_f, gr, ref_g, RENDER_TOL[backend])
     if "gsplat" in outs:
-        res["parity"]["gsplat_vs_torch"] = _agreement(outs["gsplat"][0], outs["torch"][0], outs["gsplat"][1],
-                                                      outs["torch"][1], RENDER_TOL["gsplat"])
+        res["parity"]["gsplat_vs_torch"] = _agreement(
+            outs["gsplat"][0], outs["torch"][0], outs["gsplat"][1], outs["torch"][1], RENDER_TOL["gsplat"]
+        )
     else:
         res["reasons"]["gsplat_vs_torch"] = res["reasons"]["gsplat"]
     if not cuda:
@@ -326,18 +378,41 @@ def section_render(device: str, dry: bool, state: dict) -> dict:
 
         def fwd():
             with torch.no_grad():
-                rasterize(sc["means"], sc["quats"], sc["scales"], sc["opacities"], sc["sh"], vm, kk, size, size,
-                          backend=backend)
+                rasterize(
+                    sc["means"],
+                    sc["quats"],
+                    sc["scales"],
+                    sc["opacities"],
+                    sc["sh"],
+                    vm,
+                    kk,
+                    size,
+                    size,
+                    backend=backend,
+                )
 
         def fwd_bwd():
-            out = rasterize(params["means"], params["quats"], params["scales"], params["opacities"], params["sh"],
-                            vm, kk, size, size, backend=backend)
+            out = rasterize(
+                params["means"],
+                params["quats"],
+                params["scales"],
+                params["opacities"],
+                params["sh"],
+                vm,
+                kk,
+                size,
+                size,
+                backend=backend,
+            )
             (out.rgb.square().sum() + out.depth.sum() + out.alpha.sum()).backward()
             for p in params.values():
                 p.grad = None
 
-        res["time_s"][backend] = {"device": dev, "forward": _timed(fwd, dev, runs, warm),
-                                  "forward_backward": _timed(fwd_bwd, dev, runs, warm)}
+        res["time_s"][backend] = {
+            "device": dev,
+            "forward": _timed(fwd, dev, runs, warm),
+            "forward_backward": _timed(fwd_bwd, dev, runs, warm),
+        }
         log.info("render %s: %s", backend, res["time_s"][backend])
     if dry:
         res["dry_run_check"] = {"sizes": "dry run: 2 x 24^2 Gaussians, 24^2 image", "torch_on": device}
@@ -395,22 +470,44 @@ def section_infer(device: str, dry: bool, state: dict, tmp: Path) -> dict:
     out = state.pop("out")
     gaussians = out.gaussians(0).to("cpu")
     cams, _ = pred._estimate_cameras(gaussians, prep.K_model, w, h, len(images))
-    lifting = _timed(lambda: lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, pred.class_table,
-                                  pred.lifting), device, runs, warm)
-    kept = int(len(lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, pred.class_table,
-                        pred.lifting).kept_queries))
+    lifting = _timed(
+        lambda: lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, pred.class_table, pred.lifting),
+        device,
+        runs,
+        warm,
+    )
+    kept = int(
+        len(lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, pred.class_table, pred.lifting).kept_queries)
+    )
     total = _timed(lambda: pred.predict(images), device, runs, warm)
     peak = _peak_gb(device)
-    res = {"model": pred.cfg.name if hasattr(pred.cfg, "name") else None, "image_size": [h, w], "views": 2,
-           "kept_queries": kept, "paper_s": PAPER_INFER_S, "paper_vram_gb": PAPER_INFER_VRAM_GB,
-           "forward": fwd, "lifting": lifting, "total": total}
-    figures = {"forward_s": fwd["median_s"], "lifting_s": lifting["median_s"], "total_s": total["median_s"],
-               "peak_gpu_mem_gb": peak, "forward_vs_paper": round(fwd["median_s"] / PAPER_INFER_S, 3),
-               "total_vs_paper": round(total["median_s"] / PAPER_INFER_S, 3), "reason": None}
+    res = {
+        "model": pred.cfg.name if hasattr(pred.cfg, "name") else None,
+        "image_size": [h, w],
+        "views": 2,
+        "kept_queries": kept,
+        "paper_s": PAPER_INFER_S,
+        "paper_vram_gb": PAPER_INFER_VRAM_GB,
+        "forward": fwd,
+        "lifting": lifting,
+        "total": total,
+    }
+    figures = {
+        "forward_s": fwd["median_s"],
+        "lifting_s": lifting["median_s"],
+        "total_s": total["median_s"],
+        "peak_gpu_mem_gb": peak,
+        "forward_vs_paper": round(fwd["median_s"] / PAPER_INFER_S, 3),
+        "total_vs_paper": round(total["median_s"] / PAPER_INFER_S, 3),
+        "reason": None,
+    }
     log.info("infer: %s", figures)
     if dry:
-        return {**res, **_nulls(keys, "dry run: tiny model on the CPU, not the large model on a GPU"),
-                "dry_run_check": figures}
+        return {
+            **res,
+            **_nulls(keys, "dry run: tiny model on the CPU, not the large model on a GPU"),
+            "dry_run_check": figures,
+        }
     return {**res, **figures}
 
 
@@ -424,33 +521,54 @@ def section_train(device: str, dry: bool, state: dict, tmp: Path) -> dict:
     size = 64 if dry else 128
     data = tmp / "train_data"
     t = time.perf_counter()
-    generate_dataset(data, SyntheticConfig(num_scenes=3 if dry else 4, seed=11, size=size, frames=24,
-                                           val_scenes=1))
+    generate_dataset(data, SyntheticConfig(num_scenes=3 if dry else 4, seed=11, size=size, frames=24, val_scenes=1))
     res: dict = {"model": "tiny", "image_size": size, "data_s": round(time.perf_counter() - t, 1), "rows": []}
     warm, steps = (1, 2) if dry else (2, 6)
-    for batch, prec in (TRAIN_ROWS_DRY if dry else TRAIN_ROWS_FULL):
-        cfg = load_train_config("tiny", {"image_size": size, "batch_size": batch, "steps": warm + steps,
-                                         "amp": prec == "bf16", "val_every": 0, "log_every": 1,
-                                         "checkpoint_every": 10**6, "num_workers": 0 if dry else 4,
-                                         **({"mask_points": 1024, "num_extra_targets": 1} if dry else {})})
+    for batch, prec in TRAIN_ROWS_DRY if dry else TRAIN_ROWS_FULL:
+        cfg = load_train_config(
+            "tiny",
+            {
+                "image_size": size,
+                "batch_size": batch,
+                "steps": warm + steps,
+                "amp": prec == "bf16",
+                "val_every": 0,
+                "log_every": 1,
+                "checkpoint_every": 10**6,
+                "num_workers": 0 if dry else 4,
+                **({"mask_points": 1024, "num_extra_targets": 1} if dry else {}),
+            },
+        )
         _peak_reset(device)
         run = tmp / f"train_b{batch}_{prec}"
         loop.train(cfg, data, run, overwrite=True, device=device)
         recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
         step_s = [r["step_s"] for r in recs if "step_s" in r][warm:]
         med = statistics.median(step_s)
-        row = {"batch": batch, "precision": prec, "autocast_active": prec == "bf16" and device.startswith("cuda"),
-               "steps_per_s": round(1.0 / med, 3), "samples_per_s": round(batch / med, 2),
-               "step_s_median": round(med, 4), "peak_gpu_mem_gb": _peak_gb(device),
-               "skipped_steps": sum(bool(r.get("skipped")) for r in recs)}
+        row = {
+            "batch": batch,
+            "precision": prec,
+            "autocast_active": prec == "bf16" and device.startswith("cuda"),
+            "steps_per_s": round(1.0 / med, 3),
+            "samples_per_s": round(batch / med, 2),
+            "step_s_median": round(med, 4),
+            "peak_gpu_mem_gb": _peak_gb(device),
+            "skipped_steps": sum(bool(r.get("skipped")) for r in recs),
+        }
         res["rows"].append(row)
         log.info("train %s", row)
     if dry:
         rows = res.pop("rows")
-        res.update({"rows": [{"batch": b, "precision": p, "steps_per_s": None, "samples_per_s": None,
-                              "peak_gpu_mem_gb": None} for b, p in TRAIN_ROWS_FULL],
-                    "reason": "dry run: tiny sizes on the CPU (bf16 autocast is CUDA-only in the loop)",
-                    "dry_run_check": rows})
+        res.update(
+            {
+                "rows": [
+                    {"batch": b, "precision": p, "steps_per_s": None, "samples_per_s": None, "peak_gpu_mem_gb": None}
+                    for b, p in TRAIN_ROWS_FULL
+                ],
+                "reason": "dry run: tiny sizes on the CPU (bf16 autocast is CUDA-only in the loop)",
+                "dry_run_check": rows,
+            }
+        )
     else:
         res["reason"] = None
     return res
@@ -463,10 +581,18 @@ def environment(device: str) -> dict:
 
     from siu3r_core.render.gsplat_backend import gsplat_available
 
-    env = {"python": platform.python_version(), "torch": torch.__version__, "numpy": numpy.__version__,
-           "cuda_available": torch.cuda.is_available(), "torch_cuda": torch.version.cuda, "device": device,
-           "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-           "gsplat": None, "numba": None, "host": platform.node()}
+    env = {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": numpy.__version__,
+        "cuda_available": torch.cuda.is_available(),
+        "torch_cuda": torch.version.cuda,
+        "device": device,
+        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+        "gsplat": None,
+        "numba": None,
+        "host": platform.node(),
+    }
     try:
         import gsplat
 
@@ -480,8 +606,11 @@ def environment(device: str) -> dict:
     except ImportError:
         pass
     try:
-        env["nvcc"] = subprocess.run(["nvcc", "--version"], capture_output=True, text=True,
-                                     timeout=30).stdout.strip().splitlines()[-1]
+        env["nvcc"] = (
+            subprocess.run(["nvcc", "--version"], capture_output=True, text=True, timeout=30)
+            .stdout.strip()
+            .splitlines()[-1]
+        )
     except (OSError, subprocess.SubprocessError, IndexError):
         env["nvcc"] = None
     return env
@@ -489,10 +618,12 @@ def environment(device: str) -> dict:
 
 SECTIONS = ("golden", "render", "infer", "train")
 # every figure key of each section, present (null) even when a section fails or is skipped
-SKELETON = {"golden": ("two_views", "three_views", "bf16_label_agreement", "passed"),
-            "render": ("parity", "time_s"),
-            "infer": ("forward_s", "lifting_s", "total_s", "peak_gpu_mem_gb", "forward_vs_paper", "total_vs_paper"),
-            "train": ("rows",)}
+SKELETON = {
+    "golden": ("two_views", "three_views", "bf16_label_agreement", "passed"),
+    "render": ("parity", "time_s"),
+    "infer": ("forward_s", "lifting_s", "total_s", "peak_gpu_mem_gb", "forward_vs_paper", "total_vs_paper"),
+    "train": ("rows",),
+}
 
 
 def start_gsplat_build(outdir: Path) -> subprocess.Popen | None:
@@ -502,11 +633,18 @@ def start_gsplat_build(outdir: Path) -> subprocess.Popen | None:
 
     if not gsplat_available():
         return None
-    env = {**os.environ, "TORCH_CUDA_ARCH_LIST": os.environ.get("TORCH_CUDA_ARCH_LIST", "9.0"),
-           "MAX_JOBS": os.environ.get("MAX_JOBS", "12")}
+    env = {
+        **os.environ,
+        "TORCH_CUDA_ARCH_LIST": os.environ.get("TORCH_CUDA_ARCH_LIST", "9.0"),
+        "MAX_JOBS": os.environ.get("MAX_JOBS", "12"),
+    }
     fh = open(outdir / "gsplat_build.log", "w")
-    return subprocess.Popen([sys.executable, "-c", "from gsplat.cuda._backend import _C; assert _C is not None"],
-                            stdout=fh, stderr=subprocess.STDOUT, env=env)
+    return subprocess.Popen(
+        [sys.executable, "-c", "from gsplat.cuda._backend import _C; assert _C is not None"],
+        stdout=fh,
+        stderr=subprocess.STDOUT,
+        env=env,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -521,18 +659,25 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     args.outdir.mkdir(parents=True, exist_ok=True)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s",
-                        handlers=[logging.FileHandler(args.outdir / "gpu_check.log", mode="w"),
-                                  logging.StreamHandler(sys.stderr)])
+    logging.basicConfig(
+        level=logging.INFO,
+        format="%(asctime)s %(message)s",
+        handlers=[logging.FileHandler(args.outdir / "gpu_check.log", mode="w"), logging.StreamHandler(sys.stderr)],
+    )
     if not args.dry_run and not torch.cuda.is_available():
         print("error: no CUDA device (use --dry-run on a CPU machine)", file=sys.stderr)
         return 2
     device = "cpu" if args.dry_run else "cuda"
     torch.manual_seed(0)
     t0 = time.perf_counter()
-    report: dict = {"schema": 1, "dry_run": args.dry_run, "started": time.strftime("%Y-%m-%dT%H:%M:%SZ",
-                                                                                  time.gmtime()),
-                    "environment": environment(device), "sections_s": {}, "errors": {}}
+    report: dict = {
+        "schema": 1,
+        "dry_run": args.dry_run,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "environment": environment(device),
+        "sections_s": {},
+        "errors": {},
+    }
     for name in SECTIONS:
         report[name] = _nulls(SKELETON[name], "not run")
     out_json = args.outdir / "gpu_check.json"

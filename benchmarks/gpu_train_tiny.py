@@ -15,6 +15,7 @@ pair per model.
 
 Usage: python benchmarks/gpu_train_tiny.py MINUTES OUT [--dry-run] [--data DIR] [--device cuda]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,9 +30,19 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 # the model card's headline metrics (eval --json keys; "a.b" is nested) and whether higher is better
-HEADLINE = {"absrel": False, "rmse": False, "psnr": True, "ssim": True, "context_miou": True,
-            "context_map.map": True, "context_pq": True, "target_miou": True, "target_map.map": True,
-            "target_pq": True, "context_text_miou": True}
+HEADLINE = {
+    "absrel": False,
+    "rmse": False,
+    "psnr": True,
+    "ssim": True,
+    "context_miou": True,
+    "context_map.map": True,
+    "context_pq": True,
+    "target_miou": True,
+    "target_map.map": True,
+    "target_pq": True,
+    "context_text_miou": True,
+}
 
 
 def cli(*args: str, log, capture_json: bool = False) -> dict | None:
@@ -42,8 +53,10 @@ def cli(*args: str, log, capture_json: bool = False) -> dict | None:
     log(proc.stderr.strip()[-4000:])
     log(f"  exit {proc.returncode} after {time.perf_counter() - t:.1f} s")
     if proc.returncode != 0:
-        raise SystemExit(f"error: `siu3r {args[0]}` failed with exit {proc.returncode}: "
-                         f"{(proc.stderr.strip().splitlines() or [''])[-1]}")
+        raise SystemExit(
+            f"error: `siu3r {args[0]}` failed with exit {proc.returncode}: "
+            f"{(proc.stderr.strip().splitlines() or [''])[-1]}"
+        )
     return json.loads(proc.stdout) if capture_json else None
 
 
@@ -99,25 +112,83 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     size = 64 if dry else 128
-    small = ["--set", "image_size=64", "--set", "batch_size=2", "--set", "mask_points=1024",
-             "--set", "num_extra_targets=1", "--set", "num_workers=0", "--set", "val_every=0",
-             "--set", "log_every=1"] if dry else []
+    small = (
+        [
+            "--set",
+            "image_size=64",
+            "--set",
+            "batch_size=2",
+            "--set",
+            "mask_points=1024",
+            "--set",
+            "num_extra_targets=1",
+            "--set",
+            "num_workers=0",
+            "--set",
+            "val_every=0",
+            "--set",
+            "log_every=1",
+        ]
+        if dry
+        else []
+    )
     data = args.data
     if data is None:
         data = out / "data"
         if not (data / "train").is_dir():
-            gen = (["--scenes", "2", "--val-scenes", "1", "--size", "64", "--frames", "24", "--seed", "1000"] if dry
-                   else ["--scenes", "240", "--val-scenes", "24", "--size", "128", "--frames", "30", "--seed",
-                         "1000", "--workers", str(max(1, (os.cpu_count() or 2) - 2))])
+            gen = (
+                ["--scenes", "2", "--val-scenes", "1", "--size", "64", "--frames", "24", "--seed", "1000"]
+                if dry
+                else [
+                    "--scenes",
+                    "240",
+                    "--val-scenes",
+                    "24",
+                    "--size",
+                    "128",
+                    "--frames",
+                    "30",
+                    "--seed",
+                    "1000",
+                    "--workers",
+                    str(max(1, (os.cpu_count() or 2) - 2)),
+                ]
+            )
             cli("prepare", "synthetic", "--out", str(data), *gen, "--quiet", log=log)
-    summary: dict = {"minutes": args.minutes, "dry_run": dry, "device": device, "data": str(data),
-                     "recipe": "tiny-gpu", "image_size": size}
+    summary: dict = {
+        "minutes": args.minutes,
+        "dry_run": dry,
+        "device": device,
+        "data": str(data),
+        "recipe": "tiny-gpu",
+        "image_size": size,
+    }
 
     calib = out / "calibration"
     n_cal = 2 if dry else 12
-    cli("train", "--config", "tiny-gpu", "--data", str(data), "--out", str(calib), "--overwrite", "--steps",
-        str(n_cal), "--device", device, "--quiet", "--set", "checkpoint_every=1000000", "--set", "log_every=1",
-        "--set", "val_every=0", *small, log=log)
+    cli(
+        "train",
+        "--config",
+        "tiny-gpu",
+        "--data",
+        str(data),
+        "--out",
+        str(calib),
+        "--overwrite",
+        "--steps",
+        str(n_cal),
+        "--device",
+        device,
+        "--quiet",
+        "--set",
+        "checkpoint_every=1000000",
+        "--set",
+        "log_every=1",
+        "--set",
+        "val_every=0",
+        *small,
+        log=log,
+    )
     step_s = median_step_s(calib, skip=1 if dry else 4)
     steps = 3 if dry else max(50, int(args.minutes * 60 / (step_s * 1.1)))
     warmup = min(100, max(1, steps // 20))
@@ -126,11 +197,34 @@ def main(argv: list[str] | None = None) -> int:
 
     run = out / "run"
     t = time.perf_counter()
-    res = cli("train", "--config", "tiny-gpu", "--data", str(data), "--out", str(run), "--overwrite", "--steps",
-              str(steps), "--set", f"warmup_steps={warmup}", "--device", device, "--quiet", "--json", *small,
-              log=log, capture_json=True)
-    summary.update({"train_s": round(time.perf_counter() - t, 1), "skipped_steps": res.get("skipped_steps"),
-                    "last": res.get("last")})
+    res = cli(
+        "train",
+        "--config",
+        "tiny-gpu",
+        "--data",
+        str(data),
+        "--out",
+        str(run),
+        "--overwrite",
+        "--steps",
+        str(steps),
+        "--set",
+        f"warmup_steps={warmup}",
+        "--device",
+        device,
+        "--quiet",
+        "--json",
+        *small,
+        log=log,
+        capture_json=True,
+    )
+    summary.update(
+        {
+            "train_s": round(time.perf_counter() - t, 1),
+            "skipped_steps": res.get("skipped_steps"),
+            "last": res.get("last"),
+        }
+    )
     cand = out / "candidate.safetensors"
     tmp = cand.with_suffix(".tmp")
     tmp.write_bytes((run / "model.safetensors").read_bytes())
@@ -139,18 +233,38 @@ def main(argv: list[str] | None = None) -> int:
     limit = ["--limit", "1"] if dry else []
     evals = {}
     for name, ckpt in (("candidate", ["--checkpoint", str(cand)]), ("bundled", [])):  # no --checkpoint: bundled
-        ev = cli("eval", "--data", str(data), *ckpt, "--out", str(out / f"eval_{name}"), "--device", device,
-                 "--quiet", "--json", *limit, log=log, capture_json=True)
+        ev = cli(
+            "eval",
+            "--data",
+            str(data),
+            *ckpt,
+            "--out",
+            str(out / f"eval_{name}"),
+            "--device",
+            device,
+            "--quiet",
+            "--json",
+            *limit,
+            log=log,
+            capture_json=True,
+        )
         (out / f"eval_{name}.json").write_text(json.dumps(ev, indent=1))
         evals[name] = headline(ev)
     cmp = compare(evals["candidate"], evals["bundled"])
-    summary.update({"comparison": cmp, "candidate_better_on": sum(bool(v["better"]) for v in cmp.values()),
-                    "metrics_compared": sum(v["better"] is not None for v in cmp.values()),
-                    "wall_s": round(time.perf_counter() - t0, 1),
-                    "candidate": str(cand)})
+    summary.update(
+        {
+            "comparison": cmp,
+            "candidate_better_on": sum(bool(v["better"]) for v in cmp.values()),
+            "metrics_compared": sum(v["better"] is not None for v in cmp.values()),
+            "wall_s": round(time.perf_counter() - t0, 1),
+            "candidate": str(cand),
+        }
+    )
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    log(f"candidate better on {summary['candidate_better_on']} of {summary['metrics_compared']} headline metrics; "
-        f"wrote {out / 'summary.json'}")
+    log(
+        f"candidate better on {summary['candidate_better_on']} of {summary['metrics_compared']} headline metrics; "
+        f"wrote {out / 'summary.json'}"
+    )
     return 0
 
 

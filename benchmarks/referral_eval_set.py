@@ -22,6 +22,7 @@ so ``Predictor.text_module_trained`` is false and ``--text`` falls back to class
     PYTHONPATH=src python benchmarks/referral_eval_set.py --data SYNTH --out REFEVAL [--pairs-per-scene 1] \
         [--no-module-checkpoint tiny_no_text.safetensors]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -76,8 +77,15 @@ def build(data: Path, out: Path, pairs_per_scene: int | None = None) -> dict:
         per_scene[pair["scan"]] += 1
         pairs.append(pair)
         for text, kind, ids in sents:
-            refer.append({"scene_name": pair["scan"], "context_views_id": list(pair["context_ids"]),
-                          "context_objects": int(ids[0]), "text": text, "kind": kind})
+            refer.append(
+                {
+                    "scene_name": pair["scan"],
+                    "context_views_id": list(pair["context_ids"]),
+                    "context_objects": int(ids[0]),
+                    "text": text,
+                    "kind": kind,
+                }
+            )
             kinds[kind] += 1
     if not refer:
         raise BadInputError(data, "no val pair has a class with 2-4 instances seen in its context views")
@@ -95,8 +103,13 @@ def build(data: Path, out: Path, pairs_per_scene: int | None = None) -> dict:
         os.replace(tmp, out / seg.name)
     layout.write_json(out / layout.VAL_PAIR_FILE, pairs)
     layout.write_json(out / layout.VAL_REFER_PAIR_FILE, refer)
-    summary = {"source": str(data), "pairs": len(pairs), "scenes": len(per_scene), "sentences": len(refer),
-               "kinds": dict(sorted(kinds.items()))}
+    summary = {
+        "source": str(data),
+        "pairs": len(pairs),
+        "scenes": len(per_scene),
+        "sentences": len(refer),
+        "kinds": dict(sorted(kinds.items())),
+    }
     layout.write_json(out / "referral_eval_set.json", summary)
     return summary
 
@@ -116,8 +129,11 @@ def write_without_text_module(src: str | Path | None, dst: Path) -> dict:
     if is_safetensors(src):
         provenance = json.loads(read_metadata(src).get("provenance", "{}"))
     drop = [k for k in model.state_dict() if k.startswith(OPTIONAL_PREFIXES)]
-    provenance.update(text_module_trained=False, derived_from=src.name,
-                      derivation=f"{len(drop)} text-module tensors dropped (benchmarks/referral_eval_set.py)")
+    provenance.update(
+        text_module_trained=False,
+        derived_from=src.name,
+        derivation=f"{len(drop)} text-module tensors dropped (benchmarks/referral_eval_set.py)",
+    )
     save_native(model, dst, model.classes, provenance=provenance, exclude=drop)
     return {"checkpoint": str(dst), "dropped_tensors": len(drop)}
 
@@ -156,8 +172,9 @@ def kind_report(refeval: Path, eval_dirs: list[Path]) -> str:
             tt = f"{100 * np.mean(t):.1f}" if t else "-"
             return f"{ct} / {tt}"
 
-        cells = [cell(by_kind["all"]) + f" n={len(by_kind['all'])}"] + [cell(by_kind[k]) + f" n={len(by_kind[k])}"
-                                                                     for k in kinds]
+        cells = [cell(by_kind["all"]) + f" n={len(by_kind['all'])}"] + [
+            cell(by_kind[k]) + f" n={len(by_kind[k])}" for k in kinds
+        ]
         lines.append(f"| {Path(d).name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -167,11 +184,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, required=False, help="processed synthetic dataset (siu3r prepare synthetic)")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--pairs-per-scene", type=int, default=None, help="keep at most this many val pairs per scene")
-    ap.add_argument("--no-module-checkpoint", type=Path, default=None,
-                    help="also write --checkpoint (default: the bundled model) here without its text module")
+    ap.add_argument(
+        "--no-module-checkpoint",
+        type=Path,
+        default=None,
+        help="also write --checkpoint (default: the bundled model) here without its text module",
+    )
     ap.add_argument("--checkpoint", type=Path, default=None)
-    ap.add_argument("--report", type=Path, nargs="+", default=None,
-                    help="siu3r eval --out directories run on --out: per-kind text mIoU (builds nothing)")
+    ap.add_argument(
+        "--report",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="siu3r eval --out directories run on --out: per-kind text mIoU (builds nothing)",
+    )
     args = ap.parse_args(argv)
     if args.data is None and not args.report:
         print("error: --data is required (except with --report)", file=sys.stderr)

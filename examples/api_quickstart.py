@@ -2,6 +2,7 @@
 
 Run from the repository root: ``python examples/api_quickstart.py [OUT_DIR]`` (default ``out/api_quickstart``).
 """
+
 import json
 import sys
 from pathlib import Path
@@ -40,10 +41,13 @@ def main(out: Path) -> None:
     target = max(things, key=lambda i: i.num_gaussians)
     loaded = siu3r.read_bundle(bundle)
     sel = siu3r.select(loaded, bundle, ids=[target.id])
-    res = siu3r.edit.finish(loaded, siu3r.remove(loaded.gaussians, sel), "remove", {}, sel, out / "removed",
-                            overwrite=True)
-    print(f"removed instance {target.id} ({target.class_name}): {res.gaussians_before} -> {res.gaussians_after} "
-          f"Gaussians, wrote {res.out}")
+    res = siu3r.edit.finish(
+        loaded, siu3r.remove(loaded.gaussians, sel), "remove", {}, sel, out / "removed", overwrite=True
+    )
+    print(
+        f"removed instance {target.id} ({target.class_name}): {res.gaussians_before} -> {res.gaussians_after} "
+        f"Gaussians, wrote {res.out}"
+    )
 
 
 if __name__ == "__main__":

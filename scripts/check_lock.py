@@ -27,7 +27,9 @@ def locked(path: Path) -> dict[str, str]:
 
 
 def installed() -> dict[str, str]:
-    return {norm(d.metadata["Name"]): d.version for d in metadata.distributions() if norm(d.metadata["Name"]) not in OURS}
+    return {
+        norm(d.metadata["Name"]): d.version for d in metadata.distributions() if norm(d.metadata["Name"]) not in OURS
+    }
 
 
 def main(argv: list[str]) -> int:
@@ -40,8 +42,11 @@ def main(argv: list[str]) -> int:
         if extra:
             subprocess.run([sys.executable, "-m", "pip", "uninstall", "-y", "-q", *extra], check=True)
     have = installed()
-    diff = [f"{n}: installed {have.get(n, '-')}, locked {want.get(n, '-')}"
-            for n in sorted(set(want) | set(have)) if have.get(n) != want.get(n)]
+    diff = [
+        f"{n}: installed {have.get(n, '-')}, locked {want.get(n, '-')}"
+        for n in sorted(set(want) | set(have))
+        if have.get(n) != want.get(n)
+    ]
     if diff:
         print(f"error: this environment differs from {argv[0]}:\n  " + "\n  ".join(diff), file=sys.stderr)
         return 1

@@ -7,6 +7,7 @@ between the two renders.
     python scripts/compare_models.py runs/tiny2/model.safetensors \
         src/siu3r_core/assets/models/siu3r_tiny_synthetic.safetensors --data data/syn128 --pairs 4
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,13 +45,18 @@ def main() -> None:
         sq_err += float(((sa.target.rgb - sb.target.rgb) ** 2).sum())
         n_px += sa.target.rgb.numel()
     mse = sq_err / max(n_px, 1)
-    print(json.dumps({
-        "pairs": len(pairs),
-        "semantic_agreement": same_sem / total,
-        "instance_agreement": same_ins / total,
-        "median_relative_depth_difference": float(torch.stack(depth_rel).median()),
-        "render_psnr_db": math.inf if mse == 0 else -10 * math.log10(mse),
-    }, indent=1))
+    print(
+        json.dumps(
+            {
+                "pairs": len(pairs),
+                "semantic_agreement": same_sem / total,
+                "instance_agreement": same_ins / total,
+                "median_relative_depth_difference": float(torch.stack(depth_rel).median()),
+                "render_psnr_db": math.inf if mse == 0 else -10 * math.log10(mse),
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

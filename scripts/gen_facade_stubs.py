@@ -8,6 +8,7 @@ Writes ``src/siu3r/__init__.pyi`` and one ``.pyi`` beside each public submodule 
 N`` for each name of its table), and ``tests/typing/facade_names.py``, which spells every public name as a user's
 code does; basedpyright (``pyrightconfig.json``) then resolves them all against the core.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,8 +42,10 @@ def _imports(exports: dict[str, tuple[str, ...]]) -> list[str]:
     """``from siu3r._lazy import Exports`` and one ``from M import N as N`` a name (the explicit re-export form),
     in the order ruff's import sorting keeps."""
     lines = {("siu3r._lazy", "Exports")} | {(module, name) for module, names in exports.items() for name in names}
-    return [f"from {m} import {n}" + (f" as {n}" if m != "siu3r._lazy" else "")
-            for m, n in sorted(lines, key=lambda mn: (mn[0], *_import_order(mn[1])))]
+    return [
+        f"from {m} import {n}" + (f" as {n}" if m != "siu3r._lazy" else "")
+        for m, n in sorted(lines, key=lambda mn: (mn[0], *_import_order(mn[1])))
+    ]
 
 
 def _all(names: list[str]) -> list[str]:
@@ -52,8 +55,14 @@ def _all(names: list[str]) -> list[str]:
 def package_stub() -> str:
     pkg = _module("siu3r")
     lines = [HEADER.format(src="src/siu3r/__init__.py") + _docstring(pkg).rstrip("\n"), *_imports(pkg.EXPORTS)]
-    lines += ["", *(f"from . import {sub} as {sub}" for sub in pkg.SUBMODULES), "",
-              "EXPORTS: Exports", "SUBMODULES: tuple[str, ...]", "__version__: str"]
+    lines += [
+        "",
+        *(f"from . import {sub} as {sub}" for sub in pkg.SUBMODULES),
+        "",
+        "EXPORTS: Exports",
+        "SUBMODULES: tuple[str, ...]",
+        "__version__: str",
+    ]
     return "\n".join(lines + _all(list(pkg.__all__)))
 
 
@@ -61,10 +70,16 @@ def submodule_stub(sub: str) -> str:
     mod = _module(f"siu3r.{sub}")
     if mod.__name__ != f"siu3r.{sub}":  # an old name for another submodule (siu3r.infer -> siu3r.infer_job)
         target = mod.__name__.rsplit(".", 1)[1]
-        return (HEADER.format(src=f"src/siu3r/{target}.py") + f'"""The old name of ``{mod.__name__}``."""\n'
-                f"from .{target} import *  # noqa: F403\nfrom .{target} import __all__ as __all__\n")
-    lines = [HEADER.format(src=f"src/siu3r/{sub}.py") + _docstring(mod).rstrip("\n"),
-             *_imports(mod.EXPORTS), "", "EXPORTS: Exports"]
+        return (
+            HEADER.format(src=f"src/siu3r/{target}.py") + f'"""The old name of ``{mod.__name__}``."""\n'
+            f"from .{target} import *  # noqa: F403\nfrom .{target} import __all__ as __all__\n"
+        )
+    lines = [
+        HEADER.format(src=f"src/siu3r/{sub}.py") + _docstring(mod).rstrip("\n"),
+        *_imports(mod.EXPORTS),
+        "",
+        "EXPORTS: Exports",
+    ]
     return "\n".join(lines + _all(list(mod.__all__)))
 
 
@@ -72,10 +87,15 @@ def names_file() -> str:
     """Every public name as user code spells it (``siu3r.X``, ``siu3r.sub.X``); a name that does not resolve is
     an error for basedpyright."""
     pkg = _module("siu3r")
-    lines = [HEADER.format(src="each siu3r module").rstrip("\n"),
-             '"""Every public name of the facade, spelled as a user\'s code does: basedpyright (scripts/test.sh) '
-             'reports\nany that a type checker cannot resolve."""',
-             "import siu3r", *(f"import siu3r.{sub}" for sub in pkg.SUBMODULES), "", "TOP_LEVEL = ("]
+    lines = [
+        HEADER.format(src="each siu3r module").rstrip("\n"),
+        '"""Every public name of the facade, spelled as a user\'s code does: basedpyright (scripts/test.sh) '
+        'reports\nany that a type checker cannot resolve."""',
+        "import siu3r",
+        *(f"import siu3r.{sub}" for sub in pkg.SUBMODULES),
+        "",
+        "TOP_LEVEL = (",
+    ]
     lines += [f"    siu3r.{name}," for name in pkg.__all__]
     lines.append(")")
     for sub in pkg.SUBMODULES:
@@ -107,8 +127,9 @@ def main() -> None:
     stale = stale_files(files)
     if args.check:
         for p in stale:
-            print(f"error: {p.relative_to(REPO)} is out of date: run python scripts/gen_facade_stubs.py",
-                  file=sys.stderr)
+            print(
+                f"error: {p.relative_to(REPO)} is out of date: run python scripts/gen_facade_stubs.py", file=sys.stderr
+            )
         sys.exit(1 if stale else 0)
     for p in stale:
         if p in files:

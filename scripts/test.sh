@@ -39,6 +39,8 @@ if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/
 fi
 # lint first: CI fails on a lint error (ruff comes with the test extra; rules in pyproject.toml [tool.ruff])
 .venv/bin/ruff check src tests benchmarks scripts examples
+# one code style, applied by `ruff format` (a file it would change fails CI; the generated stubs are left out)
+.venv/bin/ruff format --check src tests benchmarks scripts examples
 # the facade as tools see it: its stubs match the export tables, and basedpyright (basic mode, pyrightconfig.json:
 # src/siu3r + tests/typing) resolves every public name against the core
 .venv/bin/python scripts/gen_facade_stubs.py --check

@@ -28,8 +28,7 @@ class OfficialFixture:
     def path(self, name: str) -> Path:
         path = self.root / name
         if not path.is_file():
-            pytest.fail(f"{path} is missing, but the repository ships it (broken or partial checkout?)",
-                        pytrace=False)
+            pytest.fail(f"{path} is missing, but the repository ships it (broken or partial checkout?)", pytrace=False)
         return path
 
     def npz(self, name: str):
@@ -53,14 +52,22 @@ def official_fixture() -> OfficialFixture:
     return OfficialFixture()
 
 
-def run_cli(*args: str, cwd: Path | None = None, check: bool = False, timeout: int = 600,
-            env: dict | None = None) -> subprocess.CompletedProcess:
+def run_cli(
+    *args: str, cwd: Path | None = None, check: bool = False, timeout: int = 600, env: dict | None = None
+) -> subprocess.CompletedProcess:
     """Run the real ``siu3r`` console script (the one installed next to this Python) in a subprocess."""
     exe = Path(sys.executable).with_name("siu3r")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "siu3r_cli"]
     full_env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
-    proc = subprocess.run(cmd + list(args), capture_output=True, text=True, cwd=cwd, timeout=timeout,
-                          env=full_env, stdin=subprocess.DEVNULL)
+    proc = subprocess.run(
+        cmd + list(args),
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+        env=full_env,
+        stdin=subprocess.DEVNULL,
+    )
     if check and proc.returncode != 0:
         raise AssertionError(f"siu3r {' '.join(args)} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
     return proc

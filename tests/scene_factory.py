@@ -4,6 +4,7 @@ the source of ``examples/demo_scene`` (``python tests/scene_factory.py examples/
 The scene lives in the camera frame of view 0 (OpenCV axes: y down, z forward): a floor and a back wall (stuff)
 with a table, two chairs and a cabinet (things). Gaussians are flat discs sampled on the primitives' surfaces.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -108,9 +109,12 @@ def primitive_scene(seed: int = 0, density: float = 300.0) -> Scene:
     sh = torch.zeros(n, 4, 3)
     sh[:, 0] = rgb_to_sh0(torch.from_numpy(colors).float())
     g = Gaussians(
-        means=torch.from_numpy(means).float(), quats=rotmat_to_quat(rot).float(),
-        scales=torch.from_numpy(scales).float(), opacities=torch.full((n,), 0.95),
-        sh=sh, semantic_label=torch.from_numpy(np.concatenate(sem)).int(),
+        means=torch.from_numpy(means).float(),
+        quats=rotmat_to_quat(rot).float(),
+        scales=torch.from_numpy(scales).float(),
+        opacities=torch.full((n,), 0.95),
+        sh=sh,
+        semantic_label=torch.from_numpy(np.concatenate(sem)).int(),
         instance_label=torch.from_numpy(np.concatenate(ins)).int(),
     )
     # view 0 at the origin; view 1 moved right and turned left by 12 degrees
@@ -119,11 +123,20 @@ def primitive_scene(seed: int = 0, density: float = 300.0) -> Scene:
     c2w1[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
     c2w1[:3, 3] = [0.6, 0.0, 0.1]
     K = np.array([[200.0, 0, 128], [0, 200.0, 128], [0, 0, 1]])
-    cams = Cameras.from_pixel_intrinsics(torch.tensor(np.stack([np.eye(4), c2w1])).float(),
-                                         torch.tensor(K).float(), 256, 256)
-    scene = Scene(gaussians=g, cameras=cams, instances=summarize_instances(g), view_names=["view0", "view1"],
-                  provenance={"model": "tests/scene_factory.primitive_scene", "seed": seed,
-                              "note": "synthetic primitives, not a model prediction"})
+    cams = Cameras.from_pixel_intrinsics(
+        torch.tensor(np.stack([np.eye(4), c2w1])).float(), torch.tensor(K).float(), 256, 256
+    )
+    scene = Scene(
+        gaussians=g,
+        cameras=cams,
+        instances=summarize_instances(g),
+        view_names=["view0", "view1"],
+        provenance={
+            "model": "tests/scene_factory.primitive_scene",
+            "seed": seed,
+            "note": "synthetic primitives, not a model prediction",
+        },
+    )
     scene.views = render_scene_views(scene)  # colour, depth and labels in its cameras (one pass per view)
     return scene
 

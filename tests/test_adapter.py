@@ -10,7 +10,7 @@ from siu3r_core.model.deform_attn import MSDeformAttn, grid_reference_points, mu
 def test_large_adapter_state_dict_matches_release_keys_in_order(official_fixture):
     sd = ViTAdapter(AdapterConfig()).state_dict()
     entries = official_fixture.json("manifest.json")["entries"]
-    ref = [(e["key"][len("adapter."):], e["shape"]) for e in entries if e["key"].startswith("adapter.")]
+    ref = [(e["key"][len("adapter.") :], e["shape"]) for e in entries if e["key"].startswith("adapter.")]
     assert [(k, list(v.shape)) for k, v in sd.items()] == ref
     assert sum(v.numel() for k, v in sd.items() if "running" not in k and "num_batches" not in k) == 22_948_800
 

@@ -1,5 +1,6 @@
 """The public Python API: ``import siu3r`` is light, the README's Python block runs and agrees with the CLI,
 ``predict_views`` on arrays equals ``predict`` on the files, bad arrays are one clear error."""
+
 import json
 import re
 import shutil
@@ -23,8 +24,10 @@ def readme_python_block() -> str:
 
 def test_import_is_light_and_exports_resolve():
     # importlib.metadata too: the version is read on first use, not by every CLI start
-    code = ("import sys, siu3r; heavy = [m for m in ('torch', 'numpy', 'cv2', 'siu3r_core.predictor', "
-            "'importlib.metadata') if m in sys.modules]; print(heavy, siu3r.__version__)")
+    code = (
+        "import sys, siu3r; heavy = [m for m in ('torch', 'numpy', 'cv2', 'siu3r_core.predictor', "
+        "'importlib.metadata') if m in sys.modules]; print(heavy, siu3r.__version__)"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     heavy, version = proc.stdout.strip().split("] ")
@@ -37,9 +40,25 @@ def test_import_is_light_and_exports_resolve():
     from siu3r_core.predictor import Predictor
 
     assert siu3r.Predictor is Predictor
-    assert set(siu3r.__all__) >= {"Predictor", "Prediction", "Scene", "load_model", "read_bundle", "write_bundle",
-                                  "render", "evaluate", "remove", "recolor", "move", "extract", "duplicate",
-                                  "refill", "BadInputError", "Siu3rError", "CheckpointError"}
+    assert set(siu3r.__all__) >= {
+        "Predictor",
+        "Prediction",
+        "Scene",
+        "load_model",
+        "read_bundle",
+        "write_bundle",
+        "render",
+        "evaluate",
+        "remove",
+        "recolor",
+        "move",
+        "extract",
+        "duplicate",
+        "refill",
+        "BadInputError",
+        "Siu3rError",
+        "CheckpointError",
+    }
     with pytest.raises(AttributeError):
         siu3r.no_such_name  # noqa: B018
 
@@ -55,8 +74,18 @@ def test_readme_python_block_matches_the_cli(cli, tmp_path, monkeypatch, capsys)
     printed = capsys.readouterr().out
     assert "classes in view 0:" in printed and "Gaussians" in printed
     room = tmp_path / "examples" / "room3"
-    r = cli("infer", str(room / "view1.jpg"), str(room / "view2.jpg"), "--intrinsics", str(room / "intrinsics.json"),
-            "--text", "the white table", "--out", str(tmp_path / "cli"), "--quiet")
+    r = cli(
+        "infer",
+        str(room / "view1.jpg"),
+        str(room / "view2.jpg"),
+        "--intrinsics",
+        str(room / "intrinsics.json"),
+        "--text",
+        "the white table",
+        "--out",
+        str(tmp_path / "cli"),
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     cli_sem = read_image_raw(tmp_path / "cli" / "views" / "view0_semantic.png")
     cli_ins = read_image_raw(tmp_path / "cli" / "views" / "view0_instance.png")
@@ -66,8 +95,10 @@ def test_readme_python_block_matches_the_cli(cli, tmp_path, monkeypatch, capsys)
     np.testing.assert_array_equal(ns["instance"], cli_ins)
     # the block's own bundle is the CLI's (same instances, same view0 maps)
     api = tmp_path / "out" / "room3_api"
-    assert json.loads((api / "scene.json").read_text())["instances"] == \
-        json.loads((tmp_path / "cli" / "scene.json").read_text())["instances"]
+    assert (
+        json.loads((api / "scene.json").read_text())["instances"]
+        == json.loads((tmp_path / "cli" / "scene.json").read_text())["instances"]
+    )
     np.testing.assert_array_equal(read_image_raw(api / "views" / "view0_semantic.png"), cli_sem)
 
 
@@ -96,12 +127,14 @@ def test_predict_views_equals_predict_on_files(predictor):
     from siu3r_core.intrinsics import IntrinsicsSpec
 
     room, imgs, K = _room1()
-    by_path = predictor.predict([room / "view1.jpg", room / "view2.jpg"], IntrinsicsSpec(file=room /
-                                                                                            "intrinsics.json"))
+    by_path = predictor.predict([room / "view1.jpg", room / "view2.jpg"], IntrinsicsSpec(file=room / "intrinsics.json"))
     ref_g = by_path.scene.gaussians
     as_float = np.stack(imgs).astype(np.float32) / 255.0
-    for images, k in ((np.stack(imgs), K), (list(imgs), np.stack([K, K])), (torch.from_numpy(as_float),
-                                                                           torch.from_numpy(K))):
+    for images, k in (
+        (np.stack(imgs), K),
+        (list(imgs), np.stack([K, K])),
+        (torch.from_numpy(as_float), torch.from_numpy(K)),
+    ):
         pred = predictor.predict_views(images, k)
         torch.testing.assert_close(pred.scene.gaussians.means, ref_g.means)
         torch.testing.assert_close(pred.scene.cameras.extrinsics, by_path.scene.cameras.extrinsics)
@@ -188,21 +221,29 @@ def test_differently_sized_images_are_framed_per_view(predictor):
     np.testing.assert_allclose(frame.K_original, K2)
 
 
-@pytest.mark.parametrize("images,K,poses,message", [
-    ("one", None, None, "at least 2 images"),
-    ("bad_shape", None, None, "expected [H, W, 3]"),
-    ("float_range", None, None, "in [0, 1]"),
-    ("int32", None, None, "unsupported pixel type"),
-    ("ok", np.eye(4), None, "K must be [3, 3]"),
-    ("ok", np.diag([-5.0, 5.0, 1.0]), None, "focal length must be positive"),
-    ("ok", None, np.eye(4), "poses must be [2, 4, 4]"),
-])
+@pytest.mark.parametrize(
+    "images,K,poses,message",
+    [
+        ("one", None, None, "at least 2 images"),
+        ("bad_shape", None, None, "expected [H, W, 3]"),
+        ("float_range", None, None, "in [0, 1]"),
+        ("int32", None, None, "unsupported pixel type"),
+        ("ok", np.eye(4), None, "K must be [3, 3]"),
+        ("ok", np.diag([-5.0, 5.0, 1.0]), None, "focal length must be positive"),
+        ("ok", None, np.eye(4), "poses must be [2, 4, 4]"),
+    ],
+)
 def test_bad_arrays_are_one_clear_error(predictor, images, K, poses, message):
     import siu3r
 
     _, (a, b), K0 = _room1()
-    arrays = {"one": [a], "bad_shape": [a[..., :2], b], "float_range": np.stack([a, b]).astype(np.float32),
-              "int32": np.stack([a, b]).astype(np.int32), "ok": [a, b]}[images]
+    arrays = {
+        "one": [a],
+        "bad_shape": [a[..., :2], b],
+        "float_range": np.stack([a, b]).astype(np.float32),
+        "int32": np.stack([a, b]).astype(np.int32),
+        "ok": [a, b],
+    }[images]
     with pytest.raises(siu3r.BadInputError) as exc:
         predictor.predict_views(arrays, K0 if K is None else K, poses=poses)
     assert message in str(exc.value) and "\n" not in str(exc.value)
@@ -210,8 +251,13 @@ def test_bad_arrays_are_one_clear_error(predictor, images, K, poses, message):
 
 @pytest.mark.slow
 def test_api_quickstart_example_runs(tmp_path):
-    proc = subprocess.run([sys.executable, str(REPO / "examples" / "api_quickstart.py"), str(tmp_path)],
-                          capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "examples" / "api_quickstart.py"), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "Gaussians" in proc.stdout and "removed instance" in proc.stdout
     assert (tmp_path / "scene" / "scene.ply").is_file() and (tmp_path / "removed" / "scene.json").is_file()
@@ -245,8 +291,18 @@ def test_refill_in_the_core_runs_in_memory(predictor, tmp_path, cli):
     with pytest.raises(siu3r.BadInputError, match="inpaint must be telea or ns"):
         siu3r.refill(scene, sel, bundle, tmp_path / "x", predictor=predictor, inpaint="bogus")
     if not torch.cuda.is_available():  # the option exists and is checked (it was hard-coded to "cpu")
-        r = cli("edit", "remove", str(bundle), "--id", str(target.id), "--refill", "--device", "cuda",
-                "-o", str(tmp_path / "cuda"))
+        r = cli(
+            "edit",
+            "remove",
+            str(bundle),
+            "--id",
+            str(target.id),
+            "--refill",
+            "--device",
+            "cuda",
+            "-o",
+            str(tmp_path / "cuda"),
+        )
         assert r.returncode == 2 and "CUDA is not available" in r.stderr, r.stderr
         assert not (tmp_path / "cuda").exists()
 

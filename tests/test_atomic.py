@@ -1,4 +1,5 @@
 """Atomic writes leave nothing behind, even after kill -9, and never lose the user's previous output."""
+
 import os
 import signal
 import subprocess

@@ -1,4 +1,5 @@
 """Backbone unit tests: 2D RoPE, encoder layout, and the N-view decoder against a naive re-statement."""
+
 from __future__ import annotations
 
 import math
@@ -80,7 +81,7 @@ def _self(blk_attn, x, pos, heads):
     bias = blk_attn.qkv.bias
 
     def lin(i):
-        return lambda t: torch.nn.functional.linear(t, w[i * c:(i + 1) * c], bias[i * c:(i + 1) * c])
+        return lambda t: torch.nn.functional.linear(t, w[i * c : (i + 1) * c], bias[i * c : (i + 1) * c])
 
     return _attn(x, x, pos, pos, lin(0), lin(1), lin(2), blk_attn.proj, heads)
 

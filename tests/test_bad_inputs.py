@@ -3,6 +3,7 @@
 Each case: exit 2 (130 for SIGINT), exactly one line on stderr (``--quiet``: progress is off), no traceback,
 no output and no temporary left behind, every input byte-for-byte untouched.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -87,8 +88,15 @@ O = "out/result"
 
 
 def infer(ws, *extra, imgs=("img/view1.jpg", "img/view2.jpg")):
-    return ["infer", *[str(ws / I / p) for p in imgs], "-c", str(ws / I / "tiny.safetensors"), "--out",
-            str(ws / O), *extra]
+    return [
+        "infer",
+        *[str(ws / I / p) for p in imgs],
+        "-c",
+        str(ws / I / "tiny.safetensors"),
+        "--out",
+        str(ws / O),
+        *extra,
+    ]
 
 
 def _zero_byte(ws):
@@ -116,8 +124,15 @@ def _truncated_safetensors(ws):
 
 
 def _ckpt(ws, name):
-    return ["infer", str(ws / I / "img/view1.jpg"), str(ws / I / "img/view2.jpg"), "-c", str(ws / I / name),
-            "--out", str(ws / O)]
+    return [
+        "infer",
+        str(ws / I / "img/view1.jpg"),
+        str(ws / I / "img/view2.jpg"),
+        "-c",
+        str(ws / I / name),
+        "--out",
+        str(ws / O),
+    ]
 
 
 def _empty_ckpt(ws):
@@ -153,8 +168,17 @@ def _binary_batch_file(ws):  # was exit 1: UnicodeDecodeError
 
 def _pairs_not_a_list(ws):  # a JSON object is a malformed pairs file, and says so
     (ws / I / "pairs.json").write_text('{"scan": "scene0000_00"}')
-    return ["eval", "--data", str(ws / I / "data"), "-c", str(ws / I / "tiny.safetensors"), "--pairs",
-            str(ws / I / "pairs.json"), "--out", str(ws / O)]
+    return [
+        "eval",
+        "--data",
+        str(ws / I / "data"),
+        "-c",
+        str(ws / I / "tiny.safetensors"),
+        "--pairs",
+        str(ws / I / "pairs.json"),
+        "--out",
+        str(ws / O),
+    ]
 
 
 CASES = {
@@ -175,8 +199,9 @@ CASES = {
     "infer-nan-fx": lambda ws: infer(ws, "--fx", "nan"),
     "infer-inf-fov": lambda ws: infer(ws, "--fov", "inf"),
     "infer-fx-with-fov": lambda ws: infer(ws, "--fx", "200", "--fov", "60"),
-    "infer-intrinsics-with-fx": lambda ws: infer(ws, "--intrinsics", str(ws / I / "img/intrinsics.json"),
-                                                 "--fx", "200"),
+    "infer-intrinsics-with-fx": lambda ws: infer(
+        ws, "--intrinsics", str(ws / I / "img/intrinsics.json"), "--fx", "200"
+    ),
     "infer-negative-fx": lambda ws: infer(ws, "--fx", "-5"),
     "infer-fx-count-mismatch": lambda ws: infer(ws, "--fx", "200", "--fx", "210", "--fx", "220"),
     "infer-bad-threshold": lambda ws: infer(ws, "--class-threshold", "1.5"),
@@ -188,76 +213,244 @@ CASES = {
     "infer-bad-intrinsics-json": lambda ws: _bad_intrinsics(ws),
     "infer-binary-batch-file": _binary_batch_file,
     # ---------------------------------------------------------------- convert
-    "convert-truncated-safetensors": lambda ws: ["convert", str(_truncate(ws / I / "tiny.safetensors",
-                                                                           ws / I / "cut.safetensors")),
-                                                 str(ws / O) + ".safetensors"],
+    "convert-truncated-safetensors": lambda ws: [
+        "convert",
+        str(_truncate(ws / I / "tiny.safetensors", ws / I / "cut.safetensors")),
+        str(ws / O) + ".safetensors",
+    ],
     "convert-torchscript": lambda ws: ["convert", str(ws / I / "script.ckpt"), str(ws / O) + ".safetensors"],
     "convert-directory": lambda ws: ["convert", str(ws / I / "img"), str(ws / O) + ".safetensors"],
     "convert-wrong-suffix": lambda ws: ["convert", str(ws / I / "tiny.safetensors"), str(ws / O) + ".pt"],
     "convert-dst-exists": lambda ws: ["convert", str(ws / I / "tiny.safetensors"), str(ws / I / "tiny.safetensors")],
     # ---------------------------------------------------------------- info / export
-    "info-truncated-scene-ply": lambda ws: ["info", str(_setup_bundle_with(
-        ws, "b2", lambda b: _truncate(b / "scene.ply", b / "scene.ply", 0.6)))],
-    "info-missing-scene-json": lambda ws: ["info", str(_setup_bundle_with(
-        ws, "b2", lambda b: (b / "scene.json").unlink()))],
-    "info-bad-json": lambda ws: ["info", str(_setup_bundle_with(
-        ws, "b2", lambda b: (b / "scene.json").write_text("{not json")))],
+    "info-truncated-scene-ply": lambda ws: [
+        "info",
+        str(_setup_bundle_with(ws, "b2", lambda b: _truncate(b / "scene.ply", b / "scene.ply", 0.6))),
+    ],
+    "info-missing-scene-json": lambda ws: [
+        "info",
+        str(_setup_bundle_with(ws, "b2", lambda b: (b / "scene.json").unlink())),
+    ],
+    "info-bad-json": lambda ws: [
+        "info",
+        str(_setup_bundle_with(ws, "b2", lambda b: (b / "scene.json").write_text("{not json"))),
+    ],
     "info-not-a-directory": lambda ws: ["info", str(ws / I / "img/view1.jpg")],
-    "export-truncated-scene-ply": lambda ws: ["export", str(_setup_bundle_with(
-        ws, "b2", lambda b: _truncate(b / "scene.ply", b / "scene.ply", 0.6))), "--format", "ply", "--out",
-        str(ws / O) + ".ply"],
-    "export-unknown-format": lambda ws: ["export", str(ws / I / "bundle"), "--format", "obj", "--out",
-                                         str(ws / O) + ".obj"],
-    "export-missing-bundle": lambda ws: ["export", str(ws / I / "nope"), "--format", "ply", "--out",
-                                         str(ws / O) + ".ply"],
-    "export-bad-cameras": lambda ws: ["export", str(_setup_bundle_with(
-        ws, "b2", lambda b: (b / "cameras.json").write_text("[]"))), "--format", "colmap", "--out", str(ws / O)],
+    "export-truncated-scene-ply": lambda ws: [
+        "export",
+        str(_setup_bundle_with(ws, "b2", lambda b: _truncate(b / "scene.ply", b / "scene.ply", 0.6))),
+        "--format",
+        "ply",
+        "--out",
+        str(ws / O) + ".ply",
+    ],
+    "export-unknown-format": lambda ws: [
+        "export",
+        str(ws / I / "bundle"),
+        "--format",
+        "obj",
+        "--out",
+        str(ws / O) + ".obj",
+    ],
+    "export-missing-bundle": lambda ws: [
+        "export",
+        str(ws / I / "nope"),
+        "--format",
+        "ply",
+        "--out",
+        str(ws / O) + ".ply",
+    ],
+    "export-bad-cameras": lambda ws: [
+        "export",
+        str(_setup_bundle_with(ws, "b2", lambda b: (b / "cameras.json").write_text("[]"))),
+        "--format",
+        "colmap",
+        "--out",
+        str(ws / O),
+    ],
     # ---------------------------------------------------------------- edit
-    "edit-move-nan": lambda ws: ["edit", "move", str(ws / I / "bundle"), "--id", _thing_id(ws), "--translate",
-                                 "nan", "0", "0", "--out", str(ws / O)],
-    "edit-move-inf-rotation": lambda ws: ["edit", "move", str(ws / I / "bundle"), "--id", _thing_id(ws),
-                                          "--rotate-deg", "0", "inf", "0", "--out", str(ws / O)],
-    "edit-hue-nan": lambda ws: ["edit", "recolor", str(ws / I / "bundle"), "--id", _thing_id(ws), "--hue-shift",
-                                "nan", "--out", str(ws / O)],
-    "edit-out-is-input": lambda ws: ["edit", "remove", str(ws / I / "bundle"), "--id", _thing_id(ws), "--out",
-                                     str(ws / I / "bundle"), "--overwrite"],
+    "edit-move-nan": lambda ws: [
+        "edit",
+        "move",
+        str(ws / I / "bundle"),
+        "--id",
+        _thing_id(ws),
+        "--translate",
+        "nan",
+        "0",
+        "0",
+        "--out",
+        str(ws / O),
+    ],
+    "edit-move-inf-rotation": lambda ws: [
+        "edit",
+        "move",
+        str(ws / I / "bundle"),
+        "--id",
+        _thing_id(ws),
+        "--rotate-deg",
+        "0",
+        "inf",
+        "0",
+        "--out",
+        str(ws / O),
+    ],
+    "edit-hue-nan": lambda ws: [
+        "edit",
+        "recolor",
+        str(ws / I / "bundle"),
+        "--id",
+        _thing_id(ws),
+        "--hue-shift",
+        "nan",
+        "--out",
+        str(ws / O),
+    ],
+    "edit-out-is-input": lambda ws: [
+        "edit",
+        "remove",
+        str(ws / I / "bundle"),
+        "--id",
+        _thing_id(ws),
+        "--out",
+        str(ws / I / "bundle"),
+        "--overwrite",
+    ],
     "edit-unknown-id": lambda ws: ["edit", "remove", str(ws / I / "bundle"), "--id", "999", "--out", str(ws / O)],
-    "edit-unknown-class": lambda ws: ["edit", "remove", str(ws / I / "bundle"), "--class", "spaceship", "--out",
-                                      str(ws / O)],
-    "edit-text-no-match": lambda ws: ["edit", "remove", str(ws / I / "bundle"), "--text", "the wardrobe", "--out",
-                                      str(ws / O)],
-    "edit-bad-color": lambda ws: ["edit", "recolor", str(ws / I / "bundle"), "--id", _thing_id(ws), "--color",
-                                  "blue", "--out", str(ws / O)],
-    "edit-refill-torchscript": lambda ws: ["edit", "remove", str(ws / I / "bundle"), "--id", _thing_id(ws),
-                                           "--refill", "--checkpoint", str(ws / I / "script.ckpt"), "--out",
-                                           str(ws / O)],
+    "edit-unknown-class": lambda ws: [
+        "edit",
+        "remove",
+        str(ws / I / "bundle"),
+        "--class",
+        "spaceship",
+        "--out",
+        str(ws / O),
+    ],
+    "edit-text-no-match": lambda ws: [
+        "edit",
+        "remove",
+        str(ws / I / "bundle"),
+        "--text",
+        "the wardrobe",
+        "--out",
+        str(ws / O),
+    ],
+    "edit-bad-color": lambda ws: [
+        "edit",
+        "recolor",
+        str(ws / I / "bundle"),
+        "--id",
+        _thing_id(ws),
+        "--color",
+        "blue",
+        "--out",
+        str(ws / O),
+    ],
+    "edit-refill-torchscript": lambda ws: [
+        "edit",
+        "remove",
+        str(ws / I / "bundle"),
+        "--id",
+        _thing_id(ws),
+        "--refill",
+        "--checkpoint",
+        str(ws / I / "script.ckpt"),
+        "--out",
+        str(ws / O),
+    ],
     # ---------------------------------------------------------------- eval
-    "eval-missing-data": lambda ws: ["eval", "--data", str(ws / I / "nope"), "-c", str(ws / I / "tiny.safetensors"),
-                                     "--out", str(ws / O)],
-    "eval-bad-protocol": lambda ws: ["eval", "--data", str(ws / I / "data"), "--protocol", "mine", "--out",
-                                     str(ws / O)],
-    "eval-negative-limit": lambda ws: ["eval", "--data", str(ws / I / "data"), "--limit", "-1", "--out",
-                                       str(ws / O)],
+    "eval-missing-data": lambda ws: [
+        "eval",
+        "--data",
+        str(ws / I / "nope"),
+        "-c",
+        str(ws / I / "tiny.safetensors"),
+        "--out",
+        str(ws / O),
+    ],
+    "eval-bad-protocol": lambda ws: [
+        "eval",
+        "--data",
+        str(ws / I / "data"),
+        "--protocol",
+        "mine",
+        "--out",
+        str(ws / O),
+    ],
+    "eval-negative-limit": lambda ws: ["eval", "--data", str(ws / I / "data"), "--limit", "-1", "--out", str(ws / O)],
     "eval-pairs-not-a-list": _pairs_not_a_list,
-    "eval-torchscript": lambda ws: ["eval", "--data", str(ws / I / "data"), "-c", str(ws / I / "script.ckpt"),
-                                    "--out", str(ws / O)],
+    "eval-torchscript": lambda ws: [
+        "eval",
+        "--data",
+        str(ws / I / "data"),
+        "-c",
+        str(ws / I / "script.ckpt"),
+        "--out",
+        str(ws / O),
+    ],
     # ---------------------------------------------------------------- train
     "train-no-config": lambda ws: ["train", "--data", str(ws / I / "data"), "--out", str(ws / O)],
-    "train-init-torchscript": lambda ws: ["train", "--config", "tiny", "--data", str(ws / I / "data"), "--init",
-                                          str(ws / I / "script.ckpt"), "--out", str(ws / O), "--steps", "1"],
-    "train-init-truncated": lambda ws: ["train", "--config", "tiny", "--data", str(ws / I / "data"), "--init",
-                                        str(_truncate(ws / I / "tiny.safetensors", ws / I / "cut.safetensors")),
-                                        "--out", str(ws / O), "--steps", "1"],
-    "train-init-directory": lambda ws: ["train", "--config", "tiny", "--data", str(ws / I / "data"), "--init",
-                                        str(ws / I / "img"), "--out", str(ws / O), "--steps", "1"],
+    "train-init-torchscript": lambda ws: [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(ws / I / "data"),
+        "--init",
+        str(ws / I / "script.ckpt"),
+        "--out",
+        str(ws / O),
+        "--steps",
+        "1",
+    ],
+    "train-init-truncated": lambda ws: [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(ws / I / "data"),
+        "--init",
+        str(_truncate(ws / I / "tiny.safetensors", ws / I / "cut.safetensors")),
+        "--out",
+        str(ws / O),
+        "--steps",
+        "1",
+    ],
+    "train-init-directory": lambda ws: [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(ws / I / "data"),
+        "--init",
+        str(ws / I / "img"),
+        "--out",
+        str(ws / O),
+        "--steps",
+        "1",
+    ],
     "train-resume-nothing": lambda ws: ["train", "--resume", str(ws / I / "img")],
     # ---------------------------------------------------------------- prepare
     "prepare-scannet-missing": lambda ws: ["prepare", "scannet", str(ws / I / "nope"), "--out", str(ws / O)],
-    "prepare-scanrefer-missing": lambda ws: ["prepare", "scanrefer", str(ws / I / "nope.json"), "--data",
-                                             str(ws / I / "data")],
-    "prepare-synthetic-out-under-file": lambda ws: ["prepare", "synthetic", "--out",
-                                                    str(ws / I / "img/view1.jpg" / "d"), "--scenes", "1",
-                                                    "--size", "16", "--frames", "12"],
+    "prepare-scanrefer-missing": lambda ws: [
+        "prepare",
+        "scanrefer",
+        str(ws / I / "nope.json"),
+        "--data",
+        str(ws / I / "data"),
+    ],
+    "prepare-synthetic-out-under-file": lambda ws: [
+        "prepare",
+        "synthetic",
+        "--out",
+        str(ws / I / "img/view1.jpg" / "d"),
+        "--scenes",
+        "1",
+        "--size",
+        "16",
+        "--frames",
+        "12",
+    ],
 }
 
 
@@ -297,8 +490,15 @@ def test_bad_input(name, ws):
 def _start(args, cwd):
     exe = Path(sys.executable).with_name("siu3r")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.Popen([str(exe), *args], cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, stdin=subprocess.DEVNULL)
+    return subprocess.Popen(
+        [str(exe), *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _wait_for_temp(ws: Path, timeout: float = 240) -> bool:
@@ -340,12 +540,12 @@ def test_stale_temporary_of_a_killed_run_is_cleaned_and_nothing_else(ws):
     stale = ws / "out" / ".scene.abcd1234.tmp"
     stale.mkdir()
     (stale / "scene.ply").write_bytes(b"x" * 100)
-    (stale / TMP_MARKER).write_text(json.dumps({"pid": dead.pid, "host": os.uname().nodename,
-                                                "created": time.time()}))
+    (stale / TMP_MARKER).write_text(json.dumps({"pid": dead.pid, "host": os.uname().nodename, "created": time.time()}))
     live = ws / "out" / ".scene.live5678.tmp"
     live.mkdir()
-    (live / TMP_MARKER).write_text(json.dumps({"pid": os.getppid(), "host": os.uname().nodename,
-                                               "created": time.time()}))
+    (live / TMP_MARKER).write_text(
+        json.dumps({"pid": os.getppid(), "host": os.uname().nodename, "created": time.time()})
+    )
     foreign = ws / "out" / ".scene.zzzz9999.tmp"  # same name pattern, not ours
     foreign.mkdir()
     (foreign / "keep.txt").write_text("user data")
@@ -365,10 +565,10 @@ def test_stale_temporary_removed_by_the_next_cli_run(ws):
     dead.wait()
     stale = ws / "out" / ".edited.q1w2e3r4.tmp"
     stale.mkdir()
-    (stale / TMP_MARKER).write_text(json.dumps({"pid": dead.pid, "host": os.uname().nodename,
-                                                "created": time.time()}))
-    r = run_cli("edit", "remove", str(ws / I / "bundle"), "--id", _thing_id(ws), "--out", str(ws / "out" / "edited"),
-                "--quiet")
+    (stale / TMP_MARKER).write_text(json.dumps({"pid": dead.pid, "host": os.uname().nodename, "created": time.time()}))
+    r = run_cli(
+        "edit", "remove", str(ws / I / "bundle"), "--id", _thing_id(ws), "--out", str(ws / "out" / "edited"), "--quiet"
+    )
     assert r.returncode == 0, r.stderr
     assert not stale.exists() and (ws / "out" / "edited" / "scene.json").is_file()
     assert not list((ws / "out" / "edited").rglob(TMP_MARKER))

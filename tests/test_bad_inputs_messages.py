@@ -3,6 +3,7 @@ problem, or gives a correct result with a notice; never exit 1, never a silent w
 script conventions: tables and lists on stdout, notes on stderr, ``--json`` failures as one JSON object.
 Every case runs the real CLI; inputs are checked byte for byte afterwards.
 """
+
 from __future__ import annotations
 
 import json
@@ -74,43 +75,91 @@ def _thing(ws: Path) -> str:
 
 # name -> (args builder, the message's key part). "missing.ckpt": the check must come before the model loads.
 CASES = {
-    "colmap-pinhole-too-few-params": (lambda ws: _intr(ws, "cameras.txt", "1 PINHOLE 256 256 229\n"),
-                                      "line 1: a PINHOLE camera has 4 parameters, this line gives 1"),
-    "colmap-simple-pinhole-no-params": (lambda ws: _intr(ws, "cameras.txt", "1 SIMPLE_PINHOLE 256 256\n"),
-                                        "a SIMPLE_PINHOLE camera has 3 parameters, this line gives 0"),
-    "colmap-not-utf8": (lambda ws: _intr(ws, "cameras.txt", b"1 PINHOLE 256 256 \xff\xfe 229 128 128\n"),
-                        "cameras.txt: not a UTF-8 text file"),
-    "colmap-unknown-model": (lambda ws: _intr(ws, "cameras.txt", "1 FANCY_FISHEYE_9000 256 256 229 128 128\n"),
-                             "unknown COLMAP camera model 'FANCY_FISHEYE_9000'"),
-    "colmap-fisheye": (lambda ws: _intr(ws, "cameras.txt", "1 OPENCV_FISHEYE 256 256 229 229 128 128 .1 0 0 0\n"),
-                       "is a OPENCV_FISHEYE (fisheye) camera"),
-    "colmap-other-aspect": (lambda ws: _intr(ws, "cameras.txt", "1 PINHOLE 512 256 458 458 256 128\n"),
-                            "camera 1 (PINHOLE) is for 512x256 images but the photo is 256x256"),
-    "views-json-without-K": (lambda ws: _intr(ws, "k.json", '{"views": [{"name": "a"}, {"name": "b"}]}'),
-                             "views[0]: missing fx (give fx, fy, cx, cy, or K_pixels)"),
-    "views-json-views-not-a-list": (lambda ws: _intr(ws, "k.json", '{"views": 5}'),
-                                    '"views" must be a list of cameras, got int'),
-    "intrinsics-before-model": (lambda ws: ["infer", str(ws / I / "img/view1.jpg"), str(ws / I / "img/view2.jpg"),
-                                            "-c", str(ws / I / "missing.ckpt"), "--out", str(ws / O),
-                                            "--intrinsics", str(_write(ws, "c.txt", "1 PINHOLE 256 256\n"))],
-                                "a PINHOLE camera has 4 parameters"),
-    "empty-text-before-model": (lambda ws: infer(ws, "--text", "  ", ckpt="missing.ckpt"),
-                                "--text must be a non-empty sentence"),
+    "colmap-pinhole-too-few-params": (
+        lambda ws: _intr(ws, "cameras.txt", "1 PINHOLE 256 256 229\n"),
+        "line 1: a PINHOLE camera has 4 parameters, this line gives 1",
+    ),
+    "colmap-simple-pinhole-no-params": (
+        lambda ws: _intr(ws, "cameras.txt", "1 SIMPLE_PINHOLE 256 256\n"),
+        "a SIMPLE_PINHOLE camera has 3 parameters, this line gives 0",
+    ),
+    "colmap-not-utf8": (
+        lambda ws: _intr(ws, "cameras.txt", b"1 PINHOLE 256 256 \xff\xfe 229 128 128\n"),
+        "cameras.txt: not a UTF-8 text file",
+    ),
+    "colmap-unknown-model": (
+        lambda ws: _intr(ws, "cameras.txt", "1 FANCY_FISHEYE_9000 256 256 229 128 128\n"),
+        "unknown COLMAP camera model 'FANCY_FISHEYE_9000'",
+    ),
+    "colmap-fisheye": (
+        lambda ws: _intr(ws, "cameras.txt", "1 OPENCV_FISHEYE 256 256 229 229 128 128 .1 0 0 0\n"),
+        "is a OPENCV_FISHEYE (fisheye) camera",
+    ),
+    "colmap-other-aspect": (
+        lambda ws: _intr(ws, "cameras.txt", "1 PINHOLE 512 256 458 458 256 128\n"),
+        "camera 1 (PINHOLE) is for 512x256 images but the photo is 256x256",
+    ),
+    "views-json-without-K": (
+        lambda ws: _intr(ws, "k.json", '{"views": [{"name": "a"}, {"name": "b"}]}'),
+        "views[0]: missing fx (give fx, fy, cx, cy, or K_pixels)",
+    ),
+    "views-json-views-not-a-list": (
+        lambda ws: _intr(ws, "k.json", '{"views": 5}'),
+        '"views" must be a list of cameras, got int',
+    ),
+    "intrinsics-before-model": (
+        lambda ws: [
+            "infer",
+            str(ws / I / "img/view1.jpg"),
+            str(ws / I / "img/view2.jpg"),
+            "-c",
+            str(ws / I / "missing.ckpt"),
+            "--out",
+            str(ws / O),
+            "--intrinsics",
+            str(_write(ws, "c.txt", "1 PINHOLE 256 256\n")),
+        ],
+        "a PINHOLE camera has 4 parameters",
+    ),
+    "empty-text-before-model": (
+        lambda ws: infer(ws, "--text", "  ", ckpt="missing.ckpt"),
+        "--text must be a non-empty sentence",
+    ),
     "default-intrinsics-absurd": (_big_thin, "from the default field of view"),
-    "nan-float-image": (lambda ws: infer(ws, imgs=(str(_float_tiff(ws, "nan.tiff", lambda a: a * np.nan)),
-                                                   "img/view2.jpg")), "pixels are NaN or infinite"),
-    "float-image-above-one": (lambda ws: infer(ws, imgs=(str(_float_tiff(ws, "hdr.tiff", lambda a: a * 4.0)),
-                                                         "img/view2.jpg")), "outside 0..1"),
+    "nan-float-image": (
+        lambda ws: infer(ws, imgs=(str(_float_tiff(ws, "nan.tiff", lambda a: a * np.nan)), "img/view2.jpg")),
+        "pixels are NaN or infinite",
+    ),
+    "float-image-above-one": (
+        lambda ws: infer(ws, imgs=(str(_float_tiff(ws, "hdr.tiff", lambda a: a * 4.0)), "img/view2.jpg")),
+        "outside 0..1",
+    ),
     "dev-null-as-image": (lambda ws: infer(ws, imgs=("/dev/null", "img/view2.jpg")), "is a character device"),
-    "symlink-loop-as-image": (lambda ws: (os.symlink("loop.jpg", ws / I / "loop.jpg"),
-                                          infer(ws, imgs=("loop.jpg", "img/view2.jpg")))[1],
-                              "is a symbolic link loop"),
+    "symlink-loop-as-image": (
+        lambda ws: (os.symlink("loop.jpg", ws / I / "loop.jpg"), infer(ws, imgs=("loop.jpg", "img/view2.jpg")))[1],
+        "is a symbolic link loop",
+    ),
     "out-in-proc": (lambda ws: [*infer(ws)[:-2], "--out", "/proc/siu3r-x"], "is a virtual file system"),
-    "export-empty-bundle-to-glb": (lambda ws: ["export", str(_empty_bundle(ws)), "--format", "points", "--out",
-                                               str(ws / "out" / "x.glb")], "a .glb point cloud needs at least one"),
-    "edit-move-beyond-float32": (lambda ws: ["edit", "move", str(ws / I / "bundle"), "--id", _thing(ws),
-                                             "--translate", "1e39", "0", "0", "--out", str(ws / O)],
-                                 "--translate: the moved Gaussians' positions are not finite in float32"),
+    "export-empty-bundle-to-glb": (
+        lambda ws: ["export", str(_empty_bundle(ws)), "--format", "points", "--out", str(ws / "out" / "x.glb")],
+        "a .glb point cloud needs at least one",
+    ),
+    "edit-move-beyond-float32": (
+        lambda ws: [
+            "edit",
+            "move",
+            str(ws / I / "bundle"),
+            "--id",
+            _thing(ws),
+            "--translate",
+            "1e39",
+            "0",
+            "0",
+            "--out",
+            str(ws / O),
+        ],
+        "--translate: the moved Gaussians' positions are not finite in float32",
+    ),
 }
 
 
@@ -140,13 +189,25 @@ def _ok_with_warning(ws: Path, args: list[str], warning: str) -> dict:
 def test_colmap_camera_of_another_size_is_rescaled_with_a_notice(ws):
     """A 512x512 camera for 256x256 photos (same aspect): K scaled by 0.5, said so; the principal point stays at the
     photo's centre instead of landing in a corner."""
-    _ok_with_warning(ws, _intr(ws, "cameras.txt", "1 PINHOLE 512 512 458.17 458.17 256 256\n"),
-                     "is for 512x512 images; scaled by 0.5 to this 256x256 photo")
+    _ok_with_warning(
+        ws,
+        _intr(ws, "cameras.txt", "1 PINHOLE 512 512 458.17 458.17 256 256\n"),
+        "is for 512x512 images; scaled by 0.5 to this 256x256 photo",
+    )
     cams = json.loads((ws / O / "cameras.json").read_text())["views"]
     ref = ws / "ref"
-    r = run_cli("infer", str(ws / I / "img/view1.jpg"), str(ws / I / "img/view2.jpg"), "-c",
-                str(ws / I / "tiny.safetensors"), "--intrinsics", str(ws / I / "img/intrinsics.json"), "--out",
-                str(ref), "--quiet")
+    r = run_cli(
+        "infer",
+        str(ws / I / "img/view1.jpg"),
+        str(ws / I / "img/view2.jpg"),
+        "-c",
+        str(ws / I / "tiny.safetensors"),
+        "--intrinsics",
+        str(ws / I / "img/intrinsics.json"),
+        "--out",
+        str(ref),
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     want = json.loads((ref / "cameras.json").read_text())["views"]
     np.testing.assert_allclose([c["K_pixels"] for c in cams], [c["K_pixels"] for c in want], rtol=1e-3)
@@ -154,8 +215,11 @@ def test_colmap_camera_of_another_size_is_rescaled_with_a_notice(ws):
 
 @pytest.mark.slow
 def test_colmap_distortion_is_reported_not_dropped_silently(ws):
-    _ok_with_warning(ws, _intr(ws, "cameras.txt", "1 OPENCV 256 256 229 229 128 128 -0.1 0.01 0 0\n"),
-                     "has lens distortion (-0.1, 0.01, 0, 0) that siu3r does not model")
+    _ok_with_warning(
+        ws,
+        _intr(ws, "cameras.txt", "1 OPENCV 256 256 229 229 128 128 -0.1 0.01 0 0\n"),
+        "has lens distortion (-0.1, 0.01, 0, 0) that siu3r does not model",
+    )
 
 
 @pytest.mark.slow
@@ -164,20 +228,31 @@ def test_animated_gif_says_which_frame_is_used(ws):
 
     frames = [Image.open(ws / I / "img/view1.jpg").convert("RGB"), Image.new("RGB", (256, 256), (255, 0, 0))]
     frames[0].save(ws / I / "anim.gif", save_all=True, append_images=frames[1:], duration=100)
-    _ok_with_warning(ws, infer(ws, imgs=("anim.gif", "img/view2.jpg")),
-                     "GIF file holds 2 frames; only frame 0 (the first) is used")
+    _ok_with_warning(
+        ws, infer(ws, imgs=("anim.gif", "img/view2.jpg")), "GIF file holds 2 frames; only frame 0 (the first) is used"
+    )
 
 
 @pytest.mark.slow
 def test_batch_line_with_an_inline_comment(ws):
     (ws / I / "batch.txt").write_text("img/view1.jpg img/view2.jpg --out ../out/result  # the room, take 2\n")
     before = tree_hash(ws / I)
-    r = run_cli("infer", "--batch", str(ws / I / "batch.txt"), "-c", str(ws / I / "tiny.safetensors"), "--json",
-                "--quiet", cwd=ws)
+    r = run_cli(
+        "infer",
+        "--batch",
+        str(ws / I / "batch.txt"),
+        "-c",
+        str(ws / I / "tiny.safetensors"),
+        "--json",
+        "--quiet",
+        cwd=ws,
+    )
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
-    assert res["ok"] == 1 and res["scenes"][0]["images"] == [str(ws / I / "img/view1.jpg"),
-                                                             str(ws / I / "img/view2.jpg")]
+    assert res["ok"] == 1 and res["scenes"][0]["images"] == [
+        str(ws / I / "img/view1.jpg"),
+        str(ws / I / "img/view2.jpg"),
+    ]
     assert tree_hash(ws / I) == before
 
 
@@ -214,9 +289,14 @@ def test_models_list_goes_to_stdout():
     assert header.search(r.stdout) and not header.search(r.stderr), (r.stdout, r.stderr)
 
 
-@pytest.mark.parametrize("args", [["info", "/nonexistent/bundle"], ["export", "/nonexistent/b", "--format", "ply",
-                                                                    "--out", "/nonexistent/x.ply"],
-                                  ["info", "--no-such-flag"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["info", "/nonexistent/bundle"],
+        ["export", "/nonexistent/b", "--format", "ply", "--out", "/nonexistent/x.ply"],
+        ["info", "--no-such-flag"],
+    ],
+)
 @pytest.mark.slow
 def test_json_failure_is_one_object_on_stdout(args):
     r = run_cli(*args, "--json")
@@ -232,8 +312,12 @@ def test_help_keeps_bracketed_extras():
 
 
 def test_walkthrough_outputs_are_ignored_by_git():
-    r = subprocess.run(["git", "check-ignore", "room3.ply", "room3_parts/index.json", "demo_parts/index.json"],
-                       cwd=REPO, capture_output=True, text=True)
+    r = subprocess.run(
+        ["git", "check-ignore", "room3.ply", "room3_parts/index.json", "demo_parts/index.json"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0 and len(r.stdout.split()) == 3, r.stdout + r.stderr
 
 
@@ -241,9 +325,14 @@ def test_walkthrough_outputs_are_ignored_by_git():
 def test_viewer_sigterm_does_not_claim_it_removed_outputs(demo_bundle):
     pytest.importorskip("viser", reason="viser (the [viewer] extra) is not installed")
     exe = Path(sys.executable).with_name("siu3r")
-    proc = subprocess.Popen([str(exe), "view", str(demo_bundle), "--port", "0", "--json"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    proc = subprocess.Popen(
+        [str(exe), "view", str(demo_bundle), "--port", "0", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     try:
         json.loads(proc.stdout.readline())  # serving
         time.sleep(0.5)

@@ -3,6 +3,7 @@ one, an unrelated file or folder, ``.``, ``..``, ``$HOME``; refused (exit 2, one
 work. Leftovers of an interrupted replace are recovered by the next run, and never deleted when they may be user
 data. Each case runs the real CLI and checks every input byte for byte afterwards.
 """
+
 from __future__ import annotations
 
 import json
@@ -50,71 +51,181 @@ def _foreign_dir(ws: Path) -> Path:
 
 def _foreign_ply(ws: Path) -> Path:
     p = ws / I / "mesh.ply"
-    p.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
-                 "end_header\n0 0 0\n")
+    p.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+        "end_header\n0 0 0\n"
+    )
     return p
 
 
 # (args builder, message); every path that would be destroyed lies under inputs/, so the hash check catches it
 CASES = {
     # ------------------------------------------------------------------ infer: the issue's data-loss cases
-    "infer-out-is-the-image-folder": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(ws / I / "img"),
-                                                  "--overwrite"], "contains the input"),
-    "infer-out-is-an-image": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(ws / I / "img/view1.jpg"),
-                                          "--overwrite"], "is the input"),
-    "infer-out-is-an-unrelated-folder": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(_foreign_dir(ws)),
-                                                     "--overwrite"], "is a directory that is not a previous siu3r "
-                                                                     "scene bundle"),
-    "infer-out-is-an-unrelated-file": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(_foreign_ply(ws)),
-                                                   "--overwrite"], "is a file that is not a previous siu3r scene"),
-    "infer-out-is-the-intrinsics-file": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--intrinsics",
-                                                     str(ws / I / "img/intrinsics.json"), "--out",
-                                                     str(ws / I / "img/intrinsics.json"), "--overwrite"],
-                                         "is the input"),
-    "infer-out-is-the-checkpoint": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out",
-                                                str(ws / I / "tiny.safetensors"), "--overwrite"], "is the input"),
-    "infer-out-holds-the-checkpoint": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(ws / I),
-                                                   "--overwrite"], "contains the input"),
-    "infer-out-is-home": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(_home(ws)), "--overwrite"],
-                          "is the root, your home or the current directory"),
-    "infer-out-is-root": (lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", "/", "--overwrite"],
-                          "is the root, your home or the current directory"),
+    "infer-out-is-the-image-folder": (
+        lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(ws / I / "img"), "--overwrite"],
+        "contains the input",
+    ),
+    "infer-out-is-an-image": (
+        lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(ws / I / "img/view1.jpg"), "--overwrite"],
+        "is the input",
+    ),
+    "infer-out-is-an-unrelated-folder": (
+        lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(_foreign_dir(ws)), "--overwrite"],
+        "is a directory that is not a previous siu3r scene bundle",
+    ),
+    "infer-out-is-an-unrelated-file": (
+        lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(_foreign_ply(ws)), "--overwrite"],
+        "is a file that is not a previous siu3r scene",
+    ),
+    "infer-out-is-the-intrinsics-file": (
+        lambda ws: [
+            "infer",
+            *imgs(ws),
+            *ckpt(ws),
+            "--intrinsics",
+            str(ws / I / "img/intrinsics.json"),
+            "--out",
+            str(ws / I / "img/intrinsics.json"),
+            "--overwrite",
+        ],
+        "is the input",
+    ),
+    "infer-out-is-the-checkpoint": (
+        lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(ws / I / "tiny.safetensors"), "--overwrite"],
+        "is the input",
+    ),
+    "infer-out-holds-the-checkpoint": (
+        lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(ws / I), "--overwrite"],
+        "contains the input",
+    ),
+    "infer-out-is-home": (
+        lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", str(_home(ws)), "--overwrite"],
+        "is the root, your home or the current directory",
+    ),
+    "infer-out-is-root": (
+        lambda ws: ["infer", *imgs(ws), *ckpt(ws), "--out", "/", "--overwrite"],
+        "is the root, your home or the current directory",
+    ),
     # ------------------------------------------------------------------ export
-    "export-colmap-out-is-the-bundle": (lambda ws: ["export", str(ws / I / "bundle"), "--format", "colmap", "--out",
-                                                    str(ws / I / "bundle"), "--overwrite"], "is the input"),
-    "export-out-inside-the-bundle": (lambda ws: ["export", str(ws / I / "bundle"), "--format", "instances", "--out",
-                                                 str(ws / I / "bundle/parts")], "lies inside the input"),
-    "export-ply-over-a-foreign-ply": (lambda ws: ["export", str(ws / I / "bundle"), "--format", "ply", "--out",
-                                                  str(_foreign_ply(ws)), "--overwrite"],
-                                      "is a file that is not a previous siu3r PLY file"),
-    "export-nerfstudio-over-a-folder": (lambda ws: ["export", str(ws / I / "bundle"), "--format", "nerfstudio",
-                                                    "--out", str(_foreign_dir(ws)), "--overwrite"],
-                                        "not a previous siu3r nerfstudio export"),
-    "export-colmap-over-a-bundle": (lambda ws: ["export", str(ws / I / "bundle"), "--format", "colmap", "--out",
-                                                str(_bundle_copy(ws)), "--overwrite"],
-                                    "not a previous siu3r COLMAP export"),
+    "export-colmap-out-is-the-bundle": (
+        lambda ws: [
+            "export",
+            str(ws / I / "bundle"),
+            "--format",
+            "colmap",
+            "--out",
+            str(ws / I / "bundle"),
+            "--overwrite",
+        ],
+        "is the input",
+    ),
+    "export-out-inside-the-bundle": (
+        lambda ws: ["export", str(ws / I / "bundle"), "--format", "instances", "--out", str(ws / I / "bundle/parts")],
+        "lies inside the input",
+    ),
+    "export-ply-over-a-foreign-ply": (
+        lambda ws: ["export", str(ws / I / "bundle"), "--format", "ply", "--out", str(_foreign_ply(ws)), "--overwrite"],
+        "is a file that is not a previous siu3r PLY file",
+    ),
+    "export-nerfstudio-over-a-folder": (
+        lambda ws: [
+            "export",
+            str(ws / I / "bundle"),
+            "--format",
+            "nerfstudio",
+            "--out",
+            str(_foreign_dir(ws)),
+            "--overwrite",
+        ],
+        "not a previous siu3r nerfstudio export",
+    ),
+    "export-colmap-over-a-bundle": (
+        lambda ws: [
+            "export",
+            str(ws / I / "bundle"),
+            "--format",
+            "colmap",
+            "--out",
+            str(_bundle_copy(ws)),
+            "--overwrite",
+        ],
+        "not a previous siu3r COLMAP export",
+    ),
     # ------------------------------------------------------------------ edit / convert / train
-    "edit-out-is-an-unrelated-folder": (lambda ws: ["edit", "remove", str(ws / I / "bundle"), "--id", thing_id(ws),
-                                                    "--out", str(_foreign_dir(ws)), "--overwrite"],
-                                        "not a previous siu3r scene bundle"),
-    "edit-out-holds-the-bundle": (lambda ws: ["edit", "recolor", str(ws / I / "bundle"), "--id", thing_id(ws),
-                                              "--color", "#ff0000", "--out", str(ws / I), "--overwrite"],
-                                  "contains the input"),
-    "convert-dst-is-the-source": (lambda ws: ["convert", str(ws / I / "tiny.safetensors"),
-                                              str(ws / I / "tiny.safetensors"), "--overwrite"], "is the input"),
-    "convert-over-a-foreign-file": (lambda ws: ["convert", str(ws / I / "tiny.safetensors"),
-                                                str(_foreign_safetensors(ws)), "--overwrite"],
-                                    "not a previous siu3r native checkpoint"),
-    "train-out-is-an-unrelated-folder": (lambda ws: ["train", "--config", "tiny", "--data", str(ws / I / "data"),
-                                                     "--out", str(_foreign_dir(ws)), "--overwrite", "--steps", "1",
-                                                     "--set", "image_size=64"],
-                                         "not a previous siu3r training run"),
-    "train-out-is-the-data": (lambda ws: ["train", "--config", "tiny", "--data", str(ws / I / "data"), "--out",
-                                          str(ws / I / "data"), "--overwrite", "--steps", "1", "--set", "image_size=64"],
-                              "is the input"),
-    "prepare-scannet-out-inside-the-raw-data": (lambda ws: ["prepare", "scannet", str(ws / I / "img"), "--out",
-                                                            str(ws / I / "img/processed")],
-                                                "lies inside the input"),
+    "edit-out-is-an-unrelated-folder": (
+        lambda ws: [
+            "edit",
+            "remove",
+            str(ws / I / "bundle"),
+            "--id",
+            thing_id(ws),
+            "--out",
+            str(_foreign_dir(ws)),
+            "--overwrite",
+        ],
+        "not a previous siu3r scene bundle",
+    ),
+    "edit-out-holds-the-bundle": (
+        lambda ws: [
+            "edit",
+            "recolor",
+            str(ws / I / "bundle"),
+            "--id",
+            thing_id(ws),
+            "--color",
+            "#ff0000",
+            "--out",
+            str(ws / I),
+            "--overwrite",
+        ],
+        "contains the input",
+    ),
+    "convert-dst-is-the-source": (
+        lambda ws: ["convert", str(ws / I / "tiny.safetensors"), str(ws / I / "tiny.safetensors"), "--overwrite"],
+        "is the input",
+    ),
+    "convert-over-a-foreign-file": (
+        lambda ws: ["convert", str(ws / I / "tiny.safetensors"), str(_foreign_safetensors(ws)), "--overwrite"],
+        "not a previous siu3r native checkpoint",
+    ),
+    "train-out-is-an-unrelated-folder": (
+        lambda ws: [
+            "train",
+            "--config",
+            "tiny",
+            "--data",
+            str(ws / I / "data"),
+            "--out",
+            str(_foreign_dir(ws)),
+            "--overwrite",
+            "--steps",
+            "1",
+            "--set",
+            "image_size=64",
+        ],
+        "not a previous siu3r training run",
+    ),
+    "train-out-is-the-data": (
+        lambda ws: [
+            "train",
+            "--config",
+            "tiny",
+            "--data",
+            str(ws / I / "data"),
+            "--out",
+            str(ws / I / "data"),
+            "--overwrite",
+            "--steps",
+            "1",
+            "--set",
+            "image_size=64",
+        ],
+        "is the input",
+    ),
+    "prepare-scannet-out-inside-the-raw-data": (
+        lambda ws: ["prepare", "scannet", str(ws / I / "img"), "--out", str(ws / I / "img/processed")],
+        "lies inside the input",
+    ),
 }
 
 
@@ -147,15 +258,22 @@ def test_overwrite_refused(name, ws):
 @pytest.mark.parametrize("out", [".", ".."])
 def test_out_dot_and_dotdot_refused_before_inference(out, ws):
     cwd = ws / I / "img"  # --out . would replace the photos' folder; .. the whole inputs/
-    refused(ws, ["infer", "view1.jpg", "view2.jpg", *ckpt(ws), "--out", out, "--overwrite"],
-            "is the root, your home or the current directory", cwd=cwd)
+    refused(
+        ws,
+        ["infer", "view1.jpg", "view2.jpg", *ckpt(ws), "--out", out, "--overwrite"],
+        "is the root, your home or the current directory",
+        cwd=cwd,
+    )
 
 
 @pytest.mark.slow
 def test_refused_before_the_model_loads(ws):
     """The output is checked before the model: a missing checkpoint is not what the user hears about."""
-    refused(ws, ["infer", *imgs(ws), "-c", str(ws / I / "missing.ckpt"), "--out", str(ws / I / "img"),
-                 "--overwrite"], "contains the input")
+    refused(
+        ws,
+        ["infer", *imgs(ws), "-c", str(ws / I / "missing.ckpt"), "--out", str(ws / I / "img"), "--overwrite"],
+        "contains the input",
+    )
 
 
 @pytest.mark.slow
@@ -203,8 +321,14 @@ def test_overwrite_replaces_our_own_outputs(ws, tmp_path):
     """What is ours is still replaced: a bundle, each export format, an edited bundle, a converted checkpoint."""
     before = tree_hash(ws / I)
     b = str(ws / I / "bundle")
-    outs = {"ply": "x.ply", "ply-dc": "x_dc.ply", "instances": "parts", "points": "p.glb", "colmap": "colmap",
-            "nerfstudio": "ns"}
+    outs = {
+        "ply": "x.ply",
+        "ply-dc": "x_dc.ply",
+        "instances": "parts",
+        "points": "p.glb",
+        "colmap": "colmap",
+        "nerfstudio": "ns",
+    }
     for fmt, name in outs.items():
         for _ in range(2):
             r = run_cli("export", b, "--format", fmt, "--out", str(tmp_path / name), "--overwrite", "--quiet")
@@ -214,8 +338,9 @@ def test_overwrite_replaces_our_own_outputs(ws, tmp_path):
         assert r.returncode == 0, r.stderr
         r = run_cli("convert", str(ws / I / "tiny.safetensors"), str(tmp_path / "c.safetensors"), "--overwrite")
         assert r.returncode == 0, r.stderr
-        r = run_cli("edit", "remove", b, "--id", thing_id(ws), "--out", str(tmp_path / "edited"), "--overwrite",
-                    "--quiet")
+        r = run_cli(
+            "edit", "remove", b, "--id", thing_id(ws), "--out", str(tmp_path / "edited"), "--overwrite", "--quiet"
+        )
         assert r.returncode == 0, r.stderr
         r = run_cli("infer", *imgs(ws), *ckpt(ws), "--out", str(tmp_path / "bundle"), "--overwrite", "--quiet")
         assert r.returncode == 0, r.stderr
@@ -227,9 +352,26 @@ def test_overwrite_replaces_our_own_outputs(ws, tmp_path):
 def test_overwrite_reuses_a_previous_training_run(ws, tmp_path):
     before = tree_hash(ws / I)
     for _ in range(2):
-        r = run_cli("train", "--config", "tiny", "--data", str(ws / I / "data"), "--out", str(tmp_path / "run"),
-                    "--overwrite", "--steps", "1", "--set", "image_size=64", "--set", "val_every=0", "--set",
-                    "mask_points=512", "--quiet", timeout=600)
+        r = run_cli(
+            "train",
+            "--config",
+            "tiny",
+            "--data",
+            str(ws / I / "data"),
+            "--out",
+            str(tmp_path / "run"),
+            "--overwrite",
+            "--steps",
+            "1",
+            "--set",
+            "image_size=64",
+            "--set",
+            "val_every=0",
+            "--set",
+            "mask_points=512",
+            "--quiet",
+            timeout=600,
+        )
         assert r.returncode == 0, r.stderr
     assert (tmp_path / "run" / "model.safetensors").is_file()
     assert tree_hash(ws / I) == before

@@ -1,5 +1,6 @@
 """run_batch (siu3r_core/batch.py): the batch failure policy as a Python call, typed records, no CLI needed;
 through the CLI, a crash in one scene does not stop the rest."""
+
 import json
 from pathlib import Path
 

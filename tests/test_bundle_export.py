@@ -1,4 +1,5 @@
 """Scene bundles (write/read) and every exporter, through the library."""
+
 import json
 
 import numpy as np
@@ -119,8 +120,7 @@ def test_export_refuses_unknown_and_existing(demo_bundle, tmp_path):
     with pytest.raises(BadInputError, match="overwrite"):
         export_scene(scene, demo_bundle, "ply", tmp_path / "s.ply")
     assert (tmp_path / "s.ply").read_text() == "keep me"
-    assert set(EXPORTERS) == {"ply", "ply-dc", "instances", "points", "colmap", "nerfstudio", "mesh",
-                              "instance-meshes"}
+    assert set(EXPORTERS) == {"ply", "ply-dc", "instances", "points", "colmap", "nerfstudio", "mesh", "instance-meshes"}
 
 
 def test_outputs_get_normal_permissions(demo_bundle, tmp_path):

@@ -1,5 +1,6 @@
 """io.bundle and the scene's instance summaries: one Gaussian count everywhere (scene.ply, scene.json,
 instances), version-1 bundles still read, and the predictor counts after filtering."""
+
 from __future__ import annotations
 
 import json
@@ -12,7 +13,6 @@ import pytest
 from conftest import run_cli
 
 ROOM = Path(__file__).resolve().parents[1] / "examples" / "room3"
-
 
 
 # ------------------------------------------------------------------------------------------ one Gaussian count
@@ -65,8 +65,12 @@ def test_version_1_bundle_with_counts_before_filtering_still_reads(tmp_path):
     ins = np.asarray(PlyData.read(str(out / "scene.ply"))["vertex"]["instance_label"])
     meta = json.loads((out / "scene.json").read_text())
     unfiltered = summarize_instances(scene.gaussians, scene.class_table)
-    old = {**meta, "format_version": 1, "num_gaussians": len(scene.gaussians),
-           "instances": [i.to_json() for i in unfiltered]}
+    old = {
+        **meta,
+        "format_version": 1,
+        "num_gaussians": len(scene.gaussians),
+        "instances": [i.to_json() for i in unfiltered],
+    }
     assert old["num_gaussians"] > meta["num_gaussians"]
     (out / "scene.json").write_text(json.dumps(old))
     back = read_bundle(out)
@@ -86,8 +90,17 @@ def test_predictor_counts_instances_after_filtering(tiny_checkpoint, tmp_path):
     from plyfile import PlyData
 
     out = tmp_path / "s"
-    r = run_cli("infer", str(ROOM / "view1.jpg"), str(ROOM / "view2.jpg"), "-c", str(tiny_checkpoint), "--out",
-                str(out), "--json", "--quiet")
+    r = run_cli(
+        "infer",
+        str(ROOM / "view1.jpg"),
+        str(ROOM / "view2.jpg"),
+        "-c",
+        str(tiny_checkpoint),
+        "--out",
+        str(out),
+        "--json",
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)["scenes"][0]
     v = PlyData.read(str(out / "scene.ply"))["vertex"]

@@ -1,5 +1,6 @@
 """The bundled default model loads and still gives its stored answer on a shipped example (so a broken or
 replaced model file fails CI)."""
+
 import json
 from pathlib import Path
 
@@ -18,8 +19,18 @@ def test_bundled_model_is_default_and_answers_as_stored(cli, tmp_path):
     expect = json.loads(EXPECT.read_text())
     room = EXAMPLES / expect["example"]
     out = tmp_path / "scene"
-    r = cli("infer", str(room / "view1.jpg"), str(room / "view2.jpg"), "--intrinsics", str(room / "intrinsics.json"),
-            "--text", expect["text"], "--out", str(out), "--json")
+    r = cli(
+        "infer",
+        str(room / "view1.jpg"),
+        str(room / "view2.jpg"),
+        "--intrinsics",
+        str(room / "intrinsics.json"),
+        "--text",
+        expect["text"],
+        "--out",
+        str(out),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)["scenes"][0]
     classes = {i["class_name"] for i in s["instances"]}

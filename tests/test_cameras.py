@@ -1,4 +1,5 @@
 """Cameras: intrinsics normalisation, crop/resize, COLMAP and nerfstudio round trips and axis conventions."""
+
 import json
 
 import numpy as np
@@ -25,14 +26,18 @@ def test_normalised_intrinsics():
     assert c.intrinsics[0, 1, 1].item() == pytest.approx(310 / 240)
     assert c.intrinsics[0, 0, 2].item() == pytest.approx(160.5 / 320)
     assert c.intrinsics[0, 1, 2].item() == pytest.approx(120.25 / 240)
-    torch.testing.assert_close(c.pixel_intrinsics()[1], torch.tensor([[300.0, 0, 160.5], [0, 310.0, 120.25], [0, 0, 1]]))
+    torch.testing.assert_close(
+        c.pixel_intrinsics()[1], torch.tensor([[300.0, 0, 160.5], [0, 310.0, 120.25], [0, 0, 1]])
+    )
 
 
 def test_one_normalisation_for_one_or_many_matrices():
     k = torch.tensor([[300.0, 0, 160.5], [0, 310.0, 120.25], [0, 0, 1]])
     one = normalised_intrinsics(k, 320, 240)
     many = normalised_intrinsics(torch.stack([k, 2 * k]), torch.tensor([320, 640]), torch.tensor([240, 480]))
-    torch.testing.assert_close(one, torch.tensor([[300 / 320, 0, 160.5 / 320], [0, 310 / 240, 120.25 / 240], [0, 0, 1]]))
+    torch.testing.assert_close(
+        one, torch.tensor([[300 / 320, 0, 160.5 / 320], [0, 310 / 240, 120.25 / 240], [0, 0, 1]])
+    )
     torch.testing.assert_close(many[1, :2], one[:2])  # twice K at twice the size: the same normalised rows
     torch.testing.assert_close(many[1, 2], 2 * one[2])
     assert torch.equal(k, torch.tensor([[300.0, 0, 160.5], [0, 310.0, 120.25], [0, 0, 1]]))  # input untouched
@@ -94,8 +99,12 @@ def test_relative_to_first():
     r = c.relative_to(0)
     torch.testing.assert_close(r.extrinsics[0], torch.eye(4), atol=1e-5, rtol=0)
     # relative pose between views is preserved
-    torch.testing.assert_close(rigid_inverse(r.extrinsics[1]) @ r.extrinsics[2],
-                               rigid_inverse(c.extrinsics[1]) @ c.extrinsics[2], atol=1e-4, rtol=0)
+    torch.testing.assert_close(
+        rigid_inverse(r.extrinsics[1]) @ r.extrinsics[2],
+        rigid_inverse(c.extrinsics[1]) @ c.extrinsics[2],
+        atol=1e-4,
+        rtol=0,
+    )
 
 
 def test_colmap_round_trip_and_w2c(tmp_path):

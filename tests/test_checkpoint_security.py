@@ -1,4 +1,5 @@
 """Checkpoints are data: a TorchScript archive (code) is refused before torch.load sees it, in every entry point."""
+
 from __future__ import annotations
 
 import json
@@ -69,12 +70,30 @@ def test_unpickler_allowlist_is_fixed():
 
 
 ENTRY_POINTS = {
-    "infer": lambda ck, tmp: ["infer", "examples/room3/view1.jpg", "examples/room3/view2.jpg", "--checkpoint", str(ck),
-                              "--out", str(tmp / "out")],
+    "infer": lambda ck, tmp: [
+        "infer",
+        "examples/room3/view1.jpg",
+        "examples/room3/view2.jpg",
+        "--checkpoint",
+        str(ck),
+        "--out",
+        str(tmp / "out"),
+    ],
     "convert": lambda ck, tmp: ["convert", str(ck), str(tmp / "out.safetensors")],
     "eval": lambda ck, tmp: ["eval", "--data", str(tmp / "data"), "--checkpoint", str(ck), "--out", str(tmp / "ev")],
-    "train": lambda ck, tmp: ["train", "--config", "tiny", "--data", str(tmp / "data"), "--init", str(ck), "--out", str(tmp / "run"),
-                              "--steps", "1"],
+    "train": lambda ck, tmp: [
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(tmp / "data"),
+        "--init",
+        str(ck),
+        "--out",
+        str(tmp / "run"),
+        "--steps",
+        "1",
+    ],
 }
 
 
@@ -97,8 +116,19 @@ def test_edit_refill_refuses_torchscript(trap, tmp_path, demo_bundle):
     path, marker = trap
     inst = json.loads((demo_bundle / "scene.json").read_text())["instances"]
     thing = next(i for i in inst if i["type"] == "thing")
-    proc = run_cli("edit", "remove", str(demo_bundle), "--id", str(thing["id"]), "--refill", "--checkpoint",
-                   str(path), "--out", str(tmp_path / "edited"), "--quiet")
+    proc = run_cli(
+        "edit",
+        "remove",
+        str(demo_bundle),
+        "--id",
+        str(thing["id"]),
+        "--refill",
+        "--checkpoint",
+        str(path),
+        "--out",
+        str(tmp_path / "edited"),
+        "--quiet",
+    )
     assert proc.returncode == 2, proc.stderr
     assert "TorchScript" in proc.stderr and "Traceback" not in proc.stderr
     assert not marker.exists()

@@ -1,4 +1,5 @@
 """Checkpoint formats: safe unpickling, release layout, DUSt3R/MASt3R and COCO-seg mapping, native round trip."""
+
 from __future__ import annotations
 
 import json
@@ -107,6 +108,7 @@ def test_placeholders_record_instead_of_running(tmp_path):
     marker = tmp_path / "x"
     torch.save({"evil": _Evil(str(marker)), "t": torch.ones(2)}, path)
     from siu3r_core.checkpoints import safe_torch_load
+
     obj = safe_torch_load(path)
     assert isinstance(obj["evil"], Placeholder) and not marker.exists()
     assert obj["evil"].args[0].startswith("open(")
@@ -116,9 +118,17 @@ def test_placeholders_record_instead_of_running(tmp_path):
 def test_release_layout_with_foreign_config(tmp_path, tiny_model, inputs):
     path = tmp_path / "release.ckpt"
     sd = tiny_model.state_dict()
-    _save_with_foreign(_lightning(sd, {"lpips": None}) | {"state_dict": {
-        **{"model." + k: v for k, v in sd.items()}, "lpips.net.w": torch.zeros(1),
-        "model.backbone.mask_token": torch.zeros(1, 1, 128)}}, path)
+    _save_with_foreign(
+        _lightning(sd, {"lpips": None})
+        | {
+            "state_dict": {
+                **{"model." + k: v for k, v in sd.items()},
+                "lpips.net.w": torch.zeros(1),
+                "model.backbone.mask_token": torch.zeros(1, 1, 128),
+            }
+        },
+        path,
+    )
     assert "src.config" not in sys.modules
     assert detect_format(path) == "siu3r-lightning"
     model, report = load_model(path, config=tiny())
@@ -195,7 +205,7 @@ def _dust3r_like(model: SIU3R, mast3r: bool) -> dict:
         if id(v) not in fresh:  # tied tensors (DPT layer_rn aliases) stay tied, as in DUSt3R's files
             fresh[id(v)] = torch.randn_like(v.detach()) if v.is_floating_point() else v.detach().clone()
         if k.startswith("backbone."):
-            sd[k[len("backbone."):]] = fresh[id(v)]
+            sd[k[len("backbone.") :]] = fresh[id(v)]
         elif k.startswith("downstream_head"):
             if k.endswith("dpt.head.4.weight"):
                 sd[k] = torch.randn(4, *v.shape[1:])  # xyz + confidence
@@ -312,6 +322,7 @@ def test_large_state_dict_layout_equals_release_manifest(official_fixture):
     theirs = [(e["key"], e["shape"]) for e in manifest["entries"]]
     assert ours == theirs
     from siu3r_core.checkpoints import alias_groups
+
     groups = alias_groups(model)
     aliases = {e["key"]: e["alias_of"] for e in manifest["entries"] if "alias_of" in e}
     assert len(aliases) == 16
@@ -321,6 +332,7 @@ def test_large_state_dict_layout_equals_release_manifest(official_fixture):
     assert n_params == manifest["total_parameters"]
     assert "gaussian_adapter.sh_mask" not in model.state_dict()
     from siu3r_core.model.gaussian_adapter import GaussianAdapter
+
     expected = torch.tensor(manifest["non_persistent_buffers"]["gaussian_adapter.sh_mask"])
     torch.testing.assert_close(GaussianAdapter(4).sh_mask, expected)
 
@@ -334,8 +346,16 @@ def test_truncated_init_file_is_exit_2(tmp_path):
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     before = path.read_bytes()
-    r = run_cli("infer", str(ROOM / "view1.jpg"), str(ROOM / "view2.jpg"), "-c", str(path), "--out",
-                str(tmp_path / "out"), "--quiet")
+    r = run_cli(
+        "infer",
+        str(ROOM / "view1.jpg"),
+        str(ROOM / "view2.jpg"),
+        "-c",
+        str(path),
+        "--out",
+        str(tmp_path / "out"),
+        "--quiet",
+    )
     assert r.returncode == 2, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert path.read_bytes() == before and not (tmp_path / "out").exists()

@@ -1,4 +1,5 @@
 """The real ``siu3r`` entry point: help, export in every format, --json, and every bad-input case."""
+
 import json
 import shutil
 from pathlib import Path
@@ -17,8 +18,17 @@ def test_help_and_version(cli):
     assert "Usage" in r.stdout + r.stderr
 
 
-@pytest.mark.parametrize("fmt,out", [("ply", "s.ply"), ("ply-dc", "dc.ply"), ("instances", "parts"),
-                                     ("points", "pts.glb"), ("colmap", "colmap"), ("nerfstudio", "ns")])
+@pytest.mark.parametrize(
+    "fmt,out",
+    [
+        ("ply", "s.ply"),
+        ("ply-dc", "dc.ply"),
+        ("instances", "parts"),
+        ("points", "pts.glb"),
+        ("colmap", "colmap"),
+        ("nerfstudio", "ns"),
+    ],
+)
 @pytest.mark.slow
 def test_export_formats_json(cli, demo_bundle, tmp_path, fmt, out):
     r = cli("export", str(demo_bundle), "--format", fmt, "--out", str(tmp_path / out), "--json")
@@ -83,8 +93,15 @@ def _bad_bundle(demo_bundle, tmp_path, case):
     return b
 
 
-@pytest.mark.parametrize("case,needle", [("not_ply", "not a PLY"), ("truncated", "truncated"),
-                                         ("missing_props", "missing properties"), ("no_scene_json", "scene.json")])
+@pytest.mark.parametrize(
+    "case,needle",
+    [
+        ("not_ply", "not a PLY"),
+        ("truncated", "truncated"),
+        ("missing_props", "missing properties"),
+        ("no_scene_json", "scene.json"),
+    ],
+)
 def test_bad_inputs(cli, demo_bundle, tmp_path, case, needle):
     b = _bad_bundle(demo_bundle, tmp_path, case)
     out = tmp_path / "out.ply"
@@ -106,8 +123,9 @@ def test_nan_ply_is_cleaned_not_crashing(cli, demo_bundle, tmp_path):
 
 @pytest.mark.slow
 def test_missing_path_and_wrong_format(cli, demo_bundle, tmp_path):
-    _one_line_error(cli("export", str(tmp_path / "nope"), "-f", "ply", "-o", str(tmp_path / "o.ply")),
-                    "no such scene directory")
+    _one_line_error(
+        cli("export", str(tmp_path / "nope"), "-f", "ply", "-o", str(tmp_path / "o.ply")), "no such scene directory"
+    )
     _one_line_error(cli("export", str(demo_bundle), "-f", "obj", "-o", str(tmp_path / "o.obj")), "unknown format")
     _one_line_error(cli("export", str(demo_bundle), "-f", "points", "-o", str(tmp_path / "o.xyz")), ".glb")
     assert not (tmp_path / "o.obj").exists() and not (tmp_path / "o.xyz").exists()
@@ -118,10 +136,15 @@ def test_usage_error_exit_code(cli, demo_bundle):
     assert r.returncode == 2
 
 
-@pytest.mark.parametrize("fmt,args,flag", [("colmap", ["--color-by", "semantic"], "--color-by"),
-                                           ("points", ["--sh-degree", "2"], "--sh-degree"),
-                                           ("ply", ["--views", "4"], "--views"),
-                                           ("nerfstudio", ["--no-labels"], "--no-labels")])
+@pytest.mark.parametrize(
+    "fmt,args,flag",
+    [
+        ("colmap", ["--color-by", "semantic"], "--color-by"),
+        ("points", ["--sh-degree", "2"], "--sh-degree"),
+        ("ply", ["--views", "4"], "--views"),
+        ("nerfstudio", ["--no-labels"], "--no-labels"),
+    ],
+)
 @pytest.mark.slow
 def test_an_option_the_format_does_not_take_is_refused(cli, demo_bundle, tmp_path, fmt, args, flag):
     out = tmp_path / ("o.ply" if fmt in ("points", "ply") else "o")

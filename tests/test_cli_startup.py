@@ -1,16 +1,44 @@
 """The help path is light (no torch, numba or model import) and usage errors are one line with exit 2."""
+
 import json
 import subprocess
 import sys
 
 import pytest
 
-HELP_PATHS = [[], ["infer"], ["export"], ["info"], ["train"], ["eval"], ["convert"], ["download"], ["models"],
-              ["view"], ["prepare"], ["prepare", "synthetic"], ["prepare", "scannet"], ["prepare", "scanrefer"],
-              ["edit"], ["edit", "remove"], ["edit", "recolor"], ["edit", "move"], ["edit", "extract"],
-              ["edit", "duplicate"]]
-HEAVY = ("torch", "numba", "numpy", "cv2", "scipy", "huggingface_hub", "viser", "siu3r_core.model",
-         "siu3r_core.predictor")
+HELP_PATHS = [
+    [],
+    ["infer"],
+    ["export"],
+    ["info"],
+    ["train"],
+    ["eval"],
+    ["convert"],
+    ["download"],
+    ["models"],
+    ["view"],
+    ["prepare"],
+    ["prepare", "synthetic"],
+    ["prepare", "scannet"],
+    ["prepare", "scanrefer"],
+    ["edit"],
+    ["edit", "remove"],
+    ["edit", "recolor"],
+    ["edit", "move"],
+    ["edit", "extract"],
+    ["edit", "duplicate"],
+]
+HEAVY = (
+    "torch",
+    "numba",
+    "numpy",
+    "cv2",
+    "scipy",
+    "huggingface_hub",
+    "viser",
+    "siu3r_core.model",
+    "siu3r_core.predictor",
+)
 
 _PROBE = """
 import json, sys
@@ -25,8 +53,13 @@ print(json.dumps({"code": code, "heavy": [m for m in %r if m in sys.modules]}), 
 
 
 def _probe(args: list[str]) -> dict:
-    proc = subprocess.run([sys.executable, "-c", _PROBE % (HEAVY,), *args], capture_output=True, text=True,
-                          timeout=120, stdin=subprocess.DEVNULL)
+    proc = subprocess.run(
+        [sys.executable, "-c", _PROBE % (HEAVY,), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+    )
     return json.loads(proc.stderr.strip().splitlines()[-1])
 
 
@@ -60,13 +93,16 @@ def test_choice_lists_are_declared_once():
     assert CROP_MODES == get_args(CropMode) and OUTPUT_SIZES == get_args(OutputSize)
 
 
-@pytest.mark.parametrize("args", [
-    ["infer", "a.jpg", "b.jpg", "--bogus"],
-    ["export", "x", "--format"],
-    ["prepare", "synthetic", "--out", "x", "--scenes", "0"],
-    ["edit", "move", "--translate", "1", "2"],
-    ["no-such-command"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["infer", "a.jpg", "b.jpg", "--bogus"],
+        ["export", "x", "--format"],
+        ["prepare", "synthetic", "--out", "x", "--scenes", "0"],
+        ["edit", "move", "--translate", "1", "2"],
+        ["no-such-command"],
+    ],
+)
 @pytest.mark.slow
 def test_usage_errors_are_one_line_exit_2(cli, tmp_path, args):
     proc = cli(*args, cwd=tmp_path)

@@ -2,6 +2,7 @@
 
 Also: the CLI reaches the library only through the public ``siu3r`` package.
 """
+
 from __future__ import annotations
 
 import ast
@@ -29,7 +30,7 @@ ALLOWED_FLAG_TEXT = {
     ("intrinsics.py", "(no --fx/--fov/EXIF given)"): "provenance note stored in scene.json (bundle content)",
     ("predictor.py", "--crop pad keeps all of it"): "a warning printed by the CLI and stored in the bundle's notes",
     ("download/resolve.py", " --force`"): "the `siu3r download NAME --force` command for the user to copy (the "
-                                          "error comes from any command that takes a name)",
+    "error comes from any command that takes a name)",
 }
 
 
@@ -55,10 +56,14 @@ def _core_literals():
 
 def test_no_cli_flag_in_core_messages():
     found = [(rel, line, text) for rel, line, text in _core_literals() if FLAG.search(text)]
-    unexplained = [f"{rel}:{line}: {text!r}" for rel, line, text in found
-                   if not any(rel == f and snippet in text for f, snippet in ALLOWED_FLAG_TEXT)]
-    assert not unexplained, "core messages must name parameters (ParameterError), not CLI flags:\n" + \
-        "\n".join(unexplained)
+    unexplained = [
+        f"{rel}:{line}: {text!r}"
+        for rel, line, text in found
+        if not any(rel == f and snippet in text for f, snippet in ALLOWED_FLAG_TEXT)
+    ]
+    assert not unexplained, "core messages must name parameters (ParameterError), not CLI flags:\n" + "\n".join(
+        unexplained
+    )
 
 
 def test_flag_allow_list_is_not_stale():
@@ -77,8 +82,12 @@ def _core_parameter_names() -> set[str]:
                 first = node.args[0]
                 items = first.elts if isinstance(first, (ast.List, ast.Tuple)) else [first]
                 names |= {i.value for i in items if isinstance(i, ast.Constant) and isinstance(i.value, str)}
-            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "check_choice" and node.args \
-                    and isinstance(node.args[0], ast.Constant):
+            if (
+                isinstance(node, ast.Call)
+                and getattr(node.func, "id", None) == "check_choice"
+                and node.args
+                and isinstance(node.args[0], ast.Constant)
+            ):
                 names.add(node.args[0].value)  # a choice checked by name
             if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "_per_view" and len(node.args) == 3:
                 names.add(node.args[2].value)  # intrinsics: the ParameterError names the list it checks
@@ -120,8 +129,12 @@ def test_flags_come_from_the_commands_own_options():
     from siu3r_cli.options import command_flags
 
     flags = command_flags(infer)
-    assert (flags["fov_deg"], flags["file"], flags["n_frames"], flags["crop"]) == \
-        ("--fov", "--intrinsics", "--frames", "--crop")
+    assert (flags["fov_deg"], flags["file"], flags["n_frames"], flags["crop"]) == (
+        "--fov",
+        "--intrinsics",
+        "--frames",
+        "--crop",
+    )
     assert flag_for(flags, "overwrite") == "--overwrite" and flag_for(flags, "not_an_option") == "--not-an-option"
     assert _cli_options()["class_name"] == {"--class"} and _cli_options()["source"] == {"--from"}
 
@@ -139,14 +152,22 @@ def test_cli_prints_the_flag_for_a_core_parameter_error(case, demo_bundle, moved
     existing = tmp_path / "taken"
     existing.mkdir()
     args, expected = {
-        "fov_and_fx": (["infer", *images, "--fov", "50", "--fx", "100", "-o", str(tmp_path / "o")],
-                       "error: --fov conflicts with --fx: both set the focal length"),
-        "existing_out": (["infer", *images, "-o", str(existing)],
-                         f"error: {existing}: already exists (pass --overwrite to replace it)"),
-        "around": ([*moved_bundle_args, "--around", "sideways", "-o", str(tmp_path / "o")],
-                   "error: --around must be centroid or origin (got 'sideways')"),
-        "color_by": (["export", str(demo_bundle), "--format", "points", "--color-by", "hue", "-o",
-                      str(tmp_path / "p.ply")], "error: --color-by must be rgb, semantic or instance (got 'hue')"),
+        "fov_and_fx": (
+            ["infer", *images, "--fov", "50", "--fx", "100", "-o", str(tmp_path / "o")],
+            "error: --fov conflicts with --fx: both set the focal length",
+        ),
+        "existing_out": (
+            ["infer", *images, "-o", str(existing)],
+            f"error: {existing}: already exists (pass --overwrite to replace it)",
+        ),
+        "around": (
+            [*moved_bundle_args, "--around", "sideways", "-o", str(tmp_path / "o")],
+            "error: --around must be centroid or origin (got 'sideways')",
+        ),
+        "color_by": (
+            ["export", str(demo_bundle), "--format", "points", "--color-by", "hue", "-o", str(tmp_path / "p.ply")],
+            "error: --color-by must be rgb, semantic or instance (got 'hue')",
+        ),
     }[case]
     r = run_cli(*args, "--quiet")
     assert r.returncode == 2, r.stderr

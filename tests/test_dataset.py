@@ -1,4 +1,5 @@
 """The processed-layout dataset: shapes, conventions, the training recipe, collate, and error handling."""
+
 from __future__ import annotations
 
 import shutil
@@ -50,8 +51,10 @@ def test_training_item_shapes_and_conventions(root):
     # intrinsics normalised by the image size; poses relative to context view 1
     sd = layout.SceneDir(root / "train" / it["scene"])
     k = sd.intrinsics()
-    assert torch.allclose(it["context_intrinsics"][0], torch.tensor(
-        [[k[0, 0] / w, 0, k[0, 2] / w], [0, k[1, 1] / h, k[1, 2] / h], [0, 0, 1]], dtype=torch.float32))
+    assert torch.allclose(
+        it["context_intrinsics"][0],
+        torch.tensor([[k[0, 0] / w, 0, k[0, 2] / w], [0, k[1, 1] / h, k[1, 2] / h], [0, 0, 1]], dtype=torch.float32),
+    )
     assert torch.allclose(it["context_extrinsics"][0], torch.eye(4), atol=1e-6)
     c1, c2 = (sd.extrinsic(f) for f in it["context_ids"])
     assert np.allclose(it["context_extrinsics"][1].numpy(), np.linalg.inv(c1) @ c2, atol=1e-5)
@@ -205,13 +208,20 @@ def test_text_referrals_read_through_the_layout(tmp_path):
     import json
 
     assert layout.read_text_referrals(tmp_path, "val") == []  # no referral files: no text evaluation
-    (tmp_path / "val_refer_pair.json").write_text(json.dumps(
-        [{"scene_name": "s0", "context_objects": [3], "context_views_id": [0, 5]},
-         {"scene_name": "s0", "context_objects": 4, "context_views_id": [1, 2]}]))
-    (tmp_path / layout.refer_seg_file("val")).write_text(json.dumps(
-        {"s0": {"objects": {"3": {"text": ["the red chair", "a chair"]}, "4": {"text": []}}}}))
+    (tmp_path / "val_refer_pair.json").write_text(
+        json.dumps(
+            [
+                {"scene_name": "s0", "context_objects": [3], "context_views_id": [0, 5]},
+                {"scene_name": "s0", "context_objects": 4, "context_views_id": [1, 2]},
+            ]
+        )
+    )
+    (tmp_path / layout.refer_seg_file("val")).write_text(
+        json.dumps({"s0": {"objects": {"3": {"text": ["the red chair", "a chair"]}, "4": {"text": []}}}})
+    )
     assert layout.read_text_referrals(tmp_path, "val") == [
-        {"scene": "s0", "context_ids": [0, 5], "object": 3, "text": "the red chair"}]  # object 4 has no sentence
+        {"scene": "s0", "context_ids": [0, 5], "object": 3, "text": "the red chair"}
+    ]  # object 4 has no sentence
     (tmp_path / "val_refer_pair.json").write_text(json.dumps([{"scene_name": "s0"}]))
     with pytest.raises(BadInputError, match="malformed referral files"):  # was a KeyError traceback
         layout.read_text_referrals(tmp_path, "val")
@@ -222,19 +232,27 @@ def test_a_referral_pair_may_carry_its_own_sentence(tmp_path):
     object without sentences of its own; a blank or non-string one is a malformed file."""
     import json
 
-    (tmp_path / layout.refer_seg_file("val")).write_text(json.dumps(
-        {"s0": {"objects": {"3": {"text": ["the red chair"]}}}}))
-    (tmp_path / "val_refer_pair.json").write_text(json.dumps(
-        [{"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5], "text": "the chair on the left"},
-         {"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5]},
-         {"scene_name": "s0", "context_objects": 7, "context_views_id": [1, 2], "text": " the tallest chair "}]))
+    (tmp_path / layout.refer_seg_file("val")).write_text(
+        json.dumps({"s0": {"objects": {"3": {"text": ["the red chair"]}}}})
+    )
+    (tmp_path / "val_refer_pair.json").write_text(
+        json.dumps(
+            [
+                {"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5], "text": "the chair on the left"},
+                {"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5]},
+                {"scene_name": "s0", "context_objects": 7, "context_views_id": [1, 2], "text": " the tallest chair "},
+            ]
+        )
+    )
     assert layout.read_text_referrals(tmp_path, "val") == [
         {"scene": "s0", "context_ids": [0, 5], "object": 3, "text": "the chair on the left"},
         {"scene": "s0", "context_ids": [0, 5], "object": 3, "text": "the red chair"},
-        {"scene": "s0", "context_ids": [1, 2], "object": 7, "text": "the tallest chair"}]
+        {"scene": "s0", "context_ids": [1, 2], "object": 7, "text": "the tallest chair"},
+    ]
     for bad in ("  ", 3):
-        (tmp_path / "val_refer_pair.json").write_text(json.dumps(
-            [{"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5], "text": bad}]))
+        (tmp_path / "val_refer_pair.json").write_text(
+            json.dumps([{"scene_name": "s0", "context_objects": 3, "context_views_id": [0, 5], "text": bad}])
+        )
         with pytest.raises(BadInputError, match="malformed referral files"):
             layout.read_text_referrals(tmp_path, "val")
 

@@ -5,6 +5,7 @@ The second half injects faults (issue 26): interruption at every step (real subp
 moving `main`, 503 bursts, 429 with Retry-After, stalls, two processes at once, full disks (a real small tmpfs where
 the machine allows it, else an injected ENOSPC), the manual route, deterministic conversion, the manifest check on
 load."""
+
 from __future__ import annotations
 
 import hashlib
@@ -84,7 +85,7 @@ class _Handler(BaseHTTPRequestHandler):
         if path.startswith(info):
             return self._json({"id": REPO_ID, "sha": srv.commit, "private": False, "siblings": []})
         if path.startswith(tree):
-            rest = path[len(tree):]
+            rest = path[len(tree) :]
             rev, _, sub = rest.partition("/")
             if rev not in (*srv.commits, "main"):
                 return self._send(404, b'{"error": "revision not found"}', {"X-Error-Code": "RevisionNotFound"})
@@ -96,14 +97,13 @@ class _Handler(BaseHTTPRequestHandler):
         path = urllib.parse.unquote(urllib.parse.urlsplit(self.path).path)
         prefix = f"/datasets/{REPO_ID}/resolve/"
         if path.startswith(prefix):
-            _, _, name = path[len(prefix):].partition("/")
+            _, _, name = path[len(prefix) :].partition("/")
         elif path.startswith("/plain/"):
-            name = "plain/" + path[len("/plain/"):]
+            name = "plain/" + path[len("/plain/") :]
         else:
             return self._send(404, b"not found", head=head)
         if name not in srv.files:
-            return self._send(404, b"not found", {"X-Error-Code": "EntryNotFound", "X-Repo-Commit": COMMIT},
-                              head=head)
+            return self._send(404, b"not found", {"X-Error-Code": "EntryNotFound", "X-Repo-Commit": COMMIT}, head=head)
         if self._fault(name, head):
             return
         data = srv.served.get(name, srv.files[name])
@@ -143,9 +143,9 @@ class _Handler(BaseHTTPRequestHandler):
         rate = srv.throttle.get(name)
         if rate:
             for i in range(0, len(body), 1 << 16):
-                self.wfile.write(body[i:i + (1 << 16)])
+                self.wfile.write(body[i : i + (1 << 16)])
                 self.wfile.flush()
-                srv.sent[name] = srv.sent.get(name, 0) + len(body[i:i + (1 << 16)])
+                srv.sent[name] = srv.sent.get(name, 0) + len(body[i : i + (1 << 16)])
                 time.sleep((1 << 16) / rate)
             return
         self.wfile.write(body)
@@ -190,7 +190,7 @@ class MockServer(ThreadingHTTPServer):
         for p, data in sorted(self.files.items()):
             if p.startswith("plain/") or not p.startswith(prefix):
                 continue
-            rest = p[len(prefix):]
+            rest = p[len(prefix) :]
             if "/" in rest and not recursive:
                 folders.add(prefix + rest.split("/")[0])
                 continue
@@ -217,10 +217,20 @@ def server():
 @pytest.fixture
 def env(tmp_path, server):
     """Environment of a user whose Hub is the mock: fresh SIU3R_HOME and HF_HOME, no proxy, no token."""
-    e = {"SIU3R_HOME": str(tmp_path / "home"), "HF_HOME": str(tmp_path / "hf"), "HF_ENDPOINT": server.url,
-         "SIU3R_MAST3R_URL": f"{server.url}/plain/mast3r.pth", "NO_PROXY": "127.0.0.1", "no_proxy": "127.0.0.1",
-         "HF_HUB_DISABLE_TELEMETRY": "1", "HF_HUB_OFFLINE": "0", "SIU3R_CHECKPOINT": "",
-         "SIU3R_DOWNLOAD_BACKOFF_S": "0.01", "SIU3R_DOWNLOAD_RETRIES": "4", "SIU3R_DOWNLOAD_TIMEOUT_S": "10"}
+    e = {
+        "SIU3R_HOME": str(tmp_path / "home"),
+        "HF_HOME": str(tmp_path / "hf"),
+        "HF_ENDPOINT": server.url,
+        "SIU3R_MAST3R_URL": f"{server.url}/plain/mast3r.pth",
+        "NO_PROXY": "127.0.0.1",
+        "no_proxy": "127.0.0.1",
+        "HF_HUB_DISABLE_TELEMETRY": "1",
+        "HF_HUB_OFFLINE": "0",
+        "SIU3R_CHECKPOINT": "",
+        "SIU3R_DOWNLOAD_BACKOFF_S": "0.01",
+        "SIU3R_DOWNLOAD_RETRIES": "4",
+        "SIU3R_DOWNLOAD_TIMEOUT_S": "10",
+    }
     for k in ("HF_TOKEN", "HUGGING_FACE_HUB_TOKEN", "HTTP_PROXY", "HTTPS_PROXY", "http_proxy", "https_proxy"):
         e[k] = ""
     return e
@@ -258,8 +268,14 @@ def _release_like_bytes(seed: int = 0) -> tuple[bytes, dict]:
     sys.modules.update({"src": types.ModuleType("src"), "src.config": mod})
     try:
         buf = io.BytesIO()
-        torch.save({"epoch": 100, "state_dict": {"model." + k: v for k, v in sd.items()},
-                    "hyper_parameters": {"cfg": RootCfg()}}, buf)
+        torch.save(
+            {
+                "epoch": 100,
+                "state_dict": {"model." + k: v for k, v in sd.items()},
+                "hyper_parameters": {"cfg": RootCfg()},
+            },
+            buf,
+        )
     finally:
         sys.modules.pop("src", None)
         sys.modules.pop("src.config", None)
@@ -277,7 +293,7 @@ def _mast3r_like_bytes() -> tuple[bytes, dict]:
         if id(v) not in fresh:  # tied tensors (the DPT layer_rn aliases) stay tied, as in NAVER's files
             fresh[id(v)] = torch.randn_like(v.detach()) if v.is_floating_point() else v.detach().clone()
         if k.startswith("backbone."):
-            sd[k[len("backbone."):]] = fresh[id(v)]
+            sd[k[len("backbone.") :]] = fresh[id(v)]
         elif k.startswith("downstream_head") and ".dpt.head.4." not in k:
             sd[k] = fresh[id(v)]
     sd["mask_token"] = torch.zeros(1, 1, 128)
@@ -345,8 +361,9 @@ def test_release_downloads_converts_and_is_found_by_name(env, server, tmp_path):
         write_png(imgs[-1], rng.integers(0, 255, (64, 64, 3), dtype=np.uint8))
     for extra, env2 in ((["--checkpoint", "siu3r-large"], env), ([], {**env, "SIU3R_CHECKPOINT": "siu3r-large"})):
         bundle = tmp_path / f"b{len(extra)}"
-        r = run_cli("infer", str(imgs[0]), str(imgs[1]), *extra, "--fov", "60", "--out", str(bundle), "--json",
-                    env=env2)
+        r = run_cli(
+            "infer", str(imgs[0]), str(imgs[1]), *extra, "--fov", "60", "--out", str(bundle), "--json", env=env2
+        )
         assert r.returncode == 0, r.stderr
         prov = json.loads((bundle / "scene.json").read_text()) if (bundle / "scene.json").is_file() else None
         text = json.dumps(prov) if prov is not None else r.stdout
@@ -362,8 +379,18 @@ def test_name_not_downloaded_says_how(env, tmp_path):
     r = run_cli("infer", str(tmp_path / "v0.png"), str(tmp_path / "v1.png"), "-c", "siu3r-large", env=env)
     assert r.returncode == 2 and "`siu3r download siu3r-large`" in r.stderr
     assert [ln for ln in r.stderr.splitlines() if ln.startswith("error")] == [r.stderr.strip().splitlines()[-1]]
-    r = run_cli("train", "--config", "tiny", "--data", str(tmp_path), "--out", str(tmp_path / "run"),
-                "--init", "mast3r-init", env=env)
+    r = run_cli(
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(tmp_path),
+        "--out",
+        str(tmp_path / "run"),
+        "--init",
+        "mast3r-init",
+        env=env,
+    )
     assert r.returncode == 2 and "`siu3r download mast3r-init`" in r.stderr
 
 
@@ -372,11 +399,15 @@ def test_options_that_cannot_apply_are_refused_before_any_request(env, server, t
     mock hub sees no request at all."""
     hand = tmp_path / "hand.ckpt"
     hand.write_bytes(b"not fetched")
-    cases = [(["siu3r-large", "--limit", "2"], "error: --scene and --limit apply to scannet only"),
-             (["scannet", "--split", "test"], "error: --split must be val or train (got 'test')"),
-             (["scannet", "--limit", "0"], "error: --limit must be positive (got 0)"),
-             (["siu3r-large", "mast3r-init", "--from", str(hand)],
-              "error: --from registers one file: give exactly one NAME")]
+    cases = [
+        (["siu3r-large", "--limit", "2"], "error: --scene and --limit apply to scannet only"),
+        (["scannet", "--split", "test"], "error: --split must be val or train (got 'test')"),
+        (["scannet", "--limit", "0"], "error: --limit must be positive (got 0)"),
+        (
+            ["siu3r-large", "mast3r-init", "--from", str(hand)],
+            "error: --from registers one file: give exactly one NAME",
+        ),
+    ]
     for args, message in cases:
         r = run_cli("download", *args, env=env)
         assert r.returncode == 2 and r.stderr.strip().splitlines() == [message], r.stderr
@@ -402,8 +433,13 @@ def test_killed_download_resumes_with_right_hash(env, server, tmp_path, source):
     assert half > 2 << 20
     server.stall[key] = half
     exe = Path(sys.executable).with_name("siu3r")
-    proc = subprocess.Popen([str(exe), "download", name, "--quiet"], env={**os.environ, **env},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [str(exe), "download", name, "--quiet"],
+        env={**os.environ, **env},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+    )
     try:
         assert server.stalled.wait(60), "the download never started"
         part = next(iter((tmp_path / "home" / "downloads" / name).glob("*.part")), None)
@@ -472,11 +508,12 @@ def test_server_down_or_offline_exit_2_and_cache_untouched(env, tmp_path):
         s.bind(("127.0.0.1", 0))
         dead = f"http://127.0.0.1:{s.getsockname()[1]}"  # closed again below: nothing listens there
     down = {**env, "HF_ENDPOINT": dead, "SIU3R_MAST3R_URL": f"{dead}/plain/mast3r.pth"}
-    cases = [(["siu3r-large"], down, f"{dead}/datasets/{REPO_ID}/resolve/main/siu3r_epoch100.ckpt",
-              "--checkpoint PATH"),
-             (["mast3r-init"], down, f"{dead}/plain/mast3r.pth", "--init PATH"),
-             (["scannet", "--dest", str(tmp_path / "data")], down, dead, "--data DIR"),
-             (["siu3r-large"], {**env, "HF_HUB_OFFLINE": "1"}, "siu3r_epoch100.ckpt", "offline")]
+    cases = [
+        (["siu3r-large"], down, f"{dead}/datasets/{REPO_ID}/resolve/main/siu3r_epoch100.ckpt", "--checkpoint PATH"),
+        (["mast3r-init"], down, f"{dead}/plain/mast3r.pth", "--init PATH"),
+        (["scannet", "--dest", str(tmp_path / "data")], down, dead, "--data DIR"),
+        (["siu3r-large"], {**env, "HF_HUB_OFFLINE": "1"}, "siu3r_epoch100.ckpt", "offline"),
+    ]
     for args, e, url, hint in cases:
         r = run_cli("download", *args, "--quiet", env=e)
         assert r.returncode == 2, r.stderr
@@ -504,6 +541,7 @@ def _serve_processed(server: MockServer, root: Path, layout: str) -> tuple[str, 
             for rel, data in files.items():
                 server.add(f"scannet/val/{scene}/{rel}", data)
     else:
+
         def tar(entries: dict[str, bytes], gz: bool) -> bytes:
             buf = io.BytesIO()
             with tarfile.open(fileobj=buf, mode="w:gz" if gz else "w") as tf:
@@ -520,8 +558,9 @@ def _serve_processed(server: MockServer, root: Path, layout: str) -> tuple[str, 
             for scene, files in members.items():
                 server.add(f"scannet/val/{scene}.tar.gz", tar({f"{scene}/{r}": d for r, d in files.items()}, True))
         else:
-            server.add("scannet/val.tar", tar({f"val/{s}/{r}": d for s, f in members.items() for r, d in f.items()},
-                                              False))
+            server.add(
+                "scannet/val.tar", tar({f"val/{s}/{r}": d for s, f in members.items() for r, d in f.items()}, False)
+            )
     return val_scene, decoy
 
 
@@ -530,8 +569,7 @@ def _serve_processed(server: MockServer, root: Path, layout: str) -> tuple[str, 
 def test_scannet_subset_downloads_and_evaluates(env, server, tmp_path, synthetic_data, tiny_checkpoint, layout):
     val_scene, decoy = _serve_processed(server, synthetic_data, layout)
     dest = tmp_path / "data" / "scannet"
-    r = run_cli("download", "scannet", "--split", "val", "--scene", val_scene, "--dest", str(dest), "--json",
-                env=env)
+    r = run_cli("download", "scannet", "--split", "val", "--scene", val_scene, "--dest", str(dest), "--json", env=env)
     res = _json_out(r)["downloads"][0]
     assert res["scenes"] == [val_scene] and res["check"].startswith("ok"), res
     got = dest / "val" / val_scene
@@ -548,8 +586,22 @@ def test_scannet_subset_downloads_and_evaluates(env, server, tmp_path, synthetic
         return
     # the fetched subset scores with `siu3r eval --split val` where eval looks by default ($SIU3R_DATA)
     out = tmp_path / "ev"
-    ev = _json_out(run_cli("eval", "--split", "val", "-c", str(tiny_checkpoint), "--limit", "1", "--no-text",
-                           "--out", str(out), "--json", env={**env, "SIU3R_DATA": str(dest)}))
+    ev = _json_out(
+        run_cli(
+            "eval",
+            "--split",
+            "val",
+            "-c",
+            str(tiny_checkpoint),
+            "--limit",
+            "1",
+            "--no-text",
+            "--out",
+            str(out),
+            "--json",
+            env={**env, "SIU3R_DATA": str(dest)},
+        )
+    )
     assert np.isfinite(ev["psnr"]) and np.isfinite(ev["absrel"])
     assert json.loads((out / "results.json").read_text())["meta"]["pairs"] == 1
     # a corrupted file of a scene is refused and the scene is not installed
@@ -575,7 +627,7 @@ def test_listing_names_that_would_escape_the_dataset_are_refused():
 # ============================================================================ faults (issue 26)
 # A subprocess that runs the real CLI after patching one function: "hang" (write a flag file, then sleep until
 # killed), "enospc" (raise a full-disk OSError) or "enospc-write" (file writes of the transfer fail after N bytes).
-RUNNER = r'''
+RUNNER = r"""
 import errno, importlib, sys, time
 mode, target, flag = sys.argv[1:4]
 modname, _, attr = target.partition(":")
@@ -614,7 +666,7 @@ else:
 setattr(owner, parts[-1], fake)
 from siu3r_cli.main import main
 main(sys.argv[4:])
-'''
+"""
 
 
 def _runner(tmp_path: Path) -> Path:
@@ -626,14 +678,25 @@ def _runner(tmp_path: Path) -> Path:
 def _popen(args: list[str], env: dict, err: Path) -> subprocess.Popen:
     """The real CLI in the background; stderr goes to ``err`` (readable while it runs)."""
     exe = Path(sys.executable).with_name("siu3r")
-    return subprocess.Popen([str(exe), *args], env={**os.environ, "OMP_NUM_THREADS": "1", **env},
-                            stdout=subprocess.PIPE, stderr=open(err, "w"), stdin=subprocess.DEVNULL, text=True)
+    return subprocess.Popen(
+        [str(exe), *args],
+        env={**os.environ, "OMP_NUM_THREADS": "1", **env},
+        stdout=subprocess.PIPE,
+        stderr=open(err, "w"),
+        stdin=subprocess.DEVNULL,
+        text=True,
+    )
 
 
 def _patched(tmp_path, mode, target, flag, args, env, wait=True):
     cmd = [sys.executable, str(_runner(tmp_path)), mode, target, str(flag), *args]
-    kw = dict(env={**os.environ, "OMP_NUM_THREADS": "1", **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-              stdin=subprocess.DEVNULL, text=True)
+    kw = dict(
+        env={**os.environ, "OMP_NUM_THREADS": "1", **env},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+    )
     if wait:
         return subprocess.run(cmd, timeout=300, **kw)
     return subprocess.Popen(cmd, **kw)
@@ -661,12 +724,15 @@ def release(server, env, tmp_path):
 
 # ------------------------------------------------------------------------ interruption after the transfer
 @pytest.mark.slow
-@pytest.mark.parametrize("point,sig", [
-    ("siu3r_core.download.models:_convert", signal.SIGKILL),       # conversion, kill -9
-    ("siu3r_core.download.models:_convert", signal.SIGINT),        # conversion, Ctrl-C
-    ("siu3r_core.download.models:sha256_file", signal.SIGKILL),    # hashing the converted file
-    ("siu3r_core.download.cache:Cache.put", signal.SIGKILL),       # the manifest write
-])
+@pytest.mark.parametrize(
+    "point,sig",
+    [
+        ("siu3r_core.download.models:_convert", signal.SIGKILL),  # conversion, kill -9
+        ("siu3r_core.download.models:_convert", signal.SIGINT),  # conversion, Ctrl-C
+        ("siu3r_core.download.models:sha256_file", signal.SIGKILL),  # hashing the converted file
+        ("siu3r_core.download.cache:Cache.put", signal.SIGKILL),  # the manifest write
+    ],
+)
 def test_interrupted_after_transfer_rerun_fetches_nothing(server, release, tmp_path, point, sig):
     data, env = release
     flag = tmp_path / "flag"
@@ -696,8 +762,7 @@ def test_interrupted_after_transfer_rerun_fetches_nothing(server, release, tmp_p
 @pytest.mark.slow
 def test_full_disk_during_conversion_keeps_raw_and_says_so(server, release, tmp_path):
     data, env = release
-    r = _patched(tmp_path, "enospc", "siu3r_core.checkpoints:convert_checkpoint", "-",
-                 ["download", "siu3r-large"], env)
+    r = _patched(tmp_path, "enospc", "siu3r_core.checkpoints:convert_checkpoint", "-", ["download", "siu3r-large"], env)
     assert r.returncode == 2 and "disk full" in r.stderr and "cannot download" not in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()[-1:]) == 1
     assert list((tmp_path / "home" / "downloads").rglob("siu3r_epoch100.ckpt"))
@@ -710,8 +775,7 @@ def test_full_disk_during_transfer_is_a_full_disk_and_resumes(server, env, tmp_p
     data, _ = _mast3r_like_bytes()
     server.add("plain/mast3r.pth", data)
     limit = (len(data) // 2 >> 20) << 20
-    r = _patched(tmp_path, "enospc-write", "siu3r_core.download.transfer:open", limit,
-                 ["download", "mast3r-init"], env)
+    r = _patched(tmp_path, "enospc-write", "siu3r_core.download.transfer:open", limit, ["download", "mast3r-init"], env)
     assert r.returncode == 2 and "disk full" in r.stderr and "cannot download" not in r.stderr, r.stderr
     part = next((tmp_path / "home" / "downloads").rglob("*.part"))
     have = part.stat().st_size
@@ -723,8 +787,16 @@ def test_full_disk_during_transfer_is_a_full_disk_and_resumes(server, env, tmp_p
 def _can_mount_tmpfs() -> bool:
     if not shutil.which("unshare"):
         return False
-    probe = subprocess.run(["unshare", "-m", "sh", "-c", "mount -t tmpfs -o size=1m tmpfs /mnt 2>/dev/null || "
-                            "mount -t tmpfs -o size=1m tmpfs /tmp"], capture_output=True)
+    probe = subprocess.run(
+        [
+            "unshare",
+            "-m",
+            "sh",
+            "-c",
+            "mount -t tmpfs -o size=1m tmpfs /mnt 2>/dev/null || mount -t tmpfs -o size=1m tmpfs /tmp",
+        ],
+        capture_output=True,
+    )
     return probe.returncode == 0
 
 
@@ -741,8 +813,9 @@ def test_small_real_filesystem_is_refused_before_the_first_byte(server, env, tmp
     exe = Path(sys.executable).with_name("siu3r")
     env = {**env, "SIU3R_HOME": str(home), "SIU3R_REGISTRY": _registry(tmp_path)}
     script = f'mount -t tmpfs -o size={size} tmpfs "{home}" && exec "{exe}" download siu3r-large'
-    r = subprocess.run(["unshare", "-m", "sh", "-c", script], env={**os.environ, **env}, capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        ["unshare", "-m", "sh", "-c", script], env={**os.environ, **env}, capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 2 and "not enough free space" in r.stderr, r.stderr
     assert f"{2 * len(data)} bytes" in r.stderr  # the real peak need: raw + converted
     assert not _file_gets(server, "siu3r_epoch100.ckpt")  # refused before the first byte
@@ -760,8 +833,11 @@ def test_complete_part_is_finished_without_416_and_force_restarts(server, env, t
     part.write_bytes(data)  # a complete part whose size nobody knew in advance (a plain URL, no pinned size)
     (work / "mast3r.pth.part.json").write_text(json.dumps({"url": url}))
     rec = _json_out(run_cli("download", "mast3r-init", "--json", env=env))["downloads"][0]
-    assert rec["status"] == "downloaded" and rec["bytes_fetched"] == 0 and rec["sha256"] == hashlib.sha256(
-        data).hexdigest()
+    assert (
+        rec["status"] == "downloaded"
+        and rec["bytes_fetched"] == 0
+        and rec["sha256"] == hashlib.sha256(data).hexdigest()
+    )
     assert [e[2] for e in _file_gets(server, "mast3r.pth")] == [f"bytes={len(data)}-"]  # 416 -> complete
     # --force fetches again from byte 0 even with a leftover complete part there
     work.mkdir(parents=True)
@@ -843,8 +919,13 @@ def test_ctrl_c_on_a_tty_restores_the_cursor_and_says_rerun_resumes(server, env,
     server.stall["plain/mast3r.pth"] = len(data) // 2
     master, slave = pty.openpty()
     exe = Path(sys.executable).with_name("siu3r")
-    proc = subprocess.Popen([str(exe), "download", "mast3r-init"], env={**os.environ, **env, "TERM": "xterm",
-                            "COLUMNS": "100"}, stdin=subprocess.DEVNULL, stdout=slave, stderr=slave)
+    proc = subprocess.Popen(
+        [str(exe), "download", "mast3r-init"],
+        env={**os.environ, **env, "TERM": "xterm", "COLUMNS": "100"},
+        stdin=subprocess.DEVNULL,
+        stdout=slave,
+        stderr=slave,
+    )
     os.close(slave)
     out = b""
     try:
@@ -900,8 +981,16 @@ def test_library_resolves_names_and_checks_the_converted_hash(server, release, t
 
     for i in range(2):
         write_png(tmp_path / f"v{i}.png", np.zeros((64, 64, 3), np.uint8))
-    r = run_cli("infer", str(tmp_path / "v0.png"), str(tmp_path / "v1.png"), "-c", "siu3r-large", "--out",
-                str(tmp_path / "b"), env=env)
+    r = run_cli(
+        "infer",
+        str(tmp_path / "v0.png"),
+        str(tmp_path / "v1.png"),
+        "-c",
+        "siu3r-large",
+        "--out",
+        str(tmp_path / "b"),
+        env=env,
+    )
     assert r.returncode == 2 and "--force" in r.stderr and "changed since it was downloaded" in r.stderr
 
 
@@ -948,8 +1037,14 @@ def test_download_from_a_hand_fetched_file(server, release, tmp_path):
     assert r.returncode == 2 and "SHA-256" in r.stderr and "refused" in r.stderr
     assert not (tmp_path / "h2" / "manifest.json").exists()
     # offline: converted, recorded as unverified, said so
-    r = run_cli("download", "siu3r-large", "--from", str(other), "--json",
-                env={**env, "SIU3R_HOME": str(tmp_path / "h3"), "HF_HUB_OFFLINE": "1"})
+    r = run_cli(
+        "download",
+        "siu3r-large",
+        "--from",
+        str(other),
+        "--json",
+        env={**env, "SIU3R_HOME": str(tmp_path / "h3"), "HF_HUB_OFFLINE": "1"},
+    )
     res = _json_out(r)["downloads"][0]
     assert res["status"] == "registered" and not res["verified"] and "without a hash check" in r.stderr
     r = run_cli("download", "siu3r-large", "--from", str(tmp_path / "nope.ckpt"), env=env)
@@ -974,9 +1069,13 @@ def test_scannet_json_first_total_announced_retries_and_offline_present(server, 
     server.faults[other] = [(502, {})]
     r = run_cli("download", "scannet", "--scene", val_scene, "--dest", str(dest), "--json", env=env)
     res = _json_out(r)["downloads"][0]
-    wanted = [p for p in server.files if p.startswith(f"scannet/val/{val_scene}/")
-              and p.split(f"{val_scene}/")[1].split("/")[0] in ("color", "depth", "extrinsic", "panoptic",
-                                                                   "intrinsic.txt", "iou.pt")]
+    wanted = [
+        p
+        for p in server.files
+        if p.startswith(f"scannet/val/{val_scene}/")
+        and p.split(f"{val_scene}/")[1].split("/")[0]
+        in ("color", "depth", "extrinsic", "panoptic", "intrinsic.txt", "iou.pt")
+    ]
     total = sum(len(server.files[p]) for p in wanted)
     assert res["total_bytes"] == total, (res["total_bytes"], total)  # JSON already present: not counted again
     lines = r.stderr.splitlines()
@@ -993,8 +1092,7 @@ def test_scannet_json_first_total_announced_retries_and_offline_present(server, 
     assert r.returncode == 2  # not present: offline is still an error
 
 
-def test_scannet_free_space_is_checked_before_the_first_scene_byte(server, env, tmp_path, synthetic_data,
-                                                                   monkeypatch):
+def test_scannet_free_space_is_checked_before_the_first_scene_byte(server, env, tmp_path, synthetic_data, monkeypatch):
     import collections
 
     from siu3r_core.download import DiskFullError, download, space
@@ -1003,7 +1101,7 @@ def test_scannet_free_space_is_checked_before_the_first_scene_byte(server, env, 
     for k, v in env.items():
         monkeypatch.setenv(k, v)
     usage = collections.namedtuple("usage", "total used free")
-    monkeypatch.setattr(space.shutil, "disk_usage", lambda p: usage(10 ** 9, 10 ** 9 - 2000, 2000))
+    monkeypatch.setattr(space.shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 2000, 2000))
     n0 = len(server.log)
     with pytest.raises(DiskFullError, match="not enough free space") as exc:
         download("scannet", dest=tmp_path / "d", scenes=[val_scene])
@@ -1032,8 +1130,10 @@ def test_a_verified_converted_file_is_hashed_again_only_when_it_changed(tmp_path
     model = tmp_path / "m.safetensors"
     model.write_bytes(b"x" * 1000)
     cache = Cache()
-    cache.put("siu3r-large", {"path": str(model), "converted_size": 1000,
-                              "converted_sha256": hashlib.sha256(b"x" * 1000).hexdigest()})
+    cache.put(
+        "siu3r-large",
+        {"path": str(model), "converted_size": 1000, "converted_sha256": hashlib.sha256(b"x" * 1000).hexdigest()},
+    )
     hashed = []
     real = resolve.sha256_file
     monkeypatch.setattr(resolve, "sha256_file", lambda p: hashed.append(p) or real(p))

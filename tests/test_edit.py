@@ -1,4 +1,5 @@
 """`siu3r edit` on a bundle with known instances: exact selections, untouched input, refill."""
+
 import hashlib
 import json
 import shutil
@@ -111,13 +112,27 @@ def test_extract_plus_rest_is_original(cli, bundle, tmp_path):
 @pytest.mark.slow
 def test_duplicate_adds_fresh_instance(cli, bundle, tmp_path):
     src = read_bundle(bundle)
-    r = cli("edit", "duplicate", str(bundle), "--id", "6", "--translate", "-0.5", "0", "0", "-o", str(tmp_path / "d"),
-            "--json")
+    r = cli(
+        "edit",
+        "duplicate",
+        str(bundle),
+        "--id",
+        "6",
+        "--translate",
+        "-0.5",
+        "0",
+        "0",
+        "-o",
+        str(tmp_path / "d"),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     res = read_bundle(tmp_path / "d")
     ids0 = {i.id for i in src.instances}
     ids1 = {i.id for i in res.instances}
-    assert ids1 - ids0 == {7} and len(res.gaussians) == len(src.gaussians) + int((src.gaussians.instance_label == 6).sum())
+    assert ids1 - ids0 == {7} and len(res.gaussians) == len(src.gaussians) + int(
+        (src.gaussians.instance_label == 6).sum()
+    )
 
 
 @pytest.mark.slow
@@ -126,16 +141,38 @@ def test_run_from_python_is_the_cli_edit(cli, bundle, tmp_path):
     options are checked before anything is read or written."""
     import siu3r
 
-    r = cli("edit", "move", str(bundle), "--id", "3", "--translate", "0.1", "-0.2", "0.3", "--around", "origin",
-            "-o", str(tmp_path / "cli"))
+    r = cli(
+        "edit",
+        "move",
+        str(bundle),
+        "--id",
+        "3",
+        "--translate",
+        "0.1",
+        "-0.2",
+        "0.3",
+        "--around",
+        "origin",
+        "-o",
+        str(tmp_path / "cli"),
+    )
     assert r.returncode == 0, r.stderr
-    res = siu3r.edit.run("move", bundle, siu3r.edit.SelectionOptions(ids=[3]),
-                         siu3r.edit.MoveOptions(translate=(0.1, -0.2, 0.3), around="origin"), out=tmp_path / "py")
+    res = siu3r.edit.run(
+        "move",
+        bundle,
+        siu3r.edit.SelectionOptions(ids=[3]),
+        siu3r.edit.MoveOptions(translate=(0.1, -0.2, 0.3), around="origin"),
+        out=tmp_path / "py",
+    )
     a, b = read_bundle(tmp_path / "cli"), read_bundle(tmp_path / "py")
     assert torch.equal(a.gaussians.means, b.gaussians.means) and torch.equal(a.gaussians.sh, b.gaussians.sh)
     assert [i.to_json() for i in a.instances] == [i.to_json() for i in res.scene.instances]
-    assert json.loads((tmp_path / "py" / "scene.json").read_text())["edit_history"][-1]["params"] == \
-        {"translate": [0.1, -0.2, 0.3], "rotate_deg": [0.0, 0.0, 0.0], "around": "origin", "snap_to_floor": False}
+    assert json.loads((tmp_path / "py" / "scene.json").read_text())["edit_history"][-1]["params"] == {
+        "translate": [0.1, -0.2, 0.3],
+        "rotate_deg": [0.0, 0.0, 0.0],
+        "around": "origin",
+        "snap_to_floor": False,
+    }
     with pytest.raises(siu3r.ParameterError, match="exactly one of color or hue_shift"):
         siu3r.edit.RecolorOptions()
     with pytest.raises(siu3r.ParameterError, match="around must be centroid or origin"):
@@ -148,11 +185,16 @@ def test_run_from_python_is_the_cli_edit(cli, bundle, tmp_path):
     assert tree_hash(bundle) == before
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["remove", "--id", "42"], "valid ids: 1 (floor)"), (["remove", "--class", "toilet"], "no toilet"),
-    (["remove", "--class", "spaceship"], "unknown class"), (["remove"], "exactly one of"),
-    (["recolor", "--id", "4", "--color", "green"], "#RRGGBB"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["remove", "--id", "42"], "valid ids: 1 (floor)"),
+        (["remove", "--class", "toilet"], "no toilet"),
+        (["remove", "--class", "spaceship"], "unknown class"),
+        (["remove"], "exactly one of"),
+        (["recolor", "--id", "4", "--color", "green"], "#RRGGBB"),
+    ],
+)
 @pytest.mark.slow
 def test_bad_selections(cli, bundle, tmp_path, args, needle):
     before = tree_hash(bundle)
@@ -193,8 +235,19 @@ def test_refill_rebuilds_a_bundle(cli, synthetic_data, tiny_checkpoint, tmp_path
     scene_dir = sorted((synthetic_data / "val").iterdir())[0]
     imgs = sorted((scene_dir / "color").iterdir())
     out = tmp_path / "inf"
-    r = cli("infer", str(imgs[0]), str(imgs[2]), "-c", str(tiny_checkpoint), "--out", str(out),
-            "--class-threshold", "0.01", "--pixel-threshold", "0.01")
+    r = cli(
+        "infer",
+        str(imgs[0]),
+        str(imgs[2]),
+        "-c",
+        str(tiny_checkpoint),
+        "--out",
+        str(out),
+        "--class-threshold",
+        "0.01",
+        "--pixel-threshold",
+        "0.01",
+    )
     assert r.returncode == 0, r.stderr
     ids = [i["id"] for i in json.loads((out / "scene.json").read_text())["instances"]]
     assert ids, "the random model labelled nothing even at low thresholds"
@@ -223,8 +276,9 @@ def test_refill_of_a_letterboxed_bundle_keeps_bands_empty_and_the_photo_frame(cl
         cv2.imwrite(str(p), cv2.resize(cv2.imread(str(room / name)), (384, 256), interpolation=cv2.INTER_AREA))
         imgs.append(str(p))
     out = tmp_path / "pad"
-    r = cli("infer", *imgs, "--fov", "60", "-c", str(default_checkpoint()), "--crop", "pad", "--out", str(out),
-            "--quiet")
+    r = cli(
+        "infer", *imgs, "--fov", "60", "-c", str(default_checkpoint()), "--crop", "pad", "--out", str(out), "--quiet"
+    )
     assert r.returncode == 0, r.stderr
     scene = read_bundle(out)
     shown = int(sum(f.image_mask_in_model().sum() for f in scene.frames))

@@ -1,4 +1,5 @@
 """`siu3r eval` into a reused --out never reuses scores of another checkpoint or decoding."""
+
 from __future__ import annotations
 
 import json
@@ -15,15 +16,29 @@ def other_checkpoint():
 
 
 def _eval(cli, data, ckpt, out, *extra):
-    r = cli("eval", "--data", str(data), "-c", str(ckpt), "--limit", "1", "--no-text", "--out", str(out), "--json",
-            "--quiet", *extra)
+    r = cli(
+        "eval",
+        "--data",
+        str(data),
+        "-c",
+        str(ckpt),
+        "--limit",
+        "1",
+        "--no-text",
+        "--out",
+        str(out),
+        "--json",
+        "--quiet",
+        *extra,
+    )
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 
 
 @pytest.mark.slow
-def test_reused_out_with_another_checkpoint_does_not_reuse_scores(cli, synthetic_data, tiny_checkpoint,
-                                                                  other_checkpoint, tmp_path):
+def test_reused_out_with_another_checkpoint_does_not_reuse_scores(
+    cli, synthetic_data, tiny_checkpoint, other_checkpoint, tmp_path
+):
     shared = tmp_path / "shared"
     a = _eval(cli, synthetic_data, tiny_checkpoint, shared)
     b_reused = _eval(cli, synthetic_data, other_checkpoint, shared)
@@ -47,6 +62,17 @@ def test_tampered_cache_fingerprint_is_refused(cli, synthetic_data, tiny_checkpo
     fp = json.loads(manifest.read_text())
     fp["checkpoint_sha256"] = "0" * 64
     manifest.write_text(json.dumps(fp))
-    r = cli("eval", "--data", str(synthetic_data), "-c", str(tiny_checkpoint), "--limit", "1", "--no-text",
-            "--out", str(out), "--quiet")
+    r = cli(
+        "eval",
+        "--data",
+        str(synthetic_data),
+        "-c",
+        str(tiny_checkpoint),
+        "--limit",
+        "1",
+        "--no-text",
+        "--out",
+        str(out),
+        "--quiet",
+    )
     assert r.returncode == 2 and "different run" in r.stderr and "Traceback" not in r.stderr

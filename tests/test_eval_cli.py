@@ -1,4 +1,5 @@
 """`siu3r eval` end to end on a small synthetic split, resumable, sharding-ready, and --predictions mode."""
+
 import json
 
 import pytest
@@ -7,12 +8,35 @@ import pytest
 @pytest.mark.slow
 def test_eval_end_to_end(cli, synthetic_data, tiny_checkpoint, tmp_path):
     out = tmp_path / "ev"
-    r = cli("eval", "--data", str(synthetic_data), "--split", "val", "-c", str(tiny_checkpoint), "--limit", "2",
-            "--out", str(out), "--json")
+    r = cli(
+        "eval",
+        "--data",
+        str(synthetic_data),
+        "--split",
+        "val",
+        "-c",
+        str(tiny_checkpoint),
+        "--limit",
+        "2",
+        "--out",
+        str(out),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     printed = json.loads(r.stdout)
-    for key in ("psnr", "ssim", "absrel", "rmse", "context_miou", "target_miou", "context_pq", "target_pq",
-                "context_map", "target_map", "context_text_miou"):
+    for key in (
+        "psnr",
+        "ssim",
+        "absrel",
+        "rmse",
+        "context_miou",
+        "target_miou",
+        "context_pq",
+        "target_pq",
+        "context_map",
+        "target_map",
+        "context_text_miou",
+    ):
         assert key in printed, key
     assert printed["lpips"] is None or printed["lpips_status"] != "ok"  # no weights offline: unavailable, not 0
     doc = json.loads((out / "results.json").read_text())
@@ -35,8 +59,9 @@ def test_eval_end_to_end(cli, synthetic_data, tiny_checkpoint, tmp_path):
     # a text record cached before novel views were scored is scored again (same context numbers)
     texts[0].write_text(json.dumps({k: v for k, v in rec.items() if not k.startswith("target_")}))
     # resumable: a second run reuses the cached pairs and gives the same numbers
-    r2 = cli("eval", "--data", str(synthetic_data), "-c", str(tiny_checkpoint), "--limit", "2", "--out", str(out),
-             "--json")
+    r2 = cli(
+        "eval", "--data", str(synthetic_data), "-c", str(tiny_checkpoint), "--limit", "2", "--out", str(out), "--json"
+    )
     assert r2.returncode == 0 and json.loads(r2.stdout)["psnr"] == pytest.approx(printed["psnr"])
     again = json.loads(r2.stdout)
     assert json.loads(texts[0].read_text()) == rec
@@ -46,8 +71,22 @@ def test_eval_end_to_end(cli, synthetic_data, tiny_checkpoint, tmp_path):
 
 @pytest.mark.slow
 def test_eval_official_protocol_and_ablation(cli, synthetic_data, tiny_checkpoint, tmp_path):
-    r = cli("eval", "--data", str(synthetic_data), "-c", str(tiny_checkpoint), "--limit", "1", "--no-aggregation",
-            "--no-text", "--protocol", "official", "--out", str(tmp_path / "o"), "--json")
+    r = cli(
+        "eval",
+        "--data",
+        str(synthetic_data),
+        "-c",
+        str(tiny_checkpoint),
+        "--limit",
+        "1",
+        "--no-aggregation",
+        "--no-text",
+        "--protocol",
+        "official",
+        "--out",
+        str(tmp_path / "o"),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     printed = json.loads(r.stdout)
     assert list(printed)[:5] == ["psnr", "ssim", "lpips", "absrel", "rmse"]
@@ -62,8 +101,17 @@ def test_eval_bad_inputs(cli, synthetic_data, tiny_checkpoint, tmp_path):
     assert r.returncode == 2 and "no such dataset" in r.stderr
     bad = tmp_path / "pairs.json"
     bad.write_text(json.dumps([{"scan": "scene_missing", "context_ids": [0, 5], "target_ids": [0, 2, 5]}]))
-    r = cli("eval", "--data", str(synthetic_data), "-c", str(tiny_checkpoint), "--pairs", str(bad),
-            "--out", str(tmp_path / "x"))
+    r = cli(
+        "eval",
+        "--data",
+        str(synthetic_data),
+        "-c",
+        str(tiny_checkpoint),
+        "--pairs",
+        str(bad),
+        "--out",
+        str(tmp_path / "x"),
+    )
     assert r.returncode == 2 and "scene_missing" in r.stderr
     r = cli("eval", "--predictions", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "no such predictions" in r.stderr

@@ -1,6 +1,7 @@
 """The facade as tools see it: the checked-in stubs equal what the export tables generate, a type checker resolves
 every public name against the core (the same basedpyright check as scripts/test.sh), and it does report a name
 that does not exist."""
+
 import importlib.util
 import subprocess
 import sys
@@ -10,8 +11,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 BASEDPYRIGHT = Path(sys.executable).with_name("basedpyright")
-needs_basedpyright = pytest.mark.skipif(not BASEDPYRIGHT.is_file(),
-                                        reason="basedpyright is not installed (bash scripts/setup.sh test)")
+needs_basedpyright = pytest.mark.skipif(
+    not BASEDPYRIGHT.is_file(), reason="basedpyright is not installed (bash scripts/setup.sh test)"
+)
 
 
 def _generator():
@@ -22,8 +24,14 @@ def _generator():
 
 
 def _basedpyright(*files: str) -> subprocess.CompletedProcess:
-    return subprocess.run([str(BASEDPYRIGHT), "--pythonpath", sys.executable, *files], cwd=REPO,
-                          capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [str(BASEDPYRIGHT), "--pythonpath", sys.executable, *files],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def test_checked_in_stubs_are_what_the_tables_generate():
@@ -36,8 +44,9 @@ def test_a_name_added_to_a_table_makes_its_stub_stale(monkeypatch):
     import siu3r.viewer
 
     gen = _generator()
-    monkeypatch.setitem(siu3r.viewer.EXPORTS, "siu3r_core.viewer", (*siu3r.viewer.EXPORTS["siu3r_core.viewer"],
-                                                                    "SOMETHING_NEW"))
+    monkeypatch.setitem(
+        siu3r.viewer.EXPORTS, "siu3r_core.viewer", (*siu3r.viewer.EXPORTS["siu3r_core.viewer"], "SOMETHING_NEW")
+    )
     monkeypatch.setattr(siu3r.viewer, "__all__", [*siu3r.viewer.__all__, "SOMETHING_NEW"])
     files = gen.expected_files()
     assert "from siu3r_core.viewer import SOMETHING_NEW as SOMETHING_NEW" in files[gen.PACKAGE / "viewer.pyi"]
@@ -72,9 +81,11 @@ def test_basedpyright_resolves_every_public_name():
 @needs_basedpyright
 def test_basedpyright_reports_a_missing_name(tmp_path):
     bad = tmp_path / "uses_missing_names.py"
-    bad.write_text("import siu3r\nimport siu3r.infer_job\nfrom siu3r.io import read_bundles\n"
-                   "from siu3r_core.predictor import Predictors as Predictors\n"
-                   "x = siu3r.Predictr\ny = siu3r.infer_job.run_scenes\nz = siu3r.Predictor\n")
+    bad.write_text(
+        "import siu3r\nimport siu3r.infer_job\nfrom siu3r.io import read_bundles\n"
+        "from siu3r_core.predictor import Predictors as Predictors\n"
+        "x = siu3r.Predictr\ny = siu3r.infer_job.run_scenes\nz = siu3r.Predictor\n"
+    )
     proc = _basedpyright(str(bad))
     assert proc.returncode == 1, proc.stdout + proc.stderr
     errors = [ln for ln in proc.stdout.splitlines() if " - error: " in ln]

@@ -1,4 +1,5 @@
 """Fast mode runs the chosen stages in bfloat16 and leaves the others (by default the label path) in float32."""
+
 from __future__ import annotations
 
 import pytest
@@ -71,8 +72,10 @@ def test_meta_build_does_not_import_dynamo():
     import subprocess
     import sys
 
-    code = ("import sys, torch\nfrom siu3r_core.model import SIU3R, tiny\nwith torch.device('meta'):\n"
-            "    SIU3R(tiny())\nprint('torch._dynamo' in sys.modules)")
+    code = (
+        "import sys, torch\nfrom siu3r_core.model import SIU3R, tiny\nwith torch.device('meta'):\n"
+        "    SIU3R(tiny())\nprint('torch._dynamo' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "False"

@@ -1,4 +1,5 @@
 """Gaussians: filtering, concatenation, rigid transforms with exact SH rotation."""
+
 import pytest
 import torch
 
@@ -8,12 +9,14 @@ from siu3r_core.types import Gaussians, quat_to_rotmat, rotmat_to_quat
 
 def gaussians(n=20, degree=2, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return Gaussians(torch.randn(n, 3, generator=g, dtype=torch.float64),
-                     torch.randn(n, 4, generator=g, dtype=torch.float64),
-                     torch.rand(n, 3, generator=g, dtype=torch.float64) + 0.1,
-                     torch.rand(n, generator=g, dtype=torch.float64),
-                     torch.randn(n, (degree + 1) ** 2, 3, generator=g, dtype=torch.float64),
-                     instance_label=torch.arange(n, dtype=torch.int32))
+    return Gaussians(
+        torch.randn(n, 3, generator=g, dtype=torch.float64),
+        torch.randn(n, 4, generator=g, dtype=torch.float64),
+        torch.rand(n, 3, generator=g, dtype=torch.float64) + 0.1,
+        torch.rand(n, generator=g, dtype=torch.float64),
+        torch.randn(n, (degree + 1) ** 2, 3, generator=g, dtype=torch.float64),
+        instance_label=torch.arange(n, dtype=torch.int32),
+    )
 
 
 def test_quaternion_matrix_round_trip():

@@ -11,6 +11,7 @@ fixture keeps large arrays at fixed index sets (channel strides, seeded pixel / 
 README): we compare our values at the same indices, and scale by ``g["std/<key>"]``, the std of the array the
 kept one was cut from, so every array keeps exactly the tolerance it had against the full fixture.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -51,7 +52,9 @@ def _save_release_like(sd: dict, path: Path) -> None:
     try:
         sys.modules.update({"src": pkg, "src.config": cfg_mod})
         ckpt = {
-            "epoch": 100, "global_step": 1, "pytorch-lightning_version": "2.5.0",
+            "epoch": 100,
+            "global_step": 1,
+            "pytorch-lightning_version": "2.5.0",
             "state_dict": {"model." + k: v for k, v in sd.items()},
             "hyper_parameters": {"cfg": RootCfg()},
         }
@@ -76,8 +79,10 @@ def release_like_checkpoint(official_fixture, path: Path, timeout: int = 600) ->
     """``write_release_like`` in a child process (the 2.6 GB of freshly generated tensors would stay in this
     process's allocator arena after they are freed)."""
     files = [official_fixture.path(n) for n in ("make_state_dict.py", "manifest_multi.json", "buffers.npz")]
-    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import test_golden; "
-            "test_golden.write_release_like(*sys.argv[1:])")
+    code = (
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import test_golden; "
+        "test_golden.write_release_like(*sys.argv[1:])"
+    )
     subprocess.run([sys.executable, "-c", code, str(path), *map(str, files)], check=True, timeout=timeout)
 
 
@@ -97,8 +102,9 @@ def golden_model(tmp_path_factory, official_fixture):
 
 def _run(model, g):
     with torch.no_grad():
-        out = model(torch.from_numpy(g["input_images"]), torch.from_numpy(g["input_intrinsics"]),
-                    return_intermediates=True)
+        out = model(
+            torch.from_numpy(g["input_images"]), torch.from_numpy(g["input_intrinsics"]), return_intermediates=True
+        )
     return g, out
 
 
@@ -131,8 +137,7 @@ def _check_labels(g, out, errors):
     h, w = out.image_size
     res = panoptic_postprocess(out.class_logits, out.mask_logits, target_size=(h, w), with_query_class_probs=True)
     sem, ins = gaussian_labels(res)
-    for name, ours in (("seg_segmentation", res[0].segmentation), ("semantic_labels", sem),
-                       ("instance_labels", ins)):
+    for name, ours in (("seg_segmentation", res[0].segmentation), ("semantic_labels", sem), ("instance_labels", ins)):
         ref = g[name]
         frac = float((ours.numpy().reshape(ref.shape) != ref).mean())
         if frac > LABEL_FRACTION:
@@ -187,8 +192,7 @@ def test_golden_two_views(golden_model, official_fixture):
     _check(g, "pixdec_mask_features_ch32", dec.mask_features[:, :, ::32], TIGHT, errors)
     for i, step in zip(range(3), (4, 4, 8)):
         _check(g, f"pixdec_msf{i}_ch{step}", dec.multi_scale_features[i][:, :, ::step], TIGHT, errors)
-    _check(g, "m2f_decoder_intermediate_states_ch4", dec.intermediate_states.transpose(1, 2)[..., ::4], LOOSE,
-           errors)
+    _check(g, "m2f_decoder_intermediate_states_ch4", dec.intermediate_states.transpose(1, 2)[..., ::4], LOOSE, errors)
     _check(g, "m2f_decoder_last_hidden_state", out.query_states, LOOSE, errors)
     _check(g, "class_queries_logits", out.class_logits, LOOSE, errors)
     _check(g, "masks_queries_logits", out.mask_logits, LOOSE, errors)
@@ -219,8 +223,7 @@ def test_golden_three_views(golden_model, official_fixture):
     _check(g, "pixdec_mask_features_ch32", dec.mask_features[:, :, ::32], TIGHT, errors)
     for i in range(3):
         _check(g, f"pixdec_msf{i}_ch16", dec.multi_scale_features[i][:, :, ::16], TIGHT, errors)
-    _check(g, "m2f_decoder_intermediate_states_ch4", dec.intermediate_states.transpose(1, 2)[..., ::4], LOOSE,
-           errors)
+    _check(g, "m2f_decoder_intermediate_states_ch4", dec.intermediate_states.transpose(1, 2)[..., ::4], LOOSE, errors)
     _check(g, "m2f_decoder_last_hidden_state", out.query_states, LOOSE, errors)
     _check(g, "class_queries_logits", out.class_logits, LOOSE, errors)
     _check(g, "masks_queries_logits", out.mask_logits, LOOSE, errors)

@@ -1,5 +1,6 @@
 """`siu3r infer --no-aggregation` with the fixture's weights on the fixture's images reproduces the authors'
 per-Gaussian labels end to end (release-style checkpoint file -> CLI -> labelled PLY)."""
+
 import json
 
 import numpy as np
@@ -22,8 +23,27 @@ def test_infer_reproduces_authors_labels(cli, tmp_path, official_fixture):
     ckpt = tmp_path / "siu3r_release_like.ckpt"
     release_like_checkpoint(official_fixture, ckpt, timeout=900)
     out = tmp_path / "scene"
-    r = cli("infer", str(imgs[0]), str(imgs[1]), "-c", str(ckpt), "--no-aggregation", "--fx", "318", "--fy", "318",
-            "--cx", "128", "--cy", "128", "--out", str(out), "--json", env={"OMP_NUM_THREADS": "2"}, timeout=1200)
+    r = cli(
+        "infer",
+        str(imgs[0]),
+        str(imgs[1]),
+        "-c",
+        str(ckpt),
+        "--no-aggregation",
+        "--fx",
+        "318",
+        "--fy",
+        "318",
+        "--cx",
+        "128",
+        "--cy",
+        "128",
+        "--out",
+        str(out),
+        "--json",
+        env={"OMP_NUM_THREADS": "2"},
+        timeout=1200,
+    )
     ckpt.unlink()
     assert r.returncode == 0, r.stderr
     v = PlyData.read(str(out / "scene_full.ply"))["vertex"]
@@ -32,8 +52,9 @@ def test_infer_reproduces_authors_labels(cli, tmp_path, official_fixture):
     assert np.mean(sem != g["semantic_labels"][0]) <= 0.005
     assert np.mean(ins != g["instance_labels"][0]) <= 0.005
     means = np.stack([v["x"], v["y"], v["z"]], 1)[g["gauss_idx"]]  # vertex i = Gaussian i (nothing dropped)
-    np.testing.assert_allclose(means, g["gauss_means_at_idx"][0], rtol=0,
-                               atol=1e-3 * float(g["std/gauss_means_at_idx"]))
+    np.testing.assert_allclose(
+        means, g["gauss_means_at_idx"][0], rtol=0, atol=1e-3 * float(g["std/gauss_means_at_idx"])
+    )
     meta = json.loads((out / "scene.json").read_text())
     assert meta["provenance"]["checkpoint_format"] == "siu3r-lightning"
     assert meta["provenance"]["segmentation"] == "2D-only decoding"

@@ -1,5 +1,6 @@
 """The GPU scripts of issue #17 stay runnable: their --dry-run (CPU, tiny sizes, the same code paths minus CUDA)
 writes every figure key, with null + a reason where CUDA is absent."""
+
 import json
 import os
 import subprocess
@@ -14,8 +15,14 @@ pytestmark = pytest.mark.slow
 
 def _run(script: str, *args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHON": sys.executable, "OMP_NUM_THREADS": "2", "NUMBA_NUM_THREADS": "2"}
-    return subprocess.run(["bash", str(REPO / "scripts" / script), *args], capture_output=True, text=True,
-                          env=env, timeout=600, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        ["bash", str(REPO / "scripts" / script), *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def test_gpu_check_dry_run_writes_every_figure(tmp_path):
@@ -46,7 +53,8 @@ def test_gpu_check_dry_run_writes_every_figure(tmp_path):
     assert inf["reason"] and inf["dry_run_check"]["total_s"] > 0 and inf["paper_s"] == 0.067
     tr = rep["train"]
     assert [(r_["batch"], r_["precision"]) for r_ in tr["rows"]] == [
-        (b, p) for b in (8, 16, 32) for p in ("float32", "bf16")]
+        (b, p) for b in (8, 16, 32) for p in ("float32", "bf16")
+    ]
     assert all(r_["steps_per_s"] is None and r_["samples_per_s"] is None for r_ in tr["rows"])
     assert tr["reason"] and all(r_["steps_per_s"] > 0 for r_ in tr["dry_run_check"])
 

@@ -1,5 +1,6 @@
 """io.images is the one owner of the image codecs: channel order on disk, depth and id encodings, errors, and no
 other module of siu3r_core encoding or decoding images itself."""
+
 from __future__ import annotations
 
 import re
@@ -97,9 +98,11 @@ def test_no_other_module_encodes_or_decodes_images():
     root = Path(siu3r_core.__file__).parent
     codec = re.compile(r"\bcv2\.(imread|imwrite|imdecode|imencode)\b|\bimageio\b|\bPIL\b")
     # io/ owns the codecs (images; video when the orbit GIF/MP4 moves there from infer_job, issue 15 item 5)
-    offenders = [str(p.relative_to(root)) for p in sorted(root.rglob("*.py"))
-                 if p.parent != root / "io" and p != root / "infer_job.py"
-                 and codec.search(p.read_text(encoding="utf-8"))]
+    offenders = [
+        str(p.relative_to(root))
+        for p in sorted(root.rglob("*.py"))
+        if p.parent != root / "io" and p != root / "infer_job.py" and codec.search(p.read_text(encoding="utf-8"))
+    ]
     assert offenders == []
 
 
@@ -111,8 +114,12 @@ def _png_claiming(path: Path, width: int, height: int) -> Path:
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
-                     + chunk(b"IDAT", zlib.compress(b"\x00" * 64)) + chunk(b"IEND", b""))
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+        + chunk(b"IDAT", zlib.compress(b"\x00" * 64))
+        + chunk(b"IEND", b"")
+    )
     return path
 
 
@@ -123,11 +130,14 @@ def test_decompression_bomb_is_bad_input_naming_file_and_pixel_count(tmp_path):
     assert str(bomb) in str(err.value) and "10,000,000,000 pixels" in str(err.value)
 
 
-@pytest.mark.parametrize("message", [
-    "Image size (10000000000 pixels) exceeds limit of 178956970 pixels, could be decompression bomb DOS attack.",
-    "image of 10,000,000,000 pixels is over the limit",  # another wording
-    "too big",  # no number at all
-])
+@pytest.mark.parametrize(
+    "message",
+    [
+        "Image size (10000000000 pixels) exceeds limit of 178956970 pixels, could be decompression bomb DOS attack.",
+        "image of 10,000,000,000 pixels is over the limit",  # another wording
+        "too big",  # no number at all
+    ],
+)
 def test_bomb_message_holds_for_any_pillow_wording(message):
     line = im._bomb_message(message, 89478485)
     assert "\n" not in line and "decompression bomb" in line and "178,956,970" in line

@@ -1,5 +1,6 @@
 """No import circle inside ``siu3r_core``: every module's imports, at any depth (function-level ones included,
 since a lazy import is still a dependency), form an acyclic graph, so imports point one way."""
+
 from __future__ import annotations
 
 import ast
@@ -37,9 +38,14 @@ def module_graph(package_dir: Path) -> dict[str, set[str]]:
                 for a in node.names:
                     sub = f"{target}.{a.name}"
                     deps.add(sub if sub in modules else target)
-            elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-                  and node.func.attr == "import_module" and node.args
-                  and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            elif (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Attribute)
+                and node.func.attr == "import_module"
+                and node.args
+                and isinstance(node.args[0], ast.Constant)
+                and isinstance(node.args[0].value, str)
+            ):
                 deps.add(node.args[0].value)
         graph[name] = {d for d in deps if d in modules and d != name and d.split(".")[0] == top}
     return graph
@@ -59,7 +65,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
                 state[path.pop()] = 2
                 stack.pop()
             elif state.get(nxt) == 1:
-                return path[path.index(nxt):] + [nxt]
+                return path[path.index(nxt) :] + [nxt]
             elif not state.get(nxt):
                 state[nxt] = 1
                 path.append(nxt)
@@ -92,8 +98,10 @@ def test_detector_sees_a_lazy_circle(tmp_path):
     (pkg / "other.py").write_text("import importlib\nm = importlib.import_module('pkg.text.base')\n")
     graph = module_graph(pkg)
     assert graph["pkg.other"] == {"pkg.text.base"}
-    assert find_cycle(graph) in (["pkg.text.base", "pkg.text.minilm", "pkg.text.base"],
-                                 ["pkg.text.minilm", "pkg.text.base", "pkg.text.minilm"])
+    assert find_cycle(graph) in (
+        ["pkg.text.base", "pkg.text.minilm", "pkg.text.base"],
+        ["pkg.text.minilm", "pkg.text.base", "pkg.text.minilm"],
+    )
     (pkg / "text" / "base.py").write_text("def get():\n    return None\n")
     assert find_cycle(module_graph(pkg)) is None
 

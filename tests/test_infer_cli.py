@@ -1,4 +1,5 @@
 """`siu3r infer` end to end on synthetic images with a small (random) model, and every bad-input case."""
+
 import json
 import shutil
 
@@ -23,8 +24,22 @@ def two_images(synthetic_data, tmp_path):
 def test_infer_bundle_complete(cli, synthetic_data, tiny_checkpoint, tmp_path):
     a, b = two_images(synthetic_data, tmp_path)
     out = tmp_path / "scene"
-    r = cli("infer", str(a), str(b), "-c", str(tiny_checkpoint), "--text", "the chair", "--text", "the bed",
-            "--out", str(out), "--render-orbit", "3", "--json")
+    r = cli(
+        "infer",
+        str(a),
+        str(b),
+        "-c",
+        str(tiny_checkpoint),
+        "--text",
+        "the chair",
+        "--text",
+        "the bed",
+        "--out",
+        str(out),
+        "--render-orbit",
+        "3",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout)
     s = data["scenes"][0]
@@ -39,8 +54,17 @@ def test_infer_bundle_complete(cli, synthetic_data, tiny_checkpoint, tmp_path):
     cams = json.loads((out / "cameras.json").read_text())
     assert len(cams["views"]) == 2 and cams["views"][0]["camera_to_world"] == np.eye(4).tolist()
     for name in ("view0", "view1"):
-        for suffix in ("rgb.png", "depth.png", "depth.npy", "semantic.png", "instance.png", "panoptic.png",
-                       "semantic_overlay.png", "text0.png", "text1.png"):
+        for suffix in (
+            "rgb.png",
+            "depth.png",
+            "depth.npy",
+            "semantic.png",
+            "instance.png",
+            "panoptic.png",
+            "semantic_overlay.png",
+            "text0.png",
+            "text1.png",
+        ):
             assert (out / "views" / f"{name}_{suffix}").is_file(), suffix
     assert (out / "orbit.gif").is_file() and (out / "views" / "orbit002_rgb.png").is_file()
     # the bundle is readable by the rest of the tool
@@ -52,8 +76,25 @@ def test_infer_bundle_complete(cli, synthetic_data, tiny_checkpoint, tmp_path):
 def test_infer_no_aggregation_and_intrinsics_flags(cli, synthetic_data, tiny_checkpoint, tmp_path):
     a, b = two_images(synthetic_data, tmp_path)
     out = tmp_path / "s2d"
-    r = cli("infer", str(a), str(b), "-c", str(tiny_checkpoint), "--no-aggregation", "--fx", "60", "--fy", "60",
-            "--cx", "32", "--cy", "32", "--out", str(out), "--json")
+    r = cli(
+        "infer",
+        str(a),
+        str(b),
+        "-c",
+        str(tiny_checkpoint),
+        "--no-aggregation",
+        "--fx",
+        "60",
+        "--fy",
+        "60",
+        "--cx",
+        "32",
+        "--cy",
+        "32",
+        "--out",
+        str(out),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     meta = json.loads((out / "scene.json").read_text())
     assert meta["provenance"]["segmentation"] == "2D-only decoding"
@@ -84,11 +125,18 @@ def _err(r, needle):
     assert last.startswith("error:") and needle in last, last
 
 
-@pytest.mark.parametrize("case,needle", [
-    ("corrupt", "not a readable image"), ("one", "at least 2 images"), ("counts", "--fx was given 3 times"),
-    ("absurd", "absurd intrinsics"), ("missing_ckpt", "no such checkpoint"), ("wrong_arch", "checkpoint"),
-    ("missing_image", "no such image"),
-])
+@pytest.mark.parametrize(
+    "case,needle",
+    [
+        ("corrupt", "not a readable image"),
+        ("one", "at least 2 images"),
+        ("counts", "--fx was given 3 times"),
+        ("absurd", "absurd intrinsics"),
+        ("missing_ckpt", "no such checkpoint"),
+        ("wrong_arch", "checkpoint"),
+        ("missing_image", "no such image"),
+    ],
+)
 @pytest.mark.slow
 def test_bad_inputs(cli, synthetic_data, tiny_checkpoint, tmp_path, case, needle):
     a, b = two_images(synthetic_data, tmp_path)

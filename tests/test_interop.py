@@ -1,5 +1,6 @@
 """Exports read by their real consumers (pycolmap, trimesh) or checked against the consumer's documented rule
 (nerfstudio's dataparser, glTF axes, the INRIA 3DGS loader)."""
+
 from __future__ import annotations
 
 import json
@@ -24,8 +25,10 @@ INRIA_COLUMNS = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
 def _nerfstudio_intrinsics(meta: dict) -> list[dict]:
     """nerfstudio 1.1.5's dataparser rule (nerfstudio_dataparser.py): for each of fl_x fl_y cx cy w h, a value at
     the top level of transforms.json is used for every frame and the frames' own values are not read."""
-    return [{k: float(meta[k] if k in meta else f[k]) for k in ("fl_x", "fl_y", "cx", "cy", "w", "h")}
-            for f in meta["frames"]]
+    return [
+        {k: float(meta[k] if k in meta else f[k]) for k in ("fl_x", "fl_y", "cx", "cy", "w", "h")}
+        for f in meta["frames"]
+    ]
 
 
 def _two_focal_bundle(demo_bundle, tmp_path):
@@ -34,8 +37,9 @@ def _two_focal_bundle(demo_bundle, tmp_path):
     k[1, 0, 0] *= 1.25  # view 1 zoomed in: another focal length, as photos from two phones
     k[1, 1, 1] *= 1.25
     k[1, 0, 2] += 7.0
-    scene.cameras = Cameras.from_pixel_intrinsics(scene.cameras.extrinsics, k, scene.cameras.widths,
-                                                  scene.cameras.heights)
+    scene.cameras = Cameras.from_pixel_intrinsics(
+        scene.cameras.extrinsics, k, scene.cameras.widths, scene.cameras.heights
+    )
     out = tmp_path / "two_focal"
     write_bundle(scene, out)
     return read_bundle(out), out
@@ -49,7 +53,8 @@ def test_nerfstudio_reads_each_frames_own_intrinsics(demo_bundle, tmp_path):
     got = _nerfstudio_intrinsics(meta)
     for i, f in enumerate(got):
         assert (f["fl_x"], f["fl_y"], f["cx"], f["cy"]) == pytest.approx(
-            (float(k[i, 0, 0]), float(k[i, 1, 1]), float(k[i, 0, 2]), float(k[i, 1, 2])))
+            (float(k[i, 0, 0]), float(k[i, 1, 1]), float(k[i, 0, 2]), float(k[i, 1, 2]))
+        )
     # what still agrees (the image size) may stay shared
     assert meta["w"] == 256 and meta["h"] == 256 and "fl_x" not in meta and "cx" not in meta
 
@@ -124,8 +129,7 @@ def test_pixel_aligned_points_are_observed_at_their_source_pixel():
     obs = point_observations(pts, cams, [depth, None])
     src = obs.view == 0
     np.testing.assert_array_equal(np.sort(obs.point[src]), np.arange(h * w))  # each one in its source view
-    np.testing.assert_allclose(obs.xy[src][np.argsort(obs.point[src])], np.stack([u, v], -1).reshape(-1, 2),
-                               atol=1e-9)
+    np.testing.assert_allclose(obs.xy[src][np.argsort(obs.point[src])], np.stack([u, v], -1).reshape(-1, 2), atol=1e-9)
     # with view 1's depth map, points hidden from it behind the box are not in its track
     d1 = np.full((h, w), 2.0)
     box_in_1 = np.zeros((h, w), bool)
@@ -146,16 +150,39 @@ def test_pixel_aligned_points_are_observed_at_their_source_pixel():
 
 @pytest.mark.slow
 def test_export_no_labels_writes_the_plain_inria_layout(cli, demo_bundle, tmp_path):
-    r = cli("export", str(demo_bundle), "--format", "ply", "--out", str(tmp_path / "s.ply"), "--no-labels",
-            "--sh-degree", "1")
+    r = cli(
+        "export",
+        str(demo_bundle),
+        "--format",
+        "ply",
+        "--out",
+        str(tmp_path / "s.ply"),
+        "--no-labels",
+        "--sh-degree",
+        "1",
+    )
     assert r.returncode == 0, r.stderr
     names = list(PlyData.read(str(tmp_path / "s.ply"))["vertex"].data.dtype.names)
-    assert names == INRIA_COLUMNS + [f"f_rest_{i}" for i in range(9)] + \
-        ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    assert names == INRIA_COLUMNS + [f"f_rest_{i}" for i in range(9)] + [
+        "opacity",
+        "scale_0",
+        "scale_1",
+        "scale_2",
+        "rot_0",
+        "rot_1",
+        "rot_2",
+        "rot_3",
+    ]
     r = cli("export", str(demo_bundle), "--format", "points", "--out", str(tmp_path / "p.ply"), "--no-labels")
     assert r.returncode == 0, r.stderr
-    assert list(PlyData.read(str(tmp_path / "p.ply"))["vertex"].data.dtype.names) == \
-        ["x", "y", "z", "red", "green", "blue"]
+    assert list(PlyData.read(str(tmp_path / "p.ply"))["vertex"].data.dtype.names) == [
+        "x",
+        "y",
+        "z",
+        "red",
+        "green",
+        "blue",
+    ]
     r = cli("export", str(demo_bundle), "--format", "ply", "--out", str(tmp_path / "l.ply"))
     assert "instance_label" in PlyData.read(str(tmp_path / "l.ply"))["vertex"].data.dtype.names  # default keeps
 
@@ -221,8 +248,19 @@ def test_bundle_in_the_photo_frame_reads_back_and_exports_like_the_model_frame(c
     outs = {}
     for size in ("model", "original"):
         out = tmp_path / f"b_{size}"
-        r = cli("infer", *imgs, "--fov", "60", "-c", str(default_checkpoint()), "--output-size", size, "--out",
-                str(out), "--quiet")
+        r = cli(
+            "infer",
+            *imgs,
+            "--fov",
+            "60",
+            "-c",
+            str(default_checkpoint()),
+            "--output-size",
+            size,
+            "--out",
+            str(out),
+            "--quiet",
+        )
         assert r.returncode == 0, r.stderr
         outs[size] = out
     a, b = read_bundle(outs["model"]), read_bundle(outs["original"])

@@ -1,5 +1,6 @@
 """The one labelled render: colour, depth and labels from a single rasterizer pass per view, identical to what
 separate passes give, and the pass count of an infer and an eval pair."""
+
 import importlib
 import json
 
@@ -15,9 +16,13 @@ rasterize_module = importlib.import_module("siu3r_core.render.rasterize")  # the
 def _scene(n: int = 600, seed: int = 0) -> tuple[Gaussians, Cameras]:
     gen = torch.Generator().manual_seed(seed)
     means = torch.rand(n, 3, generator=gen) * torch.tensor([2.0, 2.0, 1.0]) - torch.tensor([1.0, 1.0, -2.0])
-    g = Gaussians(means=means, scales=torch.rand(n, 3, generator=gen) * 0.08 + 0.02,
-                  quats=torch.nn.functional.normalize(torch.randn(n, 4, generator=gen), dim=-1),
-                  opacities=torch.rand(n, generator=gen) * 0.8 + 0.1, sh=torch.rand(n, 1, 3, generator=gen) - 0.5)
+    g = Gaussians(
+        means=means,
+        scales=torch.rand(n, 3, generator=gen) * 0.08 + 0.02,
+        quats=torch.nn.functional.normalize(torch.randn(n, 4, generator=gen), dim=-1),
+        opacities=torch.rand(n, generator=gen) * 0.8 + 0.1,
+        sh=torch.rand(n, 1, 3, generator=gen) - 0.5,
+    )
     g.instance_label = torch.randint(0, 6, (n,), generator=gen, dtype=torch.int32)
     g.semantic_label = torch.where(g.instance_label > 0, g.instance_label + 2, 0).to(torch.int32)
     poses = torch.eye(4).repeat(3, 1, 1)

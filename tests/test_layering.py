@@ -1,12 +1,27 @@
 """Module ownership rules that keep each format and each job in one place (issue #15)."""
+
 import ast
 from pathlib import Path
 
 CORE = Path(__file__).resolve().parents[1] / "src" / "siu3r_core"
 
 # calls that read or write files (methods or functions, by name)
-FILE_IO_CALLS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "imread", "imwrite", "save",
-                 "load", "savez", "savez_compressed", "write_text_atomic", "write_bytes_atomic", "mkdir"}
+FILE_IO_CALLS = {
+    "open",
+    "read_text",
+    "write_text",
+    "read_bytes",
+    "write_bytes",
+    "imread",
+    "imwrite",
+    "save",
+    "load",
+    "savez",
+    "savez_compressed",
+    "write_text_atomic",
+    "write_bytes_atomic",
+    "mkdir",
+}
 
 
 def _file_io(path: Path) -> list[str]:

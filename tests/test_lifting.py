@@ -1,4 +1,5 @@
 """Algorithm 1 on hand-made inputs with known answers, and the 2D-only decoding on the authors' golden outputs."""
+
 import numpy as np
 import pytest
 import torch
@@ -29,8 +30,13 @@ def plane_scene(offset=0.1, depth=2.0, opacity=0.6):
         pts = torch.stack([x, y, torch.full_like(x, depth)], -1).reshape(-1, 3)
         means.append(pts @ c2w[i, :3, :3].T + c2w[i, :3, 3])
     n = 2 * S * S
-    g = Gaussians(torch.cat(means), torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
-                  torch.full((n, 3), 0.6 * depth / f), torch.full((n,), opacity), torch.zeros(n, 1, 3))
+    g = Gaussians(
+        torch.cat(means),
+        torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+        torch.full((n, 3), 0.6 * depth / f),
+        torch.full((n,), opacity),
+        torch.zeros(n, 1, 3),
+    )
     return g, cams
 
 
@@ -132,9 +138,14 @@ def test_text_module_selection():
     assert sel.query == 0 and sel.instance_id == res.query_to_instance[0] and sel.method == "text_module"
     assert sel.masks[0, :, 9:15].all() and not sel.masks[0, :, 20:].any()
     assert sel.masks[1, 4:-4, 8:13].float().mean() > 0.9  # lifted: the chair is selected in view 1 too
-    sel2d = select_by_text_module("the chair", text_logits, object_masks(),
-                                  lift(CLASS_LOGITS, object_masks(), g, cams, config=LiftingConfig(aggregation=False)),
-                                  g, cams)
+    sel2d = select_by_text_module(
+        "the chair",
+        text_logits,
+        object_masks(),
+        lift(CLASS_LOGITS, object_masks(), g, cams, config=LiftingConfig(aggregation=False)),
+        g,
+        cams,
+    )
     assert not sel2d.masks[1].any()  # without aggregation view 1's own (missed) mask is used
 
 

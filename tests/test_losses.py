@@ -1,4 +1,5 @@
 """Loss terms against hand-computed values on tiny cases: photometric, mask, depth continuity, text, total."""
+
 from __future__ import annotations
 
 import math
@@ -34,6 +35,7 @@ def _ce(logits: list[float], target: int) -> float:
 
 # ---------------------------------------------------------------- photometric
 
+
 def test_photometric_mse_and_l1_by_hand():
     a = torch.tensor([0.0, 0.5, 1.0, 0.25]).view(1, 1, 2, 2).expand(1, 3, 2, 2)
     b = torch.tensor([0.5, 0.5, 0.0, 0.75]).view(1, 1, 2, 2).expand(1, 3, 2, 2)
@@ -49,6 +51,7 @@ def test_photometric_mse_and_l1_by_hand():
 
 # ---------------------------------------------------------------- mask loss
 
+
 def _tiny_mask_case(v: int = 2, zero_target: bool = True):
     """Q=3 queries, K=2 classes (+ no object), one target of class 1; all mask logits 0 (sigmoid 0.5)."""
     class_logits = torch.tensor([[[0.0, 0.0, 0.0], [0.0, 2.0, 0.0], [1.0, 0.0, 0.0]]], requires_grad=True)
@@ -63,7 +66,9 @@ def test_mask_loss_by_hand():
     class_logits, mask_logits, targets = _tiny_mask_case()
     p = 100
     cfg = MaskLossConfig(num_points=p)
-    terms, indices = mask_loss(class_logits, mask_logits, targets, config=cfg, generator=torch.Generator().manual_seed(0))
+    terms, indices = mask_loss(
+        class_logits, mask_logits, targets, config=cfg, generator=torch.Generator().manual_seed(0)
+    )
     # mask costs tie (all logits 0), so the class cost picks query 1 (highest prob of class 1)
     assert indices[0][0].tolist() == [1] and indices[0][1].tolist() == [0]
     # CE: query 1 -> class 1 (weight 1); queries 0 and 2 -> no object (index 2, weight 0.1); weighted mean
@@ -79,8 +84,9 @@ def test_mask_loss_by_hand():
 def test_mask_loss_sums_aux_layers_and_normalises_by_instance_count():
     class_logits, mask_logits, targets = _tiny_mask_case(v=3, zero_target=False)
     aux = [(class_logits.detach().clone(), mask_logits.detach().clone()) for _ in range(2)]
-    terms, _ = mask_loss(class_logits, mask_logits, targets, aux, MaskLossConfig(num_points=64),
-                         torch.Generator().manual_seed(0))
+    terms, _ = mask_loss(
+        class_logits, mask_logits, targets, aux, MaskLossConfig(num_points=64), torch.Generator().manual_seed(0)
+    )
     assert set(terms) == {"ce", "bce", "dice", "ce_0", "bce_0", "dice_0", "ce_1", "bce_1", "dice_1", "total"}
     # V=3 rows of ln 2, one instance
     for key in ("bce", "bce_0", "bce_1"):
@@ -88,8 +94,15 @@ def test_mask_loss_sums_aux_layers_and_normalises_by_instance_count():
     assert float(terms["ce_1"]) == pytest.approx(float(terms["ce"]), rel=1e-6)
     assert float(terms["total"]) == pytest.approx(sum(float(v) for k, v in terms.items() if k != "total"), rel=1e-6)
     # an explicit normaliser (e.g. DDP's all-reduced count) divides the mask terms
-    half, _ = mask_loss(class_logits, mask_logits, targets, None, MaskLossConfig(num_points=64),
-                        torch.Generator().manual_seed(0), num_masks=2.0)
+    half, _ = mask_loss(
+        class_logits,
+        mask_logits,
+        targets,
+        None,
+        MaskLossConfig(num_points=64),
+        torch.Generator().manual_seed(0),
+        num_masks=2.0,
+    )
     assert float(half["bce"]) == pytest.approx(float(terms["bce"]) / 2, rel=1e-6)
     assert float(half["ce"]) == pytest.approx(float(terms["ce"]), rel=1e-6)
 
@@ -145,7 +158,9 @@ def test_release_continuity_by_hand():
     # all pixels unassigned: nothing pairs; counting id 0 as a segment smooths everything
     zeros = torch.zeros_like(SEGS)
     assert float(release_continuity(DEPTH, zeros)) == 0.0
-    assert float(release_continuity(DEPTH, zeros, ignore_id=None)) == pytest.approx((1 + 2 + 1 + 1) / 4 + (1 + 1 + 0) / 3)
+    assert float(release_continuity(DEPTH, zeros, ignore_id=None)) == pytest.approx(
+        (1 + 2 + 1 + 1) / 4 + (1 + 1 + 0) / 3
+    )
 
 
 def test_paper_continuity_by_hand():
@@ -174,6 +189,7 @@ def test_continuity_gradients_and_shapes():
 
 
 # ---------------------------------------------------------------- text referral
+
 
 def test_text_referral_by_hand():
     logits = torch.tensor([[0.0, 1.0, 2.0], [3.0, 0.0, 0.0], [0.0, 0.0, 0.0]], requires_grad=True)
@@ -206,11 +222,13 @@ def test_text_referral_batch_reductions():
 
 # ---------------------------------------------------------------- total
 
+
 def test_total_loss_paper_weights_and_config():
     w = LossWeights()
     assert (w.photometric, w.lpips, w.mask, w.continuity, w.text) == (1.0, 0.5, 0.05, 0.05, 1.0)
-    terms = {k: torch.tensor(v) for k, v in
-             dict(photometric=0.2, lpips=0.4, mask=10.0, continuity=2.0, text=0.3).items()}
+    terms = {
+        k: torch.tensor(v) for k, v in dict(photometric=0.2, lpips=0.4, mask=10.0, continuity=2.0, text=0.3).items()
+    }
     out = total_loss(terms)
     assert float(out["total"]) == pytest.approx(0.2 + 0.5 * 0.4 + 0.05 * 10 + 0.05 * 2 + 0.3)
     assert set(out) == set(terms) | {"total"}

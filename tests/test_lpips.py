@@ -1,4 +1,5 @@
 """LPIPS-VGG: weight-file loading (synthetic files with torchvision / lpips key names), formula, discovery."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -14,8 +15,21 @@ from siu3r_core.losses import lpips as lp
 torch.set_num_threads(1)
 
 # torchvision vgg16 features: conv indices and their (out, in) channels
-CONVS = [(0, 64, 3), (2, 64, 64), (5, 128, 64), (7, 128, 128), (10, 256, 128), (12, 256, 256), (14, 256, 256),
-         (17, 512, 256), (19, 512, 512), (21, 512, 512), (24, 512, 512), (26, 512, 512), (28, 512, 512)]
+CONVS = [
+    (0, 64, 3),
+    (2, 64, 64),
+    (5, 128, 64),
+    (7, 128, 128),
+    (10, 256, 128),
+    (12, 256, 256),
+    (14, 256, 256),
+    (17, 512, 256),
+    (19, 512, 512),
+    (21, 512, 512),
+    (24, 512, 512),
+    (26, 512, 512),
+    (28, 512, 512),
+]
 POOL_AFTER = {3, 8, 15, 22}  # ReLU indices followed by a max-pool
 TAPS = {3, 8, 15, 22, 29}
 SHIFT = torch.tensor([-0.030, -0.088, -0.188]).view(1, 3, 1, 1)
@@ -30,7 +44,9 @@ def _write_weights(folder: Path, vgg_name: str = lp.VGG16_FILENAME, seed: int = 
         vgg[f"features.{idx}.weight"] = torch.randn(out_c, in_c, 3, 3, generator=g) * (2.0 / (9 * in_c)) ** 0.5
         vgg[f"features.{idx}.bias"] = torch.randn(out_c, generator=g) * 0.01
     vgg["classifier.0.weight"] = torch.zeros(4, 4)  # present in torchvision files, must be ignored
-    heads = {f"lin{i}.model.1.weight": torch.rand(1, c, 1, 1, generator=g) for i, c in enumerate((64, 128, 256, 512, 512))}
+    heads = {
+        f"lin{i}.model.1.weight": torch.rand(1, c, 1, 1, generator=g) for i, c in enumerate((64, 128, 256, 512, 512))
+    }
     folder.mkdir(parents=True, exist_ok=True)
     torch.save(vgg, folder / vgg_name)
     torch.save(heads, folder / lp.HEADS_FILENAME)
@@ -39,6 +55,7 @@ def _write_weights(folder: Path, vgg_name: str = lp.VGG16_FILENAME, seed: int = 
 
 def _direct_lpips(x: torch.Tensor, y: torch.Tensor, vgg: dict, heads: dict) -> torch.Tensor:
     """The LPIPS-VGG formula written out with plain functional ops."""
+
     def taps(img):
         h = ((2 * img - 1) - SHIFT) / SCALE
         out = []
@@ -53,8 +70,8 @@ def _direct_lpips(x: torch.Tensor, y: torch.Tensor, vgg: dict, heads: dict) -> t
 
     total = torch.zeros(x.shape[0])
     for i, (a, b) in enumerate(zip(taps(x), taps(y))):
-        a = a / torch.sqrt((a ** 2).sum(1, keepdim=True) + 1e-8)
-        b = b / torch.sqrt((b ** 2).sum(1, keepdim=True) + 1e-8)
+        a = a / torch.sqrt((a**2).sum(1, keepdim=True) + 1e-8)
+        b = b / torch.sqrt((b**2).sum(1, keepdim=True) + 1e-8)
         w = heads[f"lin{i}.model.1.weight"].view(1, -1, 1, 1)
         total = total + ((a - b) ** 2 * w).sum(1).mean((1, 2))
     return total

@@ -1,4 +1,5 @@
 """Hungarian matching: assignment solver, pairwise costs, the cost matrix and the video-level matcher."""
+
 from __future__ import annotations
 
 import itertools
@@ -125,7 +126,9 @@ def test_hungarian_recovers_planted_permutation_video_level():
             class_logits[bi, qi, labels[j]] = 4.0
         targets.append({"labels": labels, "masks": masks})
         planted.append(perm)
-    out = hungarian_match(class_logits, mask_logits, targets, MatchCosts(num_points=500), torch.Generator().manual_seed(0))
+    out = hungarian_match(
+        class_logits, mask_logits, targets, MatchCosts(num_points=500), torch.Generator().manual_seed(0)
+    )
     for (src, tgt), perm in zip(out, planted):
         assert {int(s): int(t) for s, t in zip(src, tgt)} == {qi: j for j, qi in enumerate(perm)}
         assert src.tolist() == sorted(src.tolist())
@@ -143,8 +146,18 @@ def test_hungarian_is_optimal_for_its_cost_and_handles_edge_cases():
     out = hungarian_match(class_logits, mask_logits, targets, RELEASE_MATCH_COSTS, torch.Generator().manual_seed(9))
     src, tgt = out[0]
     assert len(src) == q and len(set(tgt.tolist())) == q
-    cost = match_cost_matrix(class_logits[0], mask_logits[0], targets[0]["labels"], targets[0]["masks"],
-                             RELEASE_MATCH_COSTS, torch.Generator().manual_seed(9)).double().numpy()
+    cost = (
+        match_cost_matrix(
+            class_logits[0],
+            mask_logits[0],
+            targets[0]["labels"],
+            targets[0]["masks"],
+            RELEASE_MATCH_COSTS,
+            torch.Generator().manual_seed(9),
+        )
+        .double()
+        .numpy()
+    )
     assert cost[src.numpy(), tgt.numpy()].sum() == pytest.approx(_brute_force(cost), abs=1e-9)
     assert out[1][0].numel() == 0 and out[1][1].numel() == 0
 

@@ -1,6 +1,7 @@
 """Labelled meshes through the real ``siu3r export`` (mesh, instance-meshes) and ``siu3r.export.mesh``: files open in
 trimesh with their labels, labels match the scene's segments, the surface lies where the known geometry is, and bad
 input exits 2 with nothing written."""
+
 import json
 
 import numpy as np
@@ -17,8 +18,11 @@ FAST = ("--views", "4", "--voxel-size", "0.03")
 
 def _ply_labels(path):
     v = PlyData.read(str(path))["vertex"]
-    return (np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float64), np.asarray(v["semantic_label"]),
-            np.asarray(v["instance_label"]))
+    return (
+        np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float64),
+        np.asarray(v["semantic_label"]),
+        np.asarray(v["instance_label"]),
+    )
 
 
 def _gaussians(bundle):
@@ -107,8 +111,14 @@ def test_instance_meshes(cli, demo_bundle, tmp_path):
     assert r.returncode == 0, r.stderr
     index = json.loads((out / "index.json").read_text())
     by_file = {p["file"]: p for p in index["parts"]}
-    assert {"stuff_floor.ply", "stuff_wall.ply", "instance_003_table.ply", "instance_004_chair.ply",
-            "instance_005_chair.ply", "instance_006_cabinet.ply"} == set(by_file)
+    assert {
+        "stuff_floor.ply",
+        "stuff_wall.ply",
+        "instance_003_table.ply",
+        "instance_004_chair.ply",
+        "instance_005_chair.ply",
+        "instance_006_cabinet.ply",
+    } == set(by_file)
     means, _, g_ins = _gaussians(demo_bundle)
     for fname, entry in by_file.items():
         verts, sem, ins = _ply_labels(out / fname)
@@ -123,9 +133,12 @@ def test_instance_meshes(cli, demo_bundle, tmp_path):
         assert entry["surface_area"] > 0 and (entry["volume"] is None) == (not entry["watertight"])
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (docs/MESH.md): at 3 cm voxels the cabinet's instance mesh is "
-                   "0.67 m wide in x, not 0.6: its front face's splats (sigma 3.5 cm) render opaque ~2 sigma past "
-                   "the edges and hide the side faces just behind the front, a lip one truncation deep")
+@pytest.mark.xfail(
+    strict=True,
+    reason="known defect (docs/MESH.md): at 3 cm voxels the cabinet's instance mesh is "
+    "0.67 m wide in x, not 0.6: its front face's splats (sigma 3.5 cm) render opaque ~2 sigma past "
+    "the edges and hide the side faces just behind the front, a lip one truncation deep",
+)
 @pytest.mark.slow
 def test_instance_mesh_extent_matches_the_box(cli, demo_bundle, tmp_path):
     out = tmp_path / "parts"
@@ -169,8 +182,11 @@ def test_bad_inputs_exit_2_and_write_nothing(cli, demo_bundle, tmp_path):
     r = cli("export", str(demo_bundle), "-f", "mesh", "-o", str(out), "--voxel-size", "0.0001")
     assert r.returncode == 2 and "--voxel-size" in r.stderr and "GiB" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists() and not list(tmp_path.iterdir())
-    for args, word in ((("--voxel-size", "-1"), "--voxel-size"), (("--trunc", "0"), "--trunc"),
-                       (("--views", "-3"), "--views")):
+    for args, word in (
+        (("--voxel-size", "-1"), "--voxel-size"),
+        (("--trunc", "0"), "--trunc"),
+        (("--views", "-3"), "--views"),
+    ):
         r = cli("export", str(demo_bundle), "-f", "mesh", "-o", str(out), *args)
         errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
         assert r.returncode == 2 and len(errors) == 1 and word in errors[0] and "Traceback" not in r.stderr
@@ -210,8 +226,9 @@ def test_default_options_on_demo_scene(cli, demo_bundle, tmp_path):
     assert info["voxel_size"] < 0.02 and np.median(d) < 0.8 * info["voxel_size"] and (ins == inst_true).mean() > 0.97
 
 
-@pytest.mark.parametrize("fmt, name", [("mesh", "m.ply"), ("mesh", "m.glb"), ("mesh", "m.obj"),
-                                       ("instance-meshes", "parts")])
+@pytest.mark.parametrize(
+    "fmt, name", [("mesh", "m.ply"), ("mesh", "m.glb"), ("mesh", "m.obj"), ("instance-meshes", "parts")]
+)
 @pytest.mark.slow
 def test_overwrite_replaces_our_mesh_export_only(cli, demo_bundle, tmp_path, fmt, name):
     out = tmp_path / name
@@ -246,14 +263,18 @@ def test_mesh_of_a_floor_seen_at_a_grazing_angle_lies_on_it():
     means = np.stack([xs.ravel(), np.ones(xs.size), zs.ravel()], 1)  # the plane y = 1 (OpenCV: 1 m below)
     n = len(means)
     half = float(np.sqrt(0.5))
-    g = Gaussians(means=torch.from_numpy(means).float(),
-                  quats=torch.tensor([[half, half, 0.0, 0.0]]).expand(n, 4).clone(),  # disc normal along y
-                  scales=torch.tensor([[0.015, 0.015, 1e-4]]).expand(n, 3).clone(),
-                  opacities=torch.full((n,), 0.99), sh=rgb_to_sh0(torch.full((n, 3), 0.5))[:, None],
-                  semantic_label=torch.full((n,), 2, dtype=torch.int32),
-                  instance_label=torch.full((n,), 1, dtype=torch.int32))
-    cams = Cameras.from_pixel_intrinsics(torch.eye(4)[None], torch.tensor([[150.0, 0, 64], [0, 150.0, 64],
-                                                                             [0, 0, 1]]), 128, 128)
+    g = Gaussians(
+        means=torch.from_numpy(means).float(),
+        quats=torch.tensor([[half, half, 0.0, 0.0]]).expand(n, 4).clone(),  # disc normal along y
+        scales=torch.tensor([[0.015, 0.015, 1e-4]]).expand(n, 3).clone(),
+        opacities=torch.full((n,), 0.99),
+        sh=rgb_to_sh0(torch.full((n, 3), 0.5))[:, None],
+        semantic_label=torch.full((n,), 2, dtype=torch.int32),
+        instance_label=torch.full((n,), 1, dtype=torch.int32),
+    )
+    cams = Cameras.from_pixel_intrinsics(
+        torch.eye(4)[None], torch.tensor([[150.0, 0, 64], [0, 150.0, 64], [0, 0, 1]]), 128, 128
+    )
     mesh = fuse_mesh(g, cams, MeshOptions(views=0, voxel_size=0.02))
     err = np.abs(mesh.vertices[:, 1] - 1.0)
     assert len(mesh.faces) > 1000

@@ -1,4 +1,5 @@
 """Each metric against an independent computation (hand-made and random cases)."""
+
 from __future__ import annotations
 
 import math
@@ -104,8 +105,15 @@ def test_ssim_against_direct_formula_and_scikit_image():
     rng = max(float(pred.max() - pred.min()), float(gt.max() - gt.min()))
     assert image_lib.ssim(pred, gt, range_from_data=True) == pytest.approx(_ssim_direct(pred, gt, rng), abs=1e-5)
     # scikit-image averages only the interior (it crops 5 px instead of padding): compare the interiors
-    ref = structural_similarity(gt.numpy(), pred.numpy(), channel_axis=2, data_range=1.0, gaussian_weights=True,
-                                sigma=1.5, use_sample_covariance=False)
+    ref = structural_similarity(
+        gt.numpy(),
+        pred.numpy(),
+        channel_axis=2,
+        data_range=1.0,
+        gaussian_weights=True,
+        sigma=1.5,
+        use_sample_covariance=False,
+    )
     assert _ssim_direct(pred, gt, 1.0, crop=5) == pytest.approx(ref, abs=1e-4)
 
 
@@ -176,8 +184,12 @@ def _pq_reference(pred_sem, pred_inst, gt_sem, gt_inst, things, stuffs):
 
     ps, gs = segments(pred_sem, pred_inst), segments(gt_sem, gt_inst)
     inter = {}
-    for s1, i1, s2, i2 in zip(pred_sem.reshape(-1).tolist(), pred_inst.reshape(-1).tolist(),
-                              gt_sem.reshape(-1).tolist(), gt_inst.reshape(-1).tolist()):
+    for s1, i1, s2, i2 in zip(
+        pred_sem.reshape(-1).tolist(),
+        pred_inst.reshape(-1).tolist(),
+        gt_sem.reshape(-1).tolist(),
+        gt_inst.reshape(-1).tolist(),
+    ):
         pk = None if s1 not in cats else (s1, 0 if s1 in stuffs else i1)
         gk = None if s2 not in cats else (s2, 0 if s2 in stuffs else i2)
         inter[(pk, gk)] = inter.get((pk, gk), 0) + 1
@@ -212,8 +224,8 @@ def _random_panoptic(seed: int, h: int = 24, w: int = 24):
     for k in range(1, 5):
         y, x = torch.randint(0, h - 6, (2,), generator=g).tolist()
         c = int(torch.randint(3, 7, (1,), generator=g))
-        sem[:, y:y + 6, x:x + 7] = c
-        inst[:, y:y + 6, x:x + 7] = k
+        sem[:, y : y + 6, x : x + 7] = c
+        inst[:, y : y + 6, x : x + 7] = k
     return sem, inst
 
 

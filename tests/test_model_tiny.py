@@ -1,4 +1,5 @@
 """The ``tiny`` configuration: shapes of every output, backward pass, output conventions, V = 2 and 3."""
+
 from __future__ import annotations
 
 import pytest
@@ -43,19 +44,32 @@ def test_forward_backward_shapes(model, views):
     assert len(out.aux_outputs) == cfg.query_decoder.decoder_layers - 1
     assert out.aux_outputs[0][1].shape == out.mask_logits.shape
     assert out.text_logits.shape == (2, 3, q)
-    loss = (out.means.square().mean() + out.opacities.mean() + out.sh.abs().mean() + out.class_logits.square().mean()
-            + out.mask_logits.sigmoid().mean() + out.text_logits.square().mean()
-            + sum(c.square().mean() + m.square().mean() for c, m in out.aux_outputs))
+    loss = (
+        out.means.square().mean()
+        + out.opacities.mean()
+        + out.sh.abs().mean()
+        + out.class_logits.square().mean()
+        + out.mask_logits.sigmoid().mean()
+        + out.text_logits.square().mean()
+        + sum(c.square().mean() + m.square().mean() for c, m in out.aux_outputs)
+    )
     model.zero_grad()
     loss.backward()
     grads = {n: p.grad for n, p in model.named_parameters()}
     # the encoder is frozen (release recipe); everything on the prediction paths learns
     assert grads["backbone.enc_blocks.0.attn.qkv.weight"] is None
-    for name in ("backbone.dec_blocks.0.attn.qkv.weight", "backbone.dec_blocks2.0.cross_attn.projk.weight",
-                 "backbone.intrinsic_encoder.weight", "downstream_head1.dpt.head.4.weight",
-                 "downstream_head2.dpt.head.4.weight", "gaussian_param_head1.dpt.input_merger.0.weight",
-                 "gaussian_param_head2.dpt.head.4.weight", "adapter.level_embed",
-                 "mask2former.class_predictor.weight", "text_referral.text_proj.weight"):
+    for name in (
+        "backbone.dec_blocks.0.attn.qkv.weight",
+        "backbone.dec_blocks2.0.cross_attn.projk.weight",
+        "backbone.intrinsic_encoder.weight",
+        "downstream_head1.dpt.head.4.weight",
+        "downstream_head2.dpt.head.4.weight",
+        "gaussian_param_head1.dpt.input_merger.0.weight",
+        "gaussian_param_head2.dpt.head.4.weight",
+        "adapter.level_embed",
+        "mask2former.class_predictor.weight",
+        "text_referral.text_proj.weight",
+    ):
         assert grads[name] is not None and torch.isfinite(grads[name]).all() and grads[name].abs().sum() > 0, name
     model.eval()
 
@@ -112,6 +126,7 @@ def test_configs_by_name_and_json_round_trip():
     cfg = get_config("tiny")
     assert cfg == tiny()
     from siu3r_core.model.configs import SIU3RConfig
+
     assert SIU3RConfig.from_dict(cfg.to_dict()) == cfg
     assert SIU3RConfig.from_dict(get_config("large").to_dict()) == get_config("large")
     with pytest.raises(ValueError):
@@ -126,8 +141,18 @@ def test_fast_mode_is_float32_and_close(model):
     with torch.no_grad():
         exact = model(images, k, text_embeddings=text)
         fast = model(images, k, text_embeddings=text, fast=True)
-    for name in ("means", "scales", "quats", "opacities", "sh", "covariances", "class_logits", "mask_logits",
-                 "query_states", "text_logits"):
+    for name in (
+        "means",
+        "scales",
+        "quats",
+        "opacities",
+        "sh",
+        "covariances",
+        "class_logits",
+        "mask_logits",
+        "query_states",
+        "text_logits",
+    ):
         t = getattr(fast, name)
         assert t.dtype == torch.float32 and torch.isfinite(t).all(), name
     assert fast.aux_outputs[0][0].dtype == torch.float32

@@ -1,4 +1,5 @@
 """The numba kernels are cached on disk across processes, also when the package directory is read-only."""
+
 from __future__ import annotations
 
 import json
@@ -59,8 +60,9 @@ def test_kernels_load_from_user_cache_in_a_new_process(tmp_path):
     env.pop("NUMBA_CACHE_DIR", None)
     runs = []
     for _ in range(2):
-        proc = subprocess.run([sys.executable, "-c", _CHILD, nb.__file__], env=env, capture_output=True, text=True,
-                              timeout=600)
+        proc = subprocess.run(
+            [sys.executable, "-c", _CHILD, nb.__file__], env=env, capture_output=True, text=True, timeout=600
+        )
         assert proc.returncode == 0, proc.stderr[-2000:]
         runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     want = str(tmp_path / "xdg" / "siu3r" / "numba")

@@ -3,6 +3,7 @@
 A clone must prove weight compatibility exactly as CI does, so a missing, truncated or replaced file (a Git LFS
 pointer, a partial checkout) fails here, and a missing shipped file fails every test that reads it, never skips.
 """
+
 import hashlib
 
 import numpy as np
@@ -16,8 +17,15 @@ def test_every_shipped_file_is_present_and_intact(official_fixture):
     for line in official_fixture.path("SHA256SUMS").read_text().splitlines():
         digest, name = line.split("  ", 1)
         listed[name] = digest
-    assert {"golden.npz", "golden_3view.npz", "manifest.json", "manifest_multi.json", "make_state_dict.py",
-            "buffers.npz", "state_dict_sha256.json"} <= set(listed)
+    assert {
+        "golden.npz",
+        "golden_3view.npz",
+        "manifest.json",
+        "manifest_multi.json",
+        "make_state_dict.py",
+        "buffers.npz",
+        "state_dict_sha256.json",
+    } <= set(listed)
     for name, digest in listed.items():
         data = official_fixture.path(name).read_bytes()
         assert hashlib.sha256(data).hexdigest() == digest, f"{name} differs from the shipped file"
@@ -69,8 +77,9 @@ def test_generator_reproduces_the_recorded_tensor_hashes(official_fixture):
     entries = official_fixture.json("manifest.json")["entries"]
     small = [e for e in entries if "alias_of" not in e and np.prod(e["shape"]) <= 4096]
     picked = {e["key"]: e for e in small[:40]}
-    picked.update({e["key"]: e for e in small if e["key"] in real or e["key"].endswith(("running_var",
-                                                                                         "num_batches_tracked"))})
+    picked.update(
+        {e["key"]: e for e in small if e["key"] in real or e["key"].endswith(("running_var", "num_batches_tracked"))}
+    )
     assert len(picked) >= 40
     for key, e in picked.items():
         t = gen.make_tensor(key, e["shape"], e["dtype"], real)

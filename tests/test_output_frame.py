@@ -1,5 +1,6 @@
 """Per-view outputs in the user's own image frame: size and framing, --crop center|pad, unknown = 0 outside the
 crop, the crop warning, overlay legends, depth_vis.png, and cameras.json's original-frame record."""
+
 import dataclasses
 import json
 
@@ -63,7 +64,7 @@ def test_frame_pixels_follow_the_intrinsics(mode):
     X = np.array([[0.1, -0.05, 3.0]])
     u, v = _project(K, X)[0]
     yy, xx = np.mgrid[0:h, 0:w] + 0.5
-    img = np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 6.0 ** 2)).astype(np.float32)
+    img = np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 6.0**2)).astype(np.float32)
     img = np.repeat(img[..., None], 3, 2)
     out, frame = fit_image(img, K, (96, 64), mode)
     g = out[..., 0] - (0.5 if mode == "pad" else 0.0) * (~frame.image_mask_in_model())
@@ -156,10 +157,12 @@ def red_predictor_factory(tiny_checkpoint):
     from siu3r_core.predictor import Predictor
 
     def make(crop, output_size="original"):
-        p = Predictor(tiny_checkpoint, "cpu", lifting=LiftingConfig(aggregation=False), crop=crop,
-                      output_size=output_size)
+        p = Predictor(
+            tiny_checkpoint, "cpu", lifting=LiftingConfig(aggregation=False), crop=crop, output_size=output_size
+        )
         p.model = _RedObjectModel(p.model)
         return p
+
     return make
 
 
@@ -181,8 +184,7 @@ def test_masks_line_up_with_the_photo(red_predictor_factory, tmp_path, crop):
     out = write_bundle(pred.scene, tmp_path / "scene")
     chair = pred.scene.class_table.names.index("chair") + 1
     cams = json.loads((out / "cameras.json").read_text())
-    frame = ImageFrame.from_json(cams["views"][0]["original"], cams["views"][0]["width"],
-                                 cams["views"][0]["height"])
+    frame = ImageFrame.from_json(cams["views"][0]["original"], cams["views"][0]["width"], cams["views"][0]["height"])
     seen = frame.seen_mask()
     assert cams["output_frame"] == "original" and cams["views"][0]["original"]["crop"] == crop
     sem = read_image_raw(out / "views" / "view0_semantic.png")
@@ -269,8 +271,9 @@ def test_cli_output_size_crop_warning_legend_depth_vis(cli, tiny_checkpoint, tmp
     assert "warning:" in r.stderr and "drops 40%" in r.stderr and "--crop pad" in r.stderr
     data = json.loads(r.stdout)["scenes"][0]
     assert data["output_frame"] == "original" and data["warnings"]
-    r = cli("infer", str(a), str(b), "-c", str(tiny_checkpoint), "--out", str(model), "--output-size", "model",
-            "--json")
+    r = cli(
+        "infer", str(a), str(b), "-c", str(tiny_checkpoint), "--out", str(model), "--output-size", "model", "--json"
+    )
     assert r.returncode == 0, r.stderr
     cams = json.loads((orig / "cameras.json").read_text())
     v0 = cams["views"][0]
@@ -279,8 +282,7 @@ def test_cli_output_size_crop_warning_legend_depth_vis(cli, tiny_checkpoint, tmp
     frame = ImageFrame.from_json(v0["original"], 64, 64)
     np.testing.assert_allclose(frame.K_model, np.asarray(v0["K_pixels"]), atol=1e-4)
     for name in ("view0", "view1", "view0_render"):
-        for suffix, shape in (("semantic", (PHOTO_H, PHOTO_W)), ("depth", (PHOTO_H, PHOTO_W)),
-                              ("rgb", (64, 64, 3))):
+        for suffix, shape in (("semantic", (PHOTO_H, PHOTO_W)), ("depth", (PHOTO_H, PHOTO_W)), ("rgb", (64, 64, 3))):
             p = orig / "views" / f"{name}_{suffix}.png"
             if p.is_file():
                 assert read_image_raw(p).shape == shape, (name, suffix)

@@ -1,4 +1,5 @@
 """Packaging: the ranges in pyproject.toml, the lock files made from them, and the lock check of scripts/setup.sh."""
+
 import re
 import subprocess
 import sys
@@ -37,8 +38,11 @@ def test_eval_metric_libraries_are_default_dependencies():
 
 def test_every_range_is_bounded_above():
     """`pip install siu3r` never resolves to a release line that nothing here has run."""
-    unbounded = [str(r) for r in _requirements(tuple(META["optional-dependencies"]))
-                 if not any(s.operator in ("<", "<=", "==", "~=") for s in r.specifier)]
+    unbounded = [
+        str(r)
+        for r in _requirements(tuple(META["optional-dependencies"]))
+        if not any(s.operator in ("<", "<=", "==", "~=") for s in r.specifier)
+    ]
     assert not unbounded, f"add an upper bound to {unbounded}"
 
 
@@ -69,8 +73,9 @@ def test_cpu_lock_test_lock_and_gpu_wheels_agree_on_every_version():
 
 
 def _check(lock: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(REPO / "scripts" / "check_lock.py"), str(lock), *args],
-                          capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "check_lock.py"), str(lock), *args], capture_output=True, text=True
+    )
 
 
 def test_check_lock_names_each_difference(tmp_path):
@@ -78,7 +83,9 @@ def test_check_lock_names_each_difference(tmp_path):
 
     numpy_version = metadata.version("numpy")
     lock = tmp_path / "x.lock"
-    lock.write_text(f"numpy=={numpy_version} \\\n    --hash=sha256:00\nnot-installed-pkg==1.0 \\\n    --hash=sha256:00\n")
+    lock.write_text(
+        f"numpy=={numpy_version} \\\n    --hash=sha256:00\nnot-installed-pkg==1.0 \\\n    --hash=sha256:00\n"
+    )
     r = _check(lock)
     assert r.returncode == 1
     assert "not-installed-pkg: installed -, locked 1.0" in r.stderr

@@ -1,4 +1,5 @@
 """PLY conventions against hand-computed values, round trips, the authors' layout, degree cap, filters."""
+
 import math
 
 import numpy as np
@@ -15,8 +16,10 @@ def make_gaussians(n=50, degree=3, seed=0, labels=True):
     g = torch.Generator().manual_seed(seed)
     k = (degree + 1) ** 2
     return Gaussians(
-        means=torch.randn(n, 3, generator=g), quats=torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=1),
-        scales=torch.rand(n, 3, generator=g) * 0.1 + 0.001, opacities=torch.rand(n, generator=g) * 0.9 + 0.05,
+        means=torch.randn(n, 3, generator=g),
+        quats=torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=1),
+        scales=torch.rand(n, 3, generator=g) * 0.1 + 0.001,
+        opacities=torch.rand(n, generator=g) * 0.9 + 0.05,
         sh=torch.randn(n, k, 3, generator=g),
         semantic_label=torch.randint(0, 21, (n,), generator=g).int() if labels else None,
         instance_label=torch.randint(0, 9, (n,), generator=g).int() if labels else None,
@@ -29,9 +32,15 @@ def test_field_conventions(tmp_path):
     for c in range(3):
         for k in range(16):
             sh[0, k, c] = 100 * c + k
-    g = Gaussians(means=torch.tensor([[1.0, 2.0, 3.0]]), quats=torch.tensor([[0.9, 0.1, 0.2, 0.3]]),
-                  scales=torch.tensor([[0.01, 0.02, 0.03]]), opacities=torch.tensor([0.9]), sh=sh,
-                  semantic_label=torch.tensor([5], dtype=torch.int32), instance_label=torch.tensor([7], dtype=torch.int32))
+    g = Gaussians(
+        means=torch.tensor([[1.0, 2.0, 3.0]]),
+        quats=torch.tensor([[0.9, 0.1, 0.2, 0.3]]),
+        scales=torch.tensor([[0.01, 0.02, 0.03]]),
+        opacities=torch.tensor([0.9]),
+        sh=sh,
+        semantic_label=torch.tensor([5], dtype=torch.int32),
+        instance_label=torch.tensor([7], dtype=torch.int32),
+    )
     write_ply(tmp_path / "a.ply", g)
     v = PlyData.read(str(tmp_path / "a.ply"))["vertex"]
     assert v["opacity"][0] == pytest.approx(2.1972246, abs=1e-5)  # logit(0.9)

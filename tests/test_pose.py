@@ -1,5 +1,6 @@
 """pose: PnP on pixel-aligned points recovers a known relative pose (< 1 degree, < 1% translation); the pose
 summary says which pose is stored; near-duplicate views are found and warned about."""
+
 import json
 from pathlib import Path
 
@@ -71,8 +72,17 @@ def test_near_duplicate_views():
 
 @pytest.mark.slow
 def test_same_image_twice_warns(tiny_checkpoint, tmp_path):
-    r = run_cli("infer", str(ROOM / "view1.jpg"), str(ROOM / "view1.jpg"), "-c", str(tiny_checkpoint), "--out",
-                str(tmp_path / "s"), "--json", "--quiet")
+    r = run_cli(
+        "infer",
+        str(ROOM / "view1.jpg"),
+        str(ROOM / "view1.jpg"),
+        "-c",
+        str(tiny_checkpoint),
+        "--out",
+        str(tmp_path / "s"),
+        "--json",
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     assert "near-duplicate" in r.stderr and r.stderr.startswith("warning: ")
     s = json.loads(r.stdout)["scenes"][0]

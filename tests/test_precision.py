@@ -1,5 +1,6 @@
 """precision="auto" | "exact" | "fast": what each resolves to per machine (CPU flags / CUDA capability, both
 mocked), what the predictor then runs, and `siu3r infer --precision` end to end."""
+
 from __future__ import annotations
 
 import json
@@ -18,16 +19,19 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 AVX2_ONLY = CpuInfo("AMD EPYC 7B13", frozenset({"sse4_2", "avx", "avx2", "fma"}))
 AVX512_NO_BF16 = CpuInfo("Intel Xeon Platinum 8272CL", frozenset({"avx2", "avx512f", "avx512bw"}))
-SAPPHIRE_RAPIDS = CpuInfo("Intel Xeon Platinum 8481C", frozenset(
-    {"avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "amx_int8"}))
+SAPPHIRE_RAPIDS = CpuInfo(
+    "Intel Xeon Platinum 8481C", frozenset({"avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "amx_int8"})
+)
 COOPER_LAKE = CpuInfo("Intel Xeon Platinum 8380H", frozenset({"avx2", "avx512f", "avx512_bf16"}))
 
 
 @pytest.fixture
 def cpu(monkeypatch):
     """Pretend to run on the given CPU."""
+
     def use(info: CpuInfo) -> None:
         monkeypatch.setattr(precision, "cpu_info", lambda: info)
+
     return use
 
 
@@ -93,9 +97,11 @@ def test_unknown_precision_names_the_parameter():
 
 def test_cpuinfo_parsing(tmp_path, monkeypatch):
     f = tmp_path / "cpuinfo"
-    f.write_text("processor\t: 0\nmodel name\t: Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz\n"
-                 "flags\t\t: fpu avx2 avx512f avx512_bf16 amx_bf16 amx_tile\n\nprocessor\t: 1\n"
-                 "model name\t: other\nflags\t\t: fpu\n")
+    f.write_text(
+        "processor\t: 0\nmodel name\t: Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz\n"
+        "flags\t\t: fpu avx2 avx512f avx512_bf16 amx_bf16 amx_tile\n\nprocessor\t: 1\n"
+        "model name\t: other\nflags\t\t: fpu\n"
+    )
     model, flags = precision._read_proc_cpuinfo(str(f))
     assert model == "Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz"
     info = CpuInfo(model, flags)
@@ -185,8 +191,16 @@ def test_predictor_rejects_an_unknown_precision():
 
 # ------------------------------------------------------------------------------------------------ the CLI
 def _infer(cli, room1, out, *flags, env=None):
-    return cli("infer", *map(str, room1), "--intrinsics", str(EXAMPLES / "room1" / "intrinsics.json"),
-               "--out", str(out), *flags, env=env)
+    return cli(
+        "infer",
+        *map(str, room1),
+        "--intrinsics",
+        str(EXAMPLES / "room1" / "intrinsics.json"),
+        "--out",
+        str(out),
+        *flags,
+        env=env,
+    )
 
 
 @pytest.mark.slow
@@ -223,7 +237,8 @@ def test_cli_precision(cli, room1, tmp_path):
 
     r = _infer(cli, room1, tmp_path / "bad", "--fast", "--precision", "exact")
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
-        "error: --fast is --precision fast; it contradicts --precision exact"]
+        "error: --fast is --precision fast; it contradicts --precision exact"
+    ]
     r = _infer(cli, room1, tmp_path / "bad", "--precision", "half")
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == ["error: --precision must be auto, exact or fast (got 'half')"]

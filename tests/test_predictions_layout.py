@@ -5,6 +5,7 @@ the authors' evaluator (reference §7) driven through torchmetrics itself, inclu
 ``MeanAveragePrecision`` (torchvision replaced by a stub module, only in that subprocess); the slow test
 compares ``score_prediction_dir(..., protocol official)`` with it.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,7 +42,12 @@ def _scene_objects(rng: np.random.Generator, n_views: int):
     objs = []
     for k in range(3, 3 + int(rng.integers(2, 5))):
         c = int(rng.integers(3, 12))
-        y, x, h, w = int(rng.integers(6, 20)), int(rng.integers(0, 22)), int(rng.integers(4, 9)), int(rng.integers(4, 10))
+        y, x, h, w = (
+            int(rng.integers(6, 20)),
+            int(rng.integers(0, 22)),
+            int(rng.integers(4, 9)),
+            int(rng.integers(4, 10)),
+        )
         objs.append((k, c, y, x, h, w))
     ps, pi = gs.copy(), gi.copy()
     pi[pi == 1] = 101  # the authors' fused stuff ids
@@ -50,13 +56,13 @@ def _scene_objects(rng: np.random.Generator, n_views: int):
     for k, c, y, x, h, w in objs:
         for v in range(n_views):
             dx = v - 1  # the object moves between views
-            gs[v, y:y + h, max(0, x + dx):x + dx + w] = c
-            gi[v, y:y + h, max(0, x + dx):x + dx + w] = k
+            gs[v, y : y + h, max(0, x + dx) : x + dx + w] = c
+            gi[v, y : y + h, max(0, x + dx) : x + dx + w] = k
             if rng.random() < 0.85:  # sometimes missed in a view
                 sy = int(rng.integers(-1, 2))
                 pc = c if rng.random() < 0.8 else int(rng.integers(3, 12))
-                ps[v, max(0, y + sy):y + sy + h, max(0, x + dx):x + dx + w - 1] = pc
-                pi[v, max(0, y + sy):y + sy + h, max(0, x + dx):x + dx + w - 1] = 10 + k
+                ps[v, max(0, y + sy) : y + sy + h, max(0, x + dx) : x + dx + w - 1] = pc
+                pi[v, max(0, y + sy) : y + sy + h, max(0, x + dx) : x + dx + w - 1] = 10 + k
         segs.append({"id": 10 + k, "label_id": c, "score": round(float(rng.uniform(0.3, 1.0)), 6)})
     segs.append({"id": 13, "label_id": 5, "score": 0.5})  # a duplicate entry: scores are averaged
     if rng.random() < 0.7:  # a hallucinated object
@@ -97,8 +103,11 @@ def write_authors_sample(root: Path, scene: str, ctx: list[int], targets: list[i
 
 
 def _make_split(root: Path) -> list[dict]:
-    pairs = [("scene0011_00", [10, 30], [10, 15, 20, 30]), ("scene0025_01", [5, 40], [5, 12, 22, 40]),
-             ("scene0100_02", [0, 60], [0, 8, 60])]
+    pairs = [
+        ("scene0011_00", [10, 30], [10, 15, 20, 30]),
+        ("scene0025_01", [5, 40], [5, 12, 22, 40]),
+        ("scene0100_02", [0, 60], [0, 8, 60]),
+    ]
     for i, (s, c, t) in enumerate(pairs):
         write_authors_sample(root, s, c, t, seed=i)
     return [{"scan": s, "context_ids": c, "target_ids": t} for s, c, t in pairs]
@@ -121,14 +130,32 @@ def test_official_reproduces_the_authors_evaluator(tmp_path):
     (tmp_path / "val_pair.json").write_text(json.dumps(pairs))
     out = score_prediction_dir(tmp_path, ("official",), pairs=tmp_path / "val_pair.json")
     ours = out["results"]["official"]
-    proc = subprocess.run([sys.executable, __file__, str(tmp_path)], capture_output=True, text=True, timeout=300,
-                          env={"OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE", "PATH": "/usr/bin:/bin"})
+    proc = subprocess.run(
+        [sys.executable, __file__, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={"OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE", "PATH": "/usr/bin:/bin"},
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     ref = json.loads(proc.stdout.strip().splitlines()[-1])
     assert ref["context_map"]["map"] > 0 and 0 < ref["target_pq"] < 1  # a non-trivial case
-    keys = ["psnr", "ssim", "absrel", "rmse", "context_ious_per_class", "context_miou", "target_ious_per_class",
-            "target_miou", "context_pqs_per_class", "context_pq", "target_pqs_per_class", "target_pq",
-            "context_map", "target_map"]
+    keys = [
+        "psnr",
+        "ssim",
+        "absrel",
+        "rmse",
+        "context_ious_per_class",
+        "context_miou",
+        "target_ious_per_class",
+        "target_miou",
+        "context_pqs_per_class",
+        "context_pq",
+        "target_pqs_per_class",
+        "target_pq",
+        "context_map",
+        "target_map",
+    ]
     fo, fr = _flat({k: ours[k] for k in keys}), _flat({k: ref[k] for k in keys})
     assert fo.keys() == fr.keys()
     for k in fr:
@@ -136,7 +163,11 @@ def test_official_reproduces_the_authors_evaluator(tmp_path):
     assert ours["lpips"] is None and ours["lpips_status"].startswith("unavailable")
     assert out["coverage"] == {"expected": 3, "found": 3, "missing": [], "extra": []}
     rows = out["rows"]["official"]
-    assert [r["sample"] for r in rows] == ["scene0011_00_context10_30", "scene0025_01_context5_40", "scene0100_02_context0_60"]
+    assert [r["sample"] for r in rows] == [
+        "scene0011_00_context10_30",
+        "scene0025_01_context5_40",
+        "scene0100_02_context0_60",
+    ]
 
 
 def test_reader_decodes_the_encodings(tmp_path):
@@ -220,8 +251,10 @@ def test_coverage_of_the_split(tmp_path):
     from siu3r_core.prediction_dirs import score_prediction_dir
 
     write_authors_sample(tmp_path, "scene0009_00", [1, 2], [1, 2], seed=1)
-    pairs = [{"scan": "scene0009_00", "context_ids": [1, 2], "target_ids": [1, 2]},
-             {"scan": "scene0010_00", "context_ids": [3, 7], "target_ids": [3, 7]}]
+    pairs = [
+        {"scan": "scene0009_00", "context_ids": [1, 2], "target_ids": [1, 2]},
+        {"scan": "scene0010_00", "context_ids": [3, 7], "target_ids": [3, 7]},
+    ]
     with pytest.raises(BadInputError, match=r"1/2 samples.*scene0010_00_context3_7.*pass allow_missing"):
         score_prediction_dir(tmp_path, pairs=pairs)
     out = score_prediction_dir(tmp_path, ("official", "corrected"), pairs=pairs, allow_missing=True)
@@ -239,7 +272,9 @@ def test_processed_scannet_gt(tmp_path):
     rgb = np.zeros((8, 10, 3), np.uint8)
     rgb[..., 0] = 200
     (scene / "color").mkdir(parents=True)
-    assert cv2.imwrite(str(scene / "color" / "4.jpg"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 100])
+    assert cv2.imwrite(
+        str(scene / "color" / "4.jpg"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 100]
+    )
     _png(scene / "depth" / "4.png", np.full((8, 10), 2345, np.uint16))
     ids = np.full((8, 10), 5 * 1000 + 12)
     ids[0] = 3000  # a labeled pixel without instance: void, as the authors' instance-mask targets
@@ -303,10 +338,18 @@ def _reference_evaluate(root: Path) -> dict:
         return a[..., 0] + 256 * a[..., 1] + 65536 * a[..., 2]
 
     ssim = StructuralSimilarityIndexMeasure()
-    state = {m: {"inter": torch.zeros(21), "union": torch.zeros(21),
-                 "pq": PanopticQuality(things=set(things), stuffs=set(stuffs), return_per_class=True,
-                                       allow_unknown_preds_category=True),
-                 "map_p": [], "map_g": []} for m in ("context", "target")}
+    state = {
+        m: {
+            "inter": torch.zeros(21),
+            "union": torch.zeros(21),
+            "pq": PanopticQuality(
+                things=set(things), stuffs=set(stuffs), return_per_class=True, allow_unknown_preds_category=True
+            ),
+            "map_p": [],
+            "map_g": [],
+        }
+        for m in ("context", "target")
+    }
     psnrs, ssims, absrels, rmses = [], [], [], []
     for sd in sorted(d for d in root.iterdir() if d.is_dir()):
         for item in sorted((sd / "rgb").glob("*.png")):
@@ -348,10 +391,15 @@ def _reference_evaluate(root: Path) -> dict:
                 entries = [e for e in table if e["id"] == k.item()]
                 p_masks.append(m), p_labels.append(entries[0]["label_id"] - 1)
                 p_scores.append(np.mean([e["score"] for e in entries]))
-            st["map_g"].append({"masks": torch.cat(g_masks, 0) if g_masks else torch.zeros((0, *gi.shape[1:]), dtype=torch.bool),
-                                "labels": torch.tensor(g_labels) if g_labels else torch.zeros(0, dtype=torch.long)})
-            st["map_p"].append({"masks": torch.cat(p_masks, 0), "labels": torch.tensor(p_labels),
-                                "scores": torch.tensor(p_scores)})
+            st["map_g"].append(
+                {
+                    "masks": torch.cat(g_masks, 0) if g_masks else torch.zeros((0, *gi.shape[1:]), dtype=torch.bool),
+                    "labels": torch.tensor(g_labels) if g_labels else torch.zeros(0, dtype=torch.long),
+                }
+            )
+            st["map_p"].append(
+                {"masks": torch.cat(p_masks, 0), "labels": torch.tensor(p_labels), "scores": torch.tensor(p_scores)}
+            )
         for item in sorted((sd / "depth").glob("*.png")):
             d = load(item, False) / 1000.0
             g = load(sd / "depth_gt" / item.name, False) / 1000.0
@@ -360,8 +408,12 @@ def _reference_evaluate(root: Path) -> dict:
             e = d * s + t
             absrels.append(torch.mean(torch.abs(e[v] - g[v]) / g[v]).item())
             rmses.append(torch.sqrt(torch.mean((e[v] - g[v]) ** 2)).item())
-    res = {"psnr": float(np.mean(psnrs)), "ssim": float(np.mean(ssims)), "absrel": float(np.mean(absrels)),
-           "rmse": float(np.mean(rmses))}
+    res = {
+        "psnr": float(np.mean(psnrs)),
+        "ssim": float(np.mean(ssims)),
+        "absrel": float(np.mean(absrels)),
+        "rmse": float(np.mean(rmses)),
+    }
     for mode, st in state.items():
         inter, union = st["inter"][1:], st["union"][1:]
         ious = torch.where(union > 0, inter / union, 0.0).tolist()

@@ -1,4 +1,5 @@
 """`siu3r prepare` end to end in a subprocess (falls back to `python -m siu3r_cli.prepare` until it is wired)."""
+
 from __future__ import annotations
 
 import json
@@ -33,23 +34,59 @@ def run(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_synthetic_then_raw_scannet_roundtrip(tmp_path):
-    r = run("synthetic", "--out", str(tmp_path / "syn"), "--scenes", "2", "--size", "48", "--frames", "24",
-            "--seed", "4", "--json")
+    r = run(
+        "synthetic",
+        "--out",
+        str(tmp_path / "syn"),
+        "--scenes",
+        "2",
+        "--size",
+        "48",
+        "--frames",
+        "24",
+        "--seed",
+        "4",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["train_scenes"] == 1 and res["val_scenes"] == 1
     assert (tmp_path / "syn" / "val_pair.json").is_file()
     assert len(layout.SceneDir(tmp_path / "syn" / "train" / "synth0000_00").frame_ids()) == 24
 
-    r = run("synthetic", "--out", str(tmp_path / "raw"), "--scenes", "2", "--size", "48", "--frames", "24",
-            "--seed", "4", "--raw", "--quiet")
+    r = run(
+        "synthetic",
+        "--out",
+        str(tmp_path / "raw"),
+        "--scenes",
+        "2",
+        "--size",
+        "48",
+        "--frames",
+        "24",
+        "--seed",
+        "4",
+        "--raw",
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "raw" / "scans" / "synth0000_00" / "synth0000_00.sens").is_file()
 
     out = tmp_path / "prep"
     for split in ("train", "val"):
-        r = run("scannet", str(tmp_path / "raw"), "--out", str(out), "--split", split, "--frame-skip", "1",
-                "--size", "48", "--json")
+        r = run(
+            "scannet",
+            str(tmp_path / "raw"),
+            "--out",
+            str(out),
+            "--split",
+            split,
+            "--frame-skip",
+            "1",
+            "--size",
+            "48",
+            "--json",
+        )
         assert r.returncode == 0, r.stderr
         assert json.loads(r.stdout)["scenes"][0]["frames_written"] == 24
     # the split lists route the scenes; the processed panoptic maps equal the direct synthetic output
@@ -59,8 +96,19 @@ def test_synthetic_then_raw_scannet_roundtrip(tmp_path):
     assert layout.read_json(out / "val_pair.json")
 
     # resumable: a second run skips the finished scene
-    r = run("scannet", str(tmp_path / "raw"), "--out", str(out), "--split", "train", "--frame-skip", "1",
-            "--size", "48", "--json")
+    r = run(
+        "scannet",
+        str(tmp_path / "raw"),
+        "--out",
+        str(out),
+        "--split",
+        "train",
+        "--frame-skip",
+        "1",
+        "--size",
+        "48",
+        "--json",
+    )
     assert r.returncode == 0 and json.loads(r.stdout)["scenes"][0]["skipped_existing"] is True
 
     r = run("scanrefer", str(tmp_path / "raw" / "ScanRefer_synthetic.json"), "--data", str(out), "--json")
@@ -83,9 +131,11 @@ def test_bad_input_gives_one_line_and_exit_code_2(tmp_path):
     r = run("scanrefer", str(tmp_path / "nope.json"), "--data", str(tmp_path))
     assert r.returncode == 2 and "nope.json" in r.stderr
     # the options are checked (declared once in siu3r.options.ScannetPrepareOptions) before anything is read
-    for flag, value, message in (("--split", "test", "error: --split must be train or val (got 'test')"),
-                                 ("--frame-skip", "0", "error: --frame-skip must be at least 1 (got 0)"),
-                                 ("--workers", "0", "error: --workers must be at least 1 (got 0)")):
+    for flag, value, message in (
+        ("--split", "test", "error: --split must be train or val (got 'test')"),
+        ("--frame-skip", "0", "error: --frame-skip must be at least 1 (got 0)"),
+        ("--workers", "0", "error: --workers must be at least 1 (got 0)"),
+    ):
         r = run("scannet", str(tmp_path / "raw"), "--out", str(tmp_path / "o2"), flag, value)
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         assert r.returncode == 2 and lines == [message], r.stderr

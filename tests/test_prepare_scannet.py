@@ -1,4 +1,5 @@
 """`prepare scannet` / `prepare scanrefer` on a raw ScanNet-style release written by the synthetic generator."""
+
 from __future__ import annotations
 
 import hashlib
@@ -77,9 +78,17 @@ def test_sens_roundtrip(tmp_path):
 
 
 def test_label_table_maps_nyu40_to_the_20_classes(tmp_path):
-    write_label_table(tmp_path / "t.tsv", [(1, "wall", 1, "wall"), (7, "kitchen cabinet", 3, "cabinet"),
-                                           (9, "desk", 14, "desk"), (40, "pillow", 18, "pillow"),
-                                           (55, "trash can", 39, "otherfurniture"), (60, "lamp", 35, "lamp")])
+    write_label_table(
+        tmp_path / "t.tsv",
+        [
+            (1, "wall", 1, "wall"),
+            (7, "kitchen cabinet", 3, "cabinet"),
+            (9, "desk", 14, "desk"),
+            (40, "pillow", 18, "pillow"),
+            (55, "trash can", 39, "otherfurniture"),
+            (60, "lamp", 35, "lamp"),
+        ],
+    )
     t = read_label_table(tmp_path / "t.tsv")
     assert t == {1: 1, 7: 3, 9: 13, 40: 0, 55: 20, 60: 0}
     assert map_labels(np.array([[1, 7], [60, 999]]), t).tolist() == [[1, 3], [0, 0]]
@@ -129,7 +138,8 @@ def test_prepare_reproduces_the_processed_layout(raw_and_direct, tmp_path):
     # frame skip keeps every K-th raw frame
     s3 = prepare_scene(raw / "scans" / name, tmp_path / "skip" / name, table, size=SIZE, frame_skip=4)
     assert layout.read_json(tmp_path / "skip" / name / layout.FRAMES_FILE)["raw_frame_index"] == list(
-        range(0, CFG.frames, 4))
+        range(0, CFG.frames, 4)
+    )
     assert s3.frames_written == len(range(0, CFG.frames, 4))
     assert _tree_hash(raw) == before  # the raw release is never modified
 
@@ -184,12 +194,14 @@ def test_missing_and_corrupt_raw_files_are_named(raw_and_direct, tmp_path):
     assert f"{name}_2d-label-filt.zip" in str(ei.value)
     (broken / f"{name}_2d-label-filt.zip").write_bytes(b"not a zip")
     (broken / f"{name}_2d-instance-filt.zip").write_bytes(
-        (raw / "scans" / name / f"{name}_2d-instance-filt.zip").read_bytes())
+        (raw / "scans" / name / f"{name}_2d-instance-filt.zip").read_bytes()
+    )
     with pytest.raises(BadInputError, match="corrupt zip") as ei:
         prepare_scene(broken, tmp_path / "o2" / name, table, size=SIZE)
     assert "label-filt.zip" in str(ei.value)
     (broken / f"{name}_2d-label-filt.zip").write_bytes(
-        (raw / "scans" / name / f"{name}_2d-label-filt.zip").read_bytes())
+        (raw / "scans" / name / f"{name}_2d-label-filt.zip").read_bytes()
+    )
     (broken / f"{name}.sens").write_bytes(data[: len(data) // 2])
     with pytest.raises(BadInputError, match="truncated") as ei:
         prepare_scene(broken, tmp_path / "o3" / name, table, size=SIZE)
@@ -203,8 +215,7 @@ def test_scanrefer_files_use_panoptic_instance_ids(raw_and_direct, tmp_path):
     raw, _ = raw_and_direct
     table = read_label_table(raw / "scannetv2-labels.combined.tsv")
     for i, split in ((0, "train"), (1, "val")):
-        prepare_scene(raw / "scans" / scene_name(i), tmp_path / split / scene_name(i), table, size=SIZE,
-                      frame_skip=1)
+        prepare_scene(raw / "scans" / scene_name(i), tmp_path / split / scene_name(i), table, size=SIZE, frame_skip=1)
     pairs = write_val_pairs(tmp_path, "val", pairs_per_scene=3, seed=0)
     assert pairs and all(len(p["target_ids"]) == 6 for p in pairs)
     texts = read_scanrefer([raw / "ScanRefer_synthetic.json"])

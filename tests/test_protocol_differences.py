@@ -1,4 +1,5 @@
 """``official`` vs ``corrected`` on crafted samples, global instance ids, records and reports."""
+
 from __future__ import annotations
 
 import json
@@ -45,8 +46,14 @@ def make_pair(view_ids=(1, 2, 3), context_ids=(1, 2), objects=None, rgb=None, de
     depth = depth if depth is not None else torch.rand(v, H, W, generator=g) * 3 + 1
     target = ViewSet(list(view_ids), rgb=rgb, depth=depth, semantic=sem, instance=inst)
     gt = Sample("scene0001_00", list(context_ids), target.select(ctx_pos), target)
-    pred_t = ViewSet(list(view_ids), rgb=rgb.clone(), depth=depth.clone(), semantic=sem.clone(), instance=inst.clone(),
-                     segments=[ScoredSegment(i, s, 0.9) for s, i, _, _ in objects])
+    pred_t = ViewSet(
+        list(view_ids),
+        rgb=rgb.clone(),
+        depth=depth.clone(),
+        semantic=sem.clone(),
+        instance=inst.clone(),
+        segments=[ScoredSegment(i, s, 0.9) for s, i, _, _ in objects],
+    )
     pred = Sample("scene0001_00", list(context_ids), pred_t.select(ctx_pos), pred_t)
     return pred, gt
 
@@ -150,8 +157,12 @@ def test_text_miou_only_in_corrected():
 
 def test_global_ids_penalise_pq_and_map_not_miou():
     pred, gt = make_pair(view_ids=(1, 2), context_ids=(1, 2))
-    split = Sample(pred.scene, pred.context_ids, ViewSet([1, 2], semantic=pred.context.semantic.clone(),
-                                                          instance=pred.context.instance.clone()), pred.target)
+    split = Sample(
+        pred.scene,
+        pred.context_ids,
+        ViewSet([1, 2], semantic=pred.context.semantic.clone(), instance=pred.context.instance.clone()),
+        pred.target,
+    )
     split.context.instance[1][split.context.instance[1] == 7] = 8  # the chair gets id 8 in view 2
     split.context.segments = [ScoredSegment(1, 1, 0.9), ScoredSegment(7, 5, 0.9), ScoredSegment(8, 5, 0.8)]
     same, other = scores(pred, gt, "corrected"), scores(split, gt, "corrected")
@@ -197,7 +208,7 @@ def test_lpips_is_reported_when_given_and_never_zero_when_not():
 
 def test_records_round_trip_through_json_and_shards_merge():
     pairs = [make_pair(), make_pair(view_ids=(4, 5, 6), context_ids=(4, 6))]
-    pairs[1][0].target.rgb = (pairs[1][0].target.rgb * 0.9)
+    pairs[1][0].target.rgb = pairs[1][0].target.rgb * 0.9
     noise = torch.Generator().manual_seed(1)
     for p, _ in pairs:  # a depth error no scale fit removes, so the comparison is not between rounding noise
         p.target.depth = p.target.depth * (1 + 0.2 * torch.rand(p.target.depth.shape, generator=noise))
@@ -242,8 +253,19 @@ def test_reports(tmp_path):
     m.update(pred, gt)
     res = m.compute()
     doc = report.results_document(res, meta={"checkpoint": "x"})
-    assert set(doc["official"]) >= {"psnr", "ssim", "lpips", "absrel", "rmse", "context_miou", "target_miou",
-                                    "context_pq", "target_pq", "context_map", "target_map"}
+    assert set(doc["official"]) >= {
+        "psnr",
+        "ssim",
+        "lpips",
+        "absrel",
+        "rmse",
+        "context_miou",
+        "target_miou",
+        "context_pq",
+        "target_pq",
+        "context_map",
+        "target_map",
+    }
     assert doc["protocols"]["official"] == OFFICIAL.to_json() and doc["protocols"]["corrected"] == CORRECTED.to_json()
     (tmp_path / "results.json").write_text(report.results_json(doc))
     back = json.loads((tmp_path / "results.json").read_text())

@@ -1,4 +1,5 @@
 """Typed provenance (siu3r_core/provenance.py): scene.json's object read and written back exactly, old keys kept."""
+
 import json
 
 from siu3r_core.provenance import ABSENT, Provenance
@@ -19,8 +20,7 @@ def test_an_old_bundles_object_round_trips_in_its_own_order():
 def test_reading_by_key_still_works_for_old_scripts():
     prov = Provenance(crop="center", text_method=None, warnings=[])
     assert prov["crop"] == "center" and "text_method" in prov and "video" not in prov
-    assert prov.get("video", "none") == "none" and dict(prov) == {"crop": "center", "text_method": None,
-                                                                   "warnings": []}
+    assert prov.get("video", "none") == "none" and dict(prov) == {"crop": "center", "text_method": None, "warnings": []}
     copy = prov.copy()
     copy.warnings.append("w")
     assert prov.warnings == [] and copy == Provenance(crop="center", text_method=None, warnings=["w"])

@@ -9,7 +9,7 @@ from siu3r_core.model.query_decoder import MaskPredictor, QueryDecoderConfig, Un
 
 def test_large_decoder_state_dict_matches_release_keys_and_buffer(official_fixture):
     entries = official_fixture.json("manifest.json")["entries"]
-    ref = [(e["key"][len("mask2former."):], e["shape"]) for e in entries if e["key"].startswith("mask2former.")]
+    ref = [(e["key"][len("mask2former.") :], e["shape"]) for e in entries if e["key"].startswith("mask2former.")]
     m = UnifiedQueryDecoder(QueryDecoderConfig())
     sd = m.state_dict()
     assert [(k, list(v.shape)) for k, v in sd.items()] == ref
@@ -73,5 +73,5 @@ def test_attention_mask_blocks_background_pixels_per_view():
     feats = torch.randn(1, 2, 8, 4, 4)  # [B, V, d, H, W]
     logits, blocked = mp(states, feats, (4, 4))
     assert logits.shape == (1, 3, 2, 4, 4) and blocked.shape == (2, 3, 32)
-    expected = (logits.flatten(2) < 0)  # sigmoid < 0.5, view-major then pixels
+    expected = logits.flatten(2) < 0  # sigmoid < 0.5, view-major then pixels
     assert torch.equal(blocked[0], expected[0]) and torch.equal(blocked[1], expected[0])

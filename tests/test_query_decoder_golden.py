@@ -44,7 +44,7 @@ def models(official_fixture):
 
     def subset(prefixes: tuple[str, ...], strip: str) -> dict[str, torch.Tensor]:
         return {
-            e["key"][len(strip):]: gen.make_tensor(e["key"], e["shape"], e["dtype"], real)
+            e["key"][len(strip) :]: gen.make_tensor(e["key"], e["shape"], e["dtype"], real)
             for e in entries
             if e["key"].startswith(prefixes)
         }
@@ -76,8 +76,9 @@ def _run(models, g):
         pyramids = [adapter(images[:, i], [t[:, i] for t in blocks]) for i in range(v)]
         del blocks
         out = decoder([torch.stack([p[lvl] for p in pyramids], 1) for lvl in range(4)])
-        (pan,) = panoptic_postprocess(out.class_logits, out.mask_logits, target_size=(256, 256),
-                                      with_query_class_probs=True)
+        (pan,) = panoptic_postprocess(
+            out.class_logits, out.mask_logits, target_size=(256, 256), with_query_class_probs=True
+        )
     return g, pyramids, out, pan
 
 
@@ -131,7 +132,9 @@ def test_encoder_blocks_read_by_the_adapter(models, official_fixture):
     encoder = models[0]
     g = official_fixture.npz("golden.npz")
     with torch.no_grad():
-        _, blocks, _ = encoder.encode(torch.from_numpy(g["input_images"][0]), torch.from_numpy(g["input_intrinsics"][0]))
+        _, blocks, _ = encoder.encode(
+            torch.from_numpy(g["input_images"][0]), torch.from_numpy(g["input_intrinsics"][0])
+        )
     for i in (5, 11, 17, 23):
         _close(g, f"enc_block{i}_view1_ch16", blocks[i][:1, :, ::16].numpy())
 

@@ -1,5 +1,6 @@
 """benchmarks/referral_eval_set.py: a `siu3r eval` dataset of relational sentences with same-class distractors, and
 the bundled model without its text module (issue 31)."""
+
 import importlib.util
 import json
 from pathlib import Path
@@ -100,8 +101,13 @@ def test_kind_report_reads_the_evaluation_cache(synth31, tmp_path):
     cache.mkdir(parents=True)
     (cache / "fingerprint.json").write_text("{}")
     for i, r in enumerate(refer):  # context IoU 1/2 for the first sentence, 0 for the others; novel 1/4 / none
-        rec = {"text": r["text"], "intersection": 1 if i == 0 else 0, "union": 2,
-               "target_intersection": 1 if i == 0 else 0, "target_union": 4 if i == 0 else 0}
+        rec = {
+            "text": r["text"],
+            "intersection": 1 if i == 0 else 0,
+            "union": 2,
+            "target_intersection": 1 if i == 0 else 0,
+            "target_union": 4 if i == 0 else 0,
+        }
         (cache / f"text_{i:05d}_{r['scene_name']}.json").write_text(json.dumps(rec))
     rows = mod.kind_report(refeval, [tmp_path / "ev"]).splitlines()
     assert rows[0].startswith("| eval | all | ") and len(rows) == 3

@@ -1,5 +1,6 @@
 """Referring sentences resolved in 3D (issue 31): the parser, each relation on constructed instance sets, the
 text-module combination, "no match" reasons, and the CLI on examples/demo_scene."""
+
 import json
 from pathlib import Path
 
@@ -40,42 +41,52 @@ def test_plain_sentences_have_no_relation():
         assert parse_referral(s).plain, s
 
 
-@pytest.mark.parametrize("text, head, kinds, anchors", [
-    ("the chair next to the cabinet", "chair", ["near"], [["the cabinet"]]),
-    ("the lamp on the desk", "lamp", ["on"], [["the desk"]]),
-    ("the lamp on top of the desk", "lamp", ["on"], [["the desk"]]),
-    ("the chair to the left of the table", "chair", ["left_of"], [["the table"]]),
-    ("the box under the table", "box", ["under"], [["the table"]]),
-    ("the chair between the table and the cabinet", "chair", ["between"], [["the table", "the cabinet"]]),
-    ("the table closest to the door", "table", ["closest"], [["the door"]]),
-    ("the chair far from the window", "chair", ["far"], [["the window"]]),
-    ("the one next to the bed", "", ["near"], [["the bed"]]),
-    ("the chair behind the table and near the window", "chair", ["behind", "near"],
-     [["the table"], ["the window"]]),
-    ("the picture above the bed", "picture", ["above"], [["the bed"]]),
-])
+@pytest.mark.parametrize(
+    "text, head, kinds, anchors",
+    [
+        ("the chair next to the cabinet", "chair", ["near"], [["the cabinet"]]),
+        ("the lamp on the desk", "lamp", ["on"], [["the desk"]]),
+        ("the lamp on top of the desk", "lamp", ["on"], [["the desk"]]),
+        ("the chair to the left of the table", "chair", ["left_of"], [["the table"]]),
+        ("the box under the table", "box", ["under"], [["the table"]]),
+        ("the chair between the table and the cabinet", "chair", ["between"], [["the table", "the cabinet"]]),
+        ("the table closest to the door", "table", ["closest"], [["the door"]]),
+        ("the chair far from the window", "chair", ["far"], [["the window"]]),
+        ("the one next to the bed", "", ["near"], [["the bed"]]),
+        (
+            "the chair behind the table and near the window",
+            "chair",
+            ["behind", "near"],
+            [["the table"], ["the window"]],
+        ),
+        ("the picture above the bed", "picture", ["above"], [["the bed"]]),
+    ],
+)
 def test_binary_relations_parse(text, head, kinds, anchors):
     p = parse_referral(text)
     assert p.head == head and [r.kind for r in p.relations] == kinds and [r.anchors for r in p.relations] == anchors
     assert not p.plain
 
 
-@pytest.mark.parametrize("text, head, selectors, count", [
-    ("the chair on the right", "chair", [("rightmost", 1)], None),
-    ("the left chair", "chair", [("leftmost", 1)], None),
-    ("the second chair from the left", "chair", [("leftmost", 2)], None),
-    ("the last chair on the right", "chair", [("rightmost", -1)], None),
-    ("the chair closest to the camera", "chair", [("camera_nearest", 1)], None),
-    ("the chair farthest from the camera", "chair", [("camera_farthest", 1)], None),
-    ("the biggest cabinet", "cabinet", [("biggest", 1)], None),
-    ("the tallest chair", "chair", [("tallest", 1)], None),
-    ("the left one of the two chairs", "chair", [("leftmost", 1)], None),
-    ("the two chairs", "chair", [], 2),
-    ("both chairs", "chair", [], 2),
-    ("all the chairs", "chair", [], -1),
-    ("the chair in the middle", "chair", [("middle", 1)], None),
-    ("the nearest chair", "chair", [("camera_nearest", 1)], None),
-])
+@pytest.mark.parametrize(
+    "text, head, selectors, count",
+    [
+        ("the chair on the right", "chair", [("rightmost", 1)], None),
+        ("the left chair", "chair", [("leftmost", 1)], None),
+        ("the second chair from the left", "chair", [("leftmost", 2)], None),
+        ("the last chair on the right", "chair", [("rightmost", -1)], None),
+        ("the chair closest to the camera", "chair", [("camera_nearest", 1)], None),
+        ("the chair farthest from the camera", "chair", [("camera_farthest", 1)], None),
+        ("the biggest cabinet", "cabinet", [("biggest", 1)], None),
+        ("the tallest chair", "chair", [("tallest", 1)], None),
+        ("the left one of the two chairs", "chair", [("leftmost", 1)], None),
+        ("the two chairs", "chair", [], 2),
+        ("both chairs", "chair", [], 2),
+        ("all the chairs", "chair", [], -1),
+        ("the chair in the middle", "chair", [("middle", 1)], None),
+        ("the nearest chair", "chair", [("camera_nearest", 1)], None),
+    ],
+)
 def test_selectors_and_counts_parse(text, head, selectors, count):
     p = parse_referral(text)
     assert p.head == head and [(s.kind, s.rank) for s in p.selectors] == selectors and p.count == count
@@ -106,42 +117,47 @@ def _geo(objs, cams=None):
 def _room():
     """Floor at up 0; three chairs along x at depths 3, 2 and 4; a table, a cabinet at the right, a box under
     the table, a lamp on the table, a picture above the cabinet."""
-    return _geo([
-        _obj(1, "floor", [-3, -0.02, 1], [3, 0.0, 6]),
-        _obj(2, "chair", [-1.6, 0, 2.8], [-1.2, 0.9, 3.2]),   # left, middle depth
-        _obj(3, "chair", [-0.2, 0, 2.4], [0.2, 0.9, 2.8]),    # centre, nearest
-        _obj(4, "chair", [1.2, 0, 3.8], [1.6, 1.2, 4.2]),     # right, farthest, tallest
-        _obj(5, "table", [-0.6, 0, 3.0], [0.6, 0.75, 3.8]),
-        _obj(6, "cabinet", [1.9, 0, 3.7], [2.5, 1.1, 4.3]),
-        _obj(7, "toilet", [-0.2, 0, 3.2], [0.2, 0.3, 3.6]),  # under the table (a box of a known class)
-        _obj(8, "sink", [-0.15, 0.75, 3.3], [0.15, 0.95, 3.5]),      # on the table
-        _obj(9, "picture", [1.95, 1.5, 4.28], [2.45, 2.0, 4.3]),     # above the cabinet
-    ])
+    return _geo(
+        [
+            _obj(1, "floor", [-3, -0.02, 1], [3, 0.0, 6]),
+            _obj(2, "chair", [-1.6, 0, 2.8], [-1.2, 0.9, 3.2]),  # left, middle depth
+            _obj(3, "chair", [-0.2, 0, 2.4], [0.2, 0.9, 2.8]),  # centre, nearest
+            _obj(4, "chair", [1.2, 0, 3.8], [1.6, 1.2, 4.2]),  # right, farthest, tallest
+            _obj(5, "table", [-0.6, 0, 3.0], [0.6, 0.75, 3.8]),
+            _obj(6, "cabinet", [1.9, 0, 3.7], [2.5, 1.1, 4.3]),
+            _obj(7, "toilet", [-0.2, 0, 3.2], [0.2, 0.3, 3.6]),  # under the table (a box of a known class)
+            _obj(8, "sink", [-0.15, 0.75, 3.3], [0.15, 0.95, 3.5]),  # on the table
+            _obj(9, "picture", [1.95, 1.5, 4.28], [2.45, 2.0, 4.3]),  # above the cabinet
+        ]
+    )
 
 
-@pytest.mark.parametrize("text, ids, says", [
-    ("the chair on the right", [4], "right-most in view 0 of 3 chairs"),
-    ("the chair on the left", [2], "left-most in view 0 of 3 chairs"),
-    ("the second chair from the left", [3], "second from the left"),
-    ("the chair in the middle", [3], "middle"),
-    ("the chair closest to the camera", [3], "closest to camera 0"),
-    ("the chair farthest from the camera", [4], "farthest from camera 0"),
-    ("the tallest chair", [4], "tallest"),
-    ("the chair next to the cabinet", [4], "next to cabinet #6 (0.30 m)"),
-    ("the chair far from the cabinet", [2], "far from cabinet #6"),
-    ("the chair closest to the table", [3], "closest to table #5"),
-    ("the chair left of the table", [2], "left of table #5"),
-    ("the chair to the right of the table", [4], "right of table #5"),
-    ("the chair in front of the table", [3], "in front of table #5"),
-    ("the chair behind the table", [4], "behind table #5"),
-    ("the sink on the table", [8], "on table #5"),
-    ("the toilet under the table", [7], "under table #5"),
-    ("the picture above the cabinet", [9], "above cabinet #6"),
-    ("the chair between the table and the cabinet", [4], "between table #5 and cabinet #6"),
-    ("the two chairs on the left", [2, 3], "left-most"),
-    ("all the chairs", [2, 3, 4], "all 3 of 3 chairs"),
-    ("the one on the table", [8], "on table #5"),
-])
+@pytest.mark.parametrize(
+    "text, ids, says",
+    [
+        ("the chair on the right", [4], "right-most in view 0 of 3 chairs"),
+        ("the chair on the left", [2], "left-most in view 0 of 3 chairs"),
+        ("the second chair from the left", [3], "second from the left"),
+        ("the chair in the middle", [3], "middle"),
+        ("the chair closest to the camera", [3], "closest to camera 0"),
+        ("the chair farthest from the camera", [4], "farthest from camera 0"),
+        ("the tallest chair", [4], "tallest"),
+        ("the chair next to the cabinet", [4], "next to cabinet #6 (0.30 m)"),
+        ("the chair far from the cabinet", [2], "far from cabinet #6"),
+        ("the chair closest to the table", [3], "closest to table #5"),
+        ("the chair left of the table", [2], "left of table #5"),
+        ("the chair to the right of the table", [4], "right of table #5"),
+        ("the chair in front of the table", [3], "in front of table #5"),
+        ("the chair behind the table", [4], "behind table #5"),
+        ("the sink on the table", [8], "on table #5"),
+        ("the toilet under the table", [7], "under table #5"),
+        ("the picture above the cabinet", [9], "above cabinet #6"),
+        ("the chair between the table and the cabinet", [4], "between table #5 and cabinet #6"),
+        ("the two chairs on the left", [2, 3], "left-most"),
+        ("all the chairs", [2, 3, 4], "all 3 of 3 chairs"),
+        ("the one on the table", [8], "on table #5"),
+    ],
+)
 def test_relations_on_constructed_scene(encoder, text, ids, says):
     ref = resolve_referral(text, _room(), encoder, SCANNET20)
     assert ref.matched, ref.note
@@ -163,16 +179,19 @@ def test_view_frame_turns_left_and_right():
     assert ref.instance_ids == [2] and "in view 1" in ref.relation
 
 
-@pytest.mark.parametrize("text, reason", [
-    ("the chair next to the bed", "no bed in this scene"),
-    ("the chair on the left next to the cabinet", "contradicting relations"),
-    ("the chair left of the table and right of the table", "contradicting relations"),
-    ("the fourth chair from the left", "this scene has 3 chairs"),
-    ("the four chairs", "names 4 chairs; this scene has 3"),
-    ("the bed on the right", "no instance of this scene is a class the sentence names"),
-    ("the chair on the left as seen from view 3", "the scene has views 0-0"),
-    ("the sink under the table", "none of the 1 sink is under the table"),
-])
+@pytest.mark.parametrize(
+    "text, reason",
+    [
+        ("the chair next to the bed", "no bed in this scene"),
+        ("the chair on the left next to the cabinet", "contradicting relations"),
+        ("the chair left of the table and right of the table", "contradicting relations"),
+        ("the fourth chair from the left", "this scene has 3 chairs"),
+        ("the four chairs", "names 4 chairs; this scene has 3"),
+        ("the bed on the right", "no instance of this scene is a class the sentence names"),
+        ("the chair on the left as seen from view 3", "the scene has views 0-0"),
+        ("the sink under the table", "none of the 1 sink is under the table"),
+    ],
+)
 def test_unresolvable_sentences_say_why(encoder, text, reason):
     ref = resolve_referral(text, _room(), encoder, SCANNET20)
     assert not ref.matched and ref.instance_ids == []
@@ -251,14 +270,17 @@ def _edit_extract(cli, tmp_path, text, name):
     return r, out
 
 
-@pytest.mark.parametrize("text, iid, says", [
-    ("the chair on the right", 5, "right-most in view 0 of 2 chairs"),
-    ("the chair farthest from the camera", 5, "farthest from camera 0"),
-    ("the chair on the left", 4, "left-most in view 0 of 2 chairs"),
-    ("the chair next to the cabinet", 5, "next to cabinet #6 (0.28 m)"),
-    ("the two chairs", None, "2 of 2 chairs"),
-    ("the table between the two chairs", 3, "between chair #4 and chair #5"),
-])
+@pytest.mark.parametrize(
+    "text, iid, says",
+    [
+        ("the chair on the right", 5, "right-most in view 0 of 2 chairs"),
+        ("the chair farthest from the camera", 5, "farthest from camera 0"),
+        ("the chair on the left", 4, "left-most in view 0 of 2 chairs"),
+        ("the chair next to the cabinet", 5, "next to cabinet #6 (0.28 m)"),
+        ("the two chairs", None, "2 of 2 chairs"),
+        ("the table between the two chairs", 3, "between chair #4 and chair #5"),
+    ],
+)
 def test_demo_scene_relations(encoder, demo_scene, text, iid, says):
     """examples/demo_scene: chair #4 left and nearer, chair #5 right, farther, next to cabinet #6."""
     from siu3r_core.text.referral import resolve_in_scene
@@ -268,10 +290,13 @@ def test_demo_scene_relations(encoder, demo_scene, text, iid, says):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("text, iid, says", [
-    ("the chair on the right", 5, "right-most in view 0 of 2 chairs"),
-    ("the chair next to the cabinet", 5, "next to cabinet #6"),
-])
+@pytest.mark.parametrize(
+    "text, iid, says",
+    [
+        ("the chair on the right", 5, "right-most in view 0 of 2 chairs"),
+        ("the chair next to the cabinet", 5, "next to cabinet #6"),
+    ],
+)
 def test_cli_edit_extract_resolves_relations_on_the_demo_scene(cli, tmp_path, text, iid, says):
     before = sorted(p.name for p in DEMO.rglob("*"))
     r, out = _edit_extract(cli, tmp_path, text, "x")
@@ -353,8 +378,19 @@ def test_predictor_plain_sentences_unchanged_and_relations_recorded(synthetic_da
 def test_infer_cli_records_the_relation_and_no_match(cli, synthetic_data, tiny_checkpoint, tmp_path):
     (a, b), _ = _views(synthetic_data)
     out = tmp_path / "scene"
-    r = cli("infer", str(a), str(b), "-c", str(tiny_checkpoint), "--text", "the chair next to the bathtub",
-            "--text", "the wall", "--out", str(out))
+    r = cli(
+        "infer",
+        str(a),
+        str(b),
+        "-c",
+        str(tiny_checkpoint),
+        "--text",
+        "the chair next to the bathtub",
+        "--text",
+        "the wall",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stderr
     meta = json.loads((out / "scene.json").read_text())
     q0, q1 = meta["text_queries"]

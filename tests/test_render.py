@@ -1,4 +1,5 @@
 """Rasterizer tests: a brute-force dense reference, gradcheck, analytic cases, features, backends."""
+
 from __future__ import annotations
 
 import math
@@ -17,8 +18,23 @@ BACKENDS = ["numba", "torch"]
 
 
 # --------------------------------------------------------------------------------------------- reference
-def dense_reference(means, covars, opac, colors, viewmat, K, width, height, *, features=None, background=None,
-                    feature_background=None, near=0.01, far=1e10, eps2d=0.3):
+def dense_reference(
+    means,
+    covars,
+    opac,
+    colors,
+    viewmat,
+    K,
+    width,
+    height,
+    *,
+    features=None,
+    background=None,
+    feature_background=None,
+    near=0.01,
+    far=1e10,
+    eps2d=0.3,
+):
     """Every Gaussian against every pixel, composited one Gaussian at a time in depth order (3DGS rules).
 
     Written independently of the package: its own projection (EWA with the 3DGS frustum clamp on the
@@ -35,9 +51,13 @@ def dense_reference(means, covars, opac, colors, viewmat, K, width, height, *, f
     xc = z * torch.clamp(x / z, -lim_x[0], lim_x[1])
     yc = z * torch.clamp(y / z, -lim_y[0], lim_y[1])
     jac = torch.zeros(len(means), 2, 3, dtype=dt)
-    jac = jac + torch.stack([
-        torch.stack([fx / z, torch.zeros_like(z), -fx * xc / z**2], -1),
-        torch.stack([torch.zeros_like(z), fy / z, -fy * yc / z**2], -1)], 1)
+    jac = jac + torch.stack(
+        [
+            torch.stack([fx / z, torch.zeros_like(z), -fx * xc / z**2], -1),
+            torch.stack([torch.zeros_like(z), fy / z, -fy * yc / z**2], -1),
+        ],
+        1,
+    )
     cov2 = jac @ (rot @ covars @ rot.T) @ jac.transpose(1, 2) + eps2d * torch.eye(2, dtype=dt)
     inv = torch.linalg.inv(cov2)
     mean2 = (cam @ K.T)[:, :2] / z[:, None]
@@ -72,8 +92,9 @@ def dense_reference(means, covars, opac, colors, viewmat, K, width, height, *, f
     return out[..., :3], out[..., 3], 1 - t.reshape(height, width), feats
 
 
-def random_scene(n: int, seed: int, dtype=torch.float64, sh_degree: int | None = 4, n_feat: int = 3,
-                 layered: bool = True):
+def random_scene(
+    n: int, seed: int, dtype=torch.float64, sh_degree: int | None = 4, n_feat: int = 3, layered: bool = True
+):
     """Overlapping Gaussians in front of a rotated camera (off-centre principal point), some nearly opaque."""
     g = torch.Generator().manual_seed(seed)
     means = torch.randn(n, 3, generator=g, dtype=dtype) * torch.tensor([0.6, 0.45, 0.3], dtype=dtype)
@@ -91,14 +112,23 @@ def random_scene(n: int, seed: int, dtype=torch.float64, sh_degree: int | None =
         colors = 0.4 * torch.randn(n, (sh_degree + 1) ** 2, 3, generator=g, dtype=dtype)
     feats = torch.randn(n, n_feat, generator=g, dtype=dtype) if n_feat else None
     ang = 0.1
-    rot = torch.tensor([[math.cos(ang), 0, math.sin(ang)], [0, 1, 0], [-math.sin(ang), 0, math.cos(ang)]],
-                       dtype=dtype)
+    rot = torch.tensor([[math.cos(ang), 0, math.sin(ang)], [0, 1, 0], [-math.sin(ang), 0, math.cos(ang)]], dtype=dtype)
     viewmat = torch.eye(4, dtype=dtype)
     viewmat[:3, :3] = rot
     viewmat[:3, 3] = torch.tensor([0.05, -0.1, 0.2], dtype=dtype)
     K = torch.tensor([[30.0, 0, 13.3], [0, 28.0, 9.1], [0, 0, 1]], dtype=dtype)
-    return dict(means=means, quats=quats, scales=scales, opacities=opac, colors=colors, features=feats,
-                viewmat=viewmat, K=K, width=28, height=20)
+    return dict(
+        means=means,
+        quats=quats,
+        scales=scales,
+        opacities=opac,
+        colors=colors,
+        features=feats,
+        viewmat=viewmat,
+        K=K,
+        width=28,
+        height=20,
+    )
 
 
 def _cov(quats, scales):
@@ -108,9 +138,20 @@ def _cov(quats, scales):
 
 def _render(s, backend, dtype=None, **kw) -> RenderOutput:
     cast = (lambda t: t) if dtype is None else (lambda t: None if t is None else t.to(dtype))
-    return rasterize(cast(s["means"]), cast(s["quats"]), cast(s["scales"]), cast(s["opacities"]),
-                     cast(s["colors"]), cast(s["viewmat"])[None], cast(s["K"])[None], s["width"], s["height"],
-                     features=cast(s["features"]), backend=backend, **kw)
+    return rasterize(
+        cast(s["means"]),
+        cast(s["quats"]),
+        cast(s["scales"]),
+        cast(s["opacities"]),
+        cast(s["colors"]),
+        cast(s["viewmat"])[None],
+        cast(s["K"])[None],
+        s["width"],
+        s["height"],
+        features=cast(s["features"]),
+        backend=backend,
+        **kw,
+    )
 
 
 # --------------------------------------------------------------------------------------------- dense agreement
@@ -119,9 +160,19 @@ def _render(s, backend, dtype=None, **kw) -> RenderOutput:
 def test_forward_matches_dense_reference(backend, seed):
     s = random_scene(40, seed)
     bg, fbg = torch.tensor([0.2, 0.5, 0.9], dtype=torch.float64), torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
-    ref = dense_reference(s["means"], _cov(s["quats"], s["scales"]), s["opacities"], s["colors"], s["viewmat"],
-                          s["K"], s["width"], s["height"], features=s["features"], background=bg,
-                          feature_background=fbg)
+    ref = dense_reference(
+        s["means"],
+        _cov(s["quats"], s["scales"]),
+        s["opacities"],
+        s["colors"],
+        s["viewmat"],
+        s["K"],
+        s["width"],
+        s["height"],
+        features=s["features"],
+        background=bg,
+        feature_background=fbg,
+    )
     assert 0.2 < float(ref[2].mean()) < 0.99  # partly covered: the scene exercises edges and the background
     assert float(ref[2].max()) > 0.9998  # the opaque stack reaches the transmittance stop
     for dtype in (torch.float64, torch.float32):
@@ -138,9 +189,13 @@ def test_forward_matches_dense_reference(backend, seed):
 
 def _loss_weights(h, w, d, dtype):
     g = torch.Generator().manual_seed(7)
-    return [torch.randn(1, h, w, 3, generator=g, dtype=dtype), torch.randn(1, h, w, generator=g, dtype=dtype),
-            torch.randn(1, h, w, generator=g, dtype=dtype), torch.randn(1, h, w, generator=g, dtype=dtype),
-            torch.randn(1, h, w, d, generator=g, dtype=dtype)]
+    return [
+        torch.randn(1, h, w, 3, generator=g, dtype=dtype),
+        torch.randn(1, h, w, generator=g, dtype=dtype),
+        torch.randn(1, h, w, generator=g, dtype=dtype),
+        torch.randn(1, h, w, generator=g, dtype=dtype),
+        torch.randn(1, h, w, d, generator=g, dtype=dtype),
+    ]
 
 
 PARAMS = ["means", "quats", "scales", "opacities", "colors", "features"]
@@ -152,20 +207,41 @@ def test_gradients_match_dense_reference(backend):
     bg = torch.tensor([0.3, 0.1, 0.7], dtype=torch.float64, requires_grad=True)
     leaves = {k: s[k].clone().requires_grad_() for k in PARAMS}
     wts = _loss_weights(s["height"], s["width"], 3, torch.float64)
-    ref = dense_reference(leaves["means"], _cov(leaves["quats"], leaves["scales"]), leaves["opacities"],
-                          leaves["colors"], s["viewmat"], s["K"], s["width"], s["height"],
-                          features=leaves["features"], background=bg)
+    ref = dense_reference(
+        leaves["means"],
+        _cov(leaves["quats"], leaves["scales"]),
+        leaves["opacities"],
+        leaves["colors"],
+        s["viewmat"],
+        s["K"],
+        s["width"],
+        s["height"],
+        features=leaves["features"],
+        background=bg,
+    )
     ref_depth = torch.where(ref[2] > 0, ref[1] / ref[2].clamp_min(1e-6), torch.zeros_like(ref[1]))
     ref_loss = sum((o[None] * w).sum() for o, w in zip([ref[0], ref_depth, ref[1], ref[2], ref[3]], wts))
     ref_grads = torch.autograd.grad(ref_loss, [leaves[k] for k in PARAMS] + [bg])
     for dtype, tol in ((torch.float64, 1e-9), (torch.float32, 1e-4)):
         lv = {k: leaves[k].detach().to(dtype).requires_grad_() for k in PARAMS}
         bgd = bg.detach().to(dtype).requires_grad_()
-        out = rasterize(lv["means"], lv["quats"], lv["scales"], lv["opacities"], lv["colors"],
-                        s["viewmat"][None].to(dtype), s["K"][None].to(dtype), s["width"], s["height"],
-                        features=lv["features"], background=bgd, backend=backend)
-        loss = sum((o * w.to(dtype)).sum()
-                   for o, w in zip([out.rgb, out.depth, out.depth_acc, out.alpha, out.features], wts))
+        out = rasterize(
+            lv["means"],
+            lv["quats"],
+            lv["scales"],
+            lv["opacities"],
+            lv["colors"],
+            s["viewmat"][None].to(dtype),
+            s["K"][None].to(dtype),
+            s["width"],
+            s["height"],
+            features=lv["features"],
+            background=bgd,
+            backend=backend,
+        )
+        loss = sum(
+            (o * w.to(dtype)).sum() for o, w in zip([out.rgb, out.depth, out.depth_acc, out.alpha, out.features], wts)
+        )
         grads = torch.autograd.grad(loss, [lv[k] for k in PARAMS] + [bgd])
         for name, g, r in zip(PARAMS + ["background"], grads, ref_grads):
             scale = max(1.0, float(r.abs().max()))
@@ -210,9 +286,18 @@ def test_gradcheck_float64(backend):
 def _single(cx, cy, backend, scale=0.05, z=2.0, f=40.0, opacity=0.8, width=32, height=24, dtype=torch.float64):
     means = torch.tensor([[0.0, 0.0, z]], dtype=dtype)
     K = torch.tensor([[[f, 0, cx], [0, f, cy], [0, 0, 1]]], dtype=dtype)
-    out = rasterize(means, torch.tensor([[1.0, 0, 0, 0]], dtype=dtype), torch.full((1, 3), scale, dtype=dtype),
-                    torch.tensor([opacity], dtype=dtype), torch.ones(1, 3, dtype=dtype),
-                    torch.eye(4, dtype=dtype)[None], K, width, height, backend=backend)
+    out = rasterize(
+        means,
+        torch.tensor([[1.0, 0, 0, 0]], dtype=dtype),
+        torch.full((1, 3), scale, dtype=dtype),
+        torch.tensor([opacity], dtype=dtype),
+        torch.ones(1, 3, dtype=dtype),
+        torch.eye(4, dtype=dtype)[None],
+        K,
+        width,
+        height,
+        backend=backend,
+    )
     return out
 
 
@@ -221,8 +306,9 @@ def test_isotropic_gaussian_profile(backend):
     cx, cy, scale, z, f, o = 13.37, 10.81, 0.05, 2.0, 40.0, 0.8
     out = _single(cx, cy, backend, scale, z, f, o)
     var = (f * scale / z) ** 2 + 0.3  # EWA on the optical axis + the 0.3 dilation
-    v, u = torch.meshgrid(torch.arange(24, dtype=torch.float64) + 0.5, torch.arange(32, dtype=torch.float64) + 0.5,
-                          indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(24, dtype=torch.float64) + 0.5, torch.arange(32, dtype=torch.float64) + 0.5, indexing="ij"
+    )
     r2 = (u - cx) ** 2 + (v - cy) ** 2
     expect = o * torch.exp(-0.5 * r2 / var)
     expect = torch.where((r2 <= 9 * var) & (expect >= 1 / 255), expect, torch.zeros_like(expect))
@@ -254,11 +340,18 @@ def test_stop_rule_and_alpha_clamp(backend):
     n = 5
     means = torch.tensor([[0.0, 0.0, 2.0 + 0.1 * i] for i in range(n)], dtype=torch.float64)
     colors = torch.eye(3, dtype=torch.float64)[torch.tensor([0, 1, 2, 2, 2])]
-    out = rasterize(means, torch.tensor([[1.0, 0, 0, 0]] * n, dtype=torch.float64),
-                    torch.full((n, 3), 0.2, dtype=torch.float64), torch.ones(n, dtype=torch.float64), colors,
-                    torch.eye(4, dtype=torch.float64)[None],
-                    torch.tensor([[[20.0, 0, 8.5], [0, 20.0, 8.5], [0, 0, 1]]], dtype=torch.float64), 16, 16,
-                    backend=backend)
+    out = rasterize(
+        means,
+        torch.tensor([[1.0, 0, 0, 0]] * n, dtype=torch.float64),
+        torch.full((n, 3), 0.2, dtype=torch.float64),
+        torch.ones(n, dtype=torch.float64),
+        colors,
+        torch.eye(4, dtype=torch.float64)[None],
+        torch.tensor([[[20.0, 0, 8.5], [0, 20.0, 8.5], [0, 0, 1]]], dtype=torch.float64),
+        16,
+        16,
+        backend=backend,
+    )
     assert float(out.alpha[0, 8, 8]) == pytest.approx(1 - 1e-4, abs=1e-12)
     torch.testing.assert_close(out.rgb[0, 8, 8], torch.tensor([0.99, 0.0099, 0.0], dtype=torch.float64))
     torch.testing.assert_close(out.depth_acc[0, 8, 8], torch.tensor(0.99 * 2.0 + 0.0099 * 2.1, dtype=torch.float64))
@@ -267,10 +360,16 @@ def test_stop_rule_and_alpha_clamp(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_near_far_culling(backend):
     means = torch.tensor([[0.0, 0.0, 0.05], [0.0, 0.0, 50.0], [0.0, 0.0, -2.0]], dtype=torch.float64)
-    args = (torch.tensor([[1.0, 0, 0, 0]] * 3, dtype=torch.float64), torch.full((3, 3), 0.5, dtype=torch.float64),
-            torch.full((3,), 0.9, dtype=torch.float64), torch.ones(3, 3, dtype=torch.float64),
-            torch.eye(4, dtype=torch.float64)[None],
-            torch.tensor([[[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]], dtype=torch.float64), 16, 16)
+    args = (
+        torch.tensor([[1.0, 0, 0, 0]] * 3, dtype=torch.float64),
+        torch.full((3, 3), 0.5, dtype=torch.float64),
+        torch.full((3,), 0.9, dtype=torch.float64),
+        torch.ones(3, 3, dtype=torch.float64),
+        torch.eye(4, dtype=torch.float64)[None],
+        torch.tensor([[[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]], dtype=torch.float64),
+        16,
+        16,
+    )
     out = rasterize(means, *args, near=0.1, far=10.0, backend=backend)
     assert float(out.alpha.max()) == 0.0 and float(out.rgb.abs().max()) == 0.0
     out = rasterize(means, *args, near=0.01, far=100.0, backend=backend)
@@ -292,11 +391,31 @@ def test_sh_degree4_is_evaluated():
 def test_covariance_input_and_sh0_colours_match(backend):
     s = random_scene(30, 13, sh_degree=0, n_feat=0)
     base = _render(s, backend)
-    cov = rasterize(s["means"], None, None, s["opacities"], s["colors"], s["viewmat"][None], s["K"][None],
-                    s["width"], s["height"], covars=_cov(s["quats"], s["scales"]), backend=backend)
-    rgb = rasterize(s["means"], s["quats"], s["scales"], s["opacities"],
-                    sh_lib.sh0_to_rgb(s["colors"][:, 0]).clamp_min(0), s["viewmat"][None], s["K"][None],
-                    s["width"], s["height"], backend=backend)
+    cov = rasterize(
+        s["means"],
+        None,
+        None,
+        s["opacities"],
+        s["colors"],
+        s["viewmat"][None],
+        s["K"][None],
+        s["width"],
+        s["height"],
+        covars=_cov(s["quats"], s["scales"]),
+        backend=backend,
+    )
+    rgb = rasterize(
+        s["means"],
+        s["quats"],
+        s["scales"],
+        s["opacities"],
+        sh_lib.sh0_to_rgb(s["colors"][:, 0]).clamp_min(0),
+        s["viewmat"][None],
+        s["K"][None],
+        s["width"],
+        s["height"],
+        backend=backend,
+    )
     for key in ("rgb", "alpha", "depth"):
         torch.testing.assert_close(getattr(cov, key), getattr(base, key), atol=1e-10, rtol=1e-10)
         torch.testing.assert_close(getattr(rgb, key), getattr(base, key), atol=1e-10, rtol=1e-10)
@@ -319,9 +438,9 @@ def test_multichannel_matches_single_channel_renders(backend):
     many = _render(s, backend, feature_background=fbg).features
     for c in range(5):
         one = dict(s)
-        one["features"] = s["features"][:, c:c + 1]
-        single = _render(one, backend, feature_background=fbg[c:c + 1]).features
-        torch.testing.assert_close(many[..., c:c + 1], single, atol=1e-6, rtol=0)
+        one["features"] = s["features"][:, c : c + 1]
+        single = _render(one, backend, feature_background=fbg[c : c + 1]).features
+        torch.testing.assert_close(many[..., c : c + 1], single, atol=1e-6, rtol=0)
     no_rgb = _render(s, backend, render_rgb=False, feature_background=fbg)
     assert no_rgb.rgb is None
     torch.testing.assert_close(no_rgb.features, many, atol=1e-6, rtol=0)
@@ -338,9 +457,19 @@ def test_feature_gradients_in_channel_chunks(monkeypatch):
         if chunk is not None:
             monkeypatch.setattr(numba_backend, "_CHUNK_ELEMENTS", chunk)
         lv = {k: s[k].clone().requires_grad_() for k in ("means", "opacities", "features")}
-        out = rasterize(lv["means"], s["quats"], s["scales"], lv["opacities"], s["colors"], s["viewmat"][None],
-                        s["K"][None], s["width"], s["height"], features=lv["features"],
-                        backend=name.split("-")[0])
+        out = rasterize(
+            lv["means"],
+            s["quats"],
+            s["scales"],
+            lv["opacities"],
+            s["colors"],
+            s["viewmat"][None],
+            s["K"][None],
+            s["width"],
+            s["height"],
+            features=lv["features"],
+            backend=name.split("-")[0],
+        )
         loss = (out.features * w).sum() + out.rgb.sum() + out.alpha.sum()
         grads[name] = torch.autograd.grad(loss, list(lv.values()))
     for ref, a, b in zip(grads["torch"], grads["numba"], grads["numba-chunked"]):
@@ -358,12 +487,22 @@ def test_torch_twin_checkpointing_keeps_gradients():
     for ckpt in (False, True):
         means = s["means"].clone().requires_grad_()
         chans = torch.rand(40, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0)).requires_grad_()
-        pr = project(means, s["viewmat"], s["K"], s["width"], s["height"],
-                     factors=covariance_factors(s["quats"], s["scales"]))
+        pr = project(
+            means, s["viewmat"], s["K"], s["width"], s["height"], factors=covariance_factors(s["quats"], s["scales"])
+        )
         bins = bin_gaussians(pr.means2d, pr.extents, sort_by_depth(pr.depths), s["width"], s["height"])
-        out, t = composite_torch(pr.means2d, pr.conics, s["opacities"][pr.index], chans[pr.index],
-                                 torch.zeros(3, dtype=torch.float64), bins, s["width"], s["height"],
-                                 max_pairs=4096, checkpoint=ckpt)
+        out, t = composite_torch(
+            pr.means2d,
+            pr.conics,
+            s["opacities"][pr.index],
+            chans[pr.index],
+            torch.zeros(3, dtype=torch.float64),
+            bins,
+            s["width"],
+            s["height"],
+            max_pairs=4096,
+            checkpoint=ckpt,
+        )
         grads.append(torch.autograd.grad(out.square().sum() + t.sum(), [means, chans]))
     for a, b in zip(*grads):
         assert float(a.abs().max()) > 0
@@ -377,8 +516,19 @@ def test_backends_agree_multi_camera_float32():
     s["width"], s["height"] = 45, 37  # not a multiple of the tile size
     outs = {}
     for backend in BACKENDS:
-        outs[backend] = rasterize(s["means"], s["quats"], s["scales"], s["opacities"], s["colors"], vm, Ks,
-                                  45, 37, features=s["features"], backend=backend)
+        outs[backend] = rasterize(
+            s["means"],
+            s["quats"],
+            s["scales"],
+            s["opacities"],
+            s["colors"],
+            vm,
+            Ks,
+            45,
+            37,
+            features=s["features"],
+            backend=backend,
+        )
     a, b = outs["numba"], outs["torch"]
     assert a.rgb.shape == (2, 37, 45, 3) and a.features.shape == (2, 37, 45, 4) and a.depth.shape == (2, 37, 45)
     for key in ("rgb", "alpha", "depth_acc", "features"):
@@ -392,8 +542,18 @@ def test_render_convenience_and_auto_backend():
     gs = Gaussians(s["means"], s["quats"], s["scales"], s["opacities"], s["colors"])
     out = render(gs, cams)
     assert out.backend == "numba"  # CPU default
-    direct = rasterize(s["means"], s["quats"], s["scales"], s["opacities"], s["colors"],
-                       cams.world_to_camera(), cams.pixel_intrinsics(), s["width"], s["height"], backend="torch")
+    direct = rasterize(
+        s["means"],
+        s["quats"],
+        s["scales"],
+        s["opacities"],
+        s["colors"],
+        cams.world_to_camera(),
+        cams.pixel_intrinsics(),
+        s["width"],
+        s["height"],
+        backend="torch",
+    )
     torch.testing.assert_close(out.rgb, direct.rgb, atol=1e-5, rtol=0)
 
 
@@ -404,8 +564,9 @@ def test_bad_inputs():
     with pytest.raises(BadInputError):
         _render(s, "gsplat")  # CPU tensors
     with pytest.raises(ValueError):
-        rasterize(s["means"], s["quats"][:3], s["scales"], s["opacities"], s["colors"], s["viewmat"][None],
-                  s["K"][None], 8, 8)
+        rasterize(
+            s["means"], s["quats"][:3], s["scales"], s["opacities"], s["colors"], s["viewmat"][None], s["K"][None], 8, 8
+        )
     with pytest.raises(ValueError):
         rasterize(s["means"], None, None, s["opacities"], s["colors"], s["viewmat"][None], s["K"][None], 8, 8)
 
@@ -414,8 +575,7 @@ def test_empty_view_renders_background():
     s = random_scene(10, 0, dtype=torch.float32, n_feat=2)
     s["means"] = s["means"] * torch.tensor([1.0, 1.0, -1.0])  # everything behind the camera
     for backend in BACKENDS:
-        out = _render(s, backend, background=torch.tensor([0.1, 0.2, 0.3]),
-                      feature_background=torch.tensor([5.0, 6.0]))
+        out = _render(s, backend, background=torch.tensor([0.1, 0.2, 0.3]), feature_background=torch.tensor([5.0, 6.0]))
         assert float(out.alpha.abs().max()) == 0
         torch.testing.assert_close(out.rgb[0, 3, 4], torch.tensor([0.1, 0.2, 0.3]))
         torch.testing.assert_close(out.features[0, 3, 4], torch.tensor([5.0, 6.0]))
@@ -430,7 +590,8 @@ def test_pixel_aligned_scene_four_views_with_gradients_fits():
     from pathlib import Path
 
     spec = importlib.util.spec_from_file_location(
-        "bench_render", Path(__file__).resolve().parents[1] / "benchmarks" / "bench_render.py")
+        "bench_render", Path(__file__).resolve().parents[1] / "benchmarks" / "bench_render.py"
+    )
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     scene, _, K = bench.make_scene(256)
@@ -438,8 +599,17 @@ def test_pixel_aligned_scene_four_views_with_gradients_fits():
     vms = torch.eye(4).repeat(4, 1, 1)
     vms[:, 0, 3] = torch.tensor([0.0, -0.1, 0.1, 0.2])
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    out = rasterize(params["means"], params["quats"], params["scales"], params["opacities"], params["sh"],
-                    vms, K.repeat(4, 1, 1), 256, 256)
+    out = rasterize(
+        params["means"],
+        params["quats"],
+        params["scales"],
+        params["opacities"],
+        params["sh"],
+        vms,
+        K.repeat(4, 1, 1),
+        256,
+        256,
+    )
     (out.rgb.square().sum() + out.depth.sum()).backward()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     assert float(out.alpha.detach().mean()) > 0.9

@@ -1,5 +1,6 @@
 """gsplat backend: parity on CUDA (needs `pip install siu3r[cuda]`; skipped elsewhere) and, everywhere, the
 wrapper's channel bookkeeping against a stand-in module."""
+
 from __future__ import annotations
 
 import pytest
@@ -8,8 +9,9 @@ import torch
 from siu3r_core.render import rasterize
 from siu3r_core.render.gsplat_backend import gsplat_available
 
-needs_gsplat = pytest.mark.skipif(not (torch.cuda.is_available() and gsplat_available()),
-                                  reason="gsplat backend needs CUDA and the gsplat package")
+needs_gsplat = pytest.mark.skipif(
+    not (torch.cuda.is_available() and gsplat_available()), reason="gsplat backend needs CUDA and the gsplat package"
+)
 
 
 def _scene(n=2000, seed=0):
@@ -57,19 +59,60 @@ class _FakeGsplat:
     calls: list = []
 
     @staticmethod
-    def rasterization(means, quats, scales, opacities, colors, viewmats, Ks, width, height, *, near_plane,
-                      far_plane, eps2d, sh_degree, backgrounds, render_mode, covars, rasterize_mode):
-        _FakeGsplat.calls.append(dict(render_mode=render_mode, sh_degree=sh_degree, rasterize_mode=rasterize_mode,
-                                      colors=tuple(colors.shape), backgrounds=tuple(backgrounds.shape)))
+    def rasterization(
+        means,
+        quats,
+        scales,
+        opacities,
+        colors,
+        viewmats,
+        Ks,
+        width,
+        height,
+        *,
+        near_plane,
+        far_plane,
+        eps2d,
+        sh_degree,
+        backgrounds,
+        render_mode,
+        covars,
+        rasterize_mode,
+    ):
+        _FakeGsplat.calls.append(
+            dict(
+                render_mode=render_mode,
+                sh_degree=sh_degree,
+                rasterize_mode=rasterize_mode,
+                colors=tuple(colors.shape),
+                backgrounds=tuple(backgrounds.shape),
+            )
+        )
         assert render_mode == "RGB+D" and sh_degree is None
         assert colors.shape[:2] == (viewmats.shape[0], means.shape[0])
         assert backgrounds.shape == (viewmats.shape[0], colors.shape[-1])
         assert (covars is None) == (quats is not None)
         outs, alphas = [], []
         for c in range(viewmats.shape[0]):
-            r = rasterize(means, quats, scales, opacities, None, viewmats[c:c + 1], Ks[c:c + 1], width, height,
-                          covars=covars, features=colors[c], feature_background=backgrounds[c], near=near_plane,
-                          far=far_plane, eps2d=eps2d, render_rgb=False, backend="torch")
+            r = rasterize(
+                means,
+                quats,
+                scales,
+                opacities,
+                None,
+                viewmats[c : c + 1],
+                Ks[c : c + 1],
+                width,
+                height,
+                covars=covars,
+                features=colors[c],
+                feature_background=backgrounds[c],
+                near=near_plane,
+                far=far_plane,
+                eps2d=eps2d,
+                render_rgb=False,
+                backend="torch",
+            )
             outs.append(torch.cat([r.features, r.depth_acc[..., None]], -1))
             alphas.append(r.alpha[..., None])
         return torch.cat(outs), torch.cat(alphas), {}
@@ -84,16 +127,34 @@ def test_gsplat_wrapper_bookkeeping_with_a_fake_module(monkeypatch):
     monkeypatch.setitem(sys.modules, "gsplat", _FakeGsplat)
     means, quats, scales, opac, sh, feats, viewmats, Ks = _scene(300)
     bg, fbg = torch.tensor([0.1, 0.2, 0.3]), torch.linspace(0, 1, 40)
-    ref = rasterize(means, quats, scales, opac, sh, viewmats, Ks, 64, 56, features=feats, background=bg,
-                    feature_background=fbg, backend="numba")
+    ref = rasterize(
+        means,
+        quats,
+        scales,
+        opac,
+        sh,
+        viewmats,
+        Ks,
+        64,
+        56,
+        features=feats,
+        background=bg,
+        feature_background=fbg,
+        backend="numba",
+    )
     colors = torch.stack([_view_colors(sh, means, v, None) for v in viewmats])
-    got = _finish(*rasterize_gsplat(means, quats, scales, None, opac, colors, viewmats, Ks, 64, 56, feats, bg, fbg,
-                                    0.01, 1e10, 0.3), "gsplat")
+    got = _finish(
+        *rasterize_gsplat(
+            means, quats, scales, None, opac, colors, viewmats, Ks, 64, 56, feats, bg, fbg, 0.01, 1e10, 0.3
+        ),
+        "gsplat",
+    )
     for key in ("rgb", "depth", "depth_acc", "alpha", "features"):
         torch.testing.assert_close(getattr(got, key), getattr(ref, key), atol=1e-5, rtol=1e-5)
     # depth / alpha only (no colour, no features): one dummy channel goes to gsplat
-    got = rasterize_gsplat(means, None, None, _cov(quats, scales), opac, None, viewmats, Ks, 64, 56, None, None,
-                           None, 0.01, 1e10, 0.3)
+    got = rasterize_gsplat(
+        means, None, None, _cov(quats, scales), opac, None, viewmats, Ks, 64, 56, None, None, None, 0.01, 1e10, 0.3
+    )
     assert got[0] is None and got[3] is None and _FakeGsplat.calls[-1]["colors"] == (2, 300, 1)
     torch.testing.assert_close(got[2], ref.alpha, atol=1e-5, rtol=1e-5)
 

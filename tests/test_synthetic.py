@@ -1,4 +1,5 @@
 """Synthetic rooms: geometry, labels, IoU and referral sentences are exact and consistent."""
+
 from __future__ import annotations
 
 import json

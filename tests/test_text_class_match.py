@@ -1,5 +1,6 @@
 """text.class_match: a sentence's class, never a stuff class for an object phrase; a sentence that matches
 nothing is a clear "no match" (edit: exit 2; infer: reported)."""
+
 from __future__ import annotations
 
 import json
@@ -41,8 +42,19 @@ def test_edit_text_no_match_is_exit_2(demo_bundle, tmp_path):
 
 @pytest.mark.slow
 def test_infer_text_no_match_is_reported(tiny_checkpoint, tmp_path):
-    r = run_cli("infer", str(ROOM / "view1.jpg"), str(ROOM / "view2.jpg"), "-c", str(tiny_checkpoint), "--text",
-                "the spaceship", "--out", str(tmp_path / "s"), "--json", "--quiet")
+    r = run_cli(
+        "infer",
+        str(ROOM / "view1.jpg"),
+        str(ROOM / "view2.jpg"),
+        "-c",
+        str(tiny_checkpoint),
+        "--text",
+        "the spaceship",
+        "--out",
+        str(tmp_path / "s"),
+        "--json",
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)["scenes"][0]
     assert s["text_queries"][0]["instance_id"] == 0

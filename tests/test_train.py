@@ -1,4 +1,5 @@
 """Training: overfitting one pair, exact resume, crash-safe checkpoints, DDP == one process, CLI errors."""
+
 import json
 import os
 import signal
@@ -17,15 +18,23 @@ from siu3r_core.train.config import TrainConfig, load_train_config
 from siu3r_core.train.loop import build_model, compute_losses, param_groups, train
 from siu3r_core.train.schedule import lr_factor
 
-FAST = {"image_size": 64, "mask_points": 1024, "log_every": 1, "val_every": 0, "num_extra_targets": 1,
-        "warmup_steps": 2}
+FAST = {
+    "image_size": 64,
+    "mask_points": 1024,
+    "log_every": 1,
+    "val_every": 0,
+    "num_extra_targets": 1,
+    "warmup_steps": 2,
+}
 
 
 @pytest.mark.slow
 def test_overfit_one_pair(synthetic_data):
     torch.manual_seed(0)
-    cfg = load_train_config("tiny", {**FAST, "lr_backbone": 1e-3, "lr_gaussian_head": 1e-3,
-                                     "lr_segmentation": 1e-3, "loss_weights": {"mask": 1.0}})
+    cfg = load_train_config(
+        "tiny",
+        {**FAST, "lr_backbone": 1e-3, "lr_gaussian_head": 1e-3, "lr_segmentation": 1e-3, "loss_weights": {"mask": 1.0}},
+    )
     val = ProcessedScanNet(synthetic_data, "val", refer=True, seed=0)
     batch = collate([val[0]])
     model = build_model(cfg, 64)
@@ -105,11 +114,32 @@ ck.save_checkpoint(__import__("pathlib").Path({str(run)!r}), 2, m, {{"step": 2}}
 @pytest.mark.slow
 def test_sigkill_during_training_leaves_loadable_checkpoint(synthetic_data, tmp_path, cli):
     run = tmp_path / "run"
-    exe = [sys.executable, "-m", "siu3r_cli", "train", "--config", "tiny", "--data", str(synthetic_data),
-           "--out", str(run), "--steps", "200", "--set", "image_size=64", "--set", "checkpoint_every=1",
-           "--set", "mask_points=512", "--set", "val_every=0", "--quiet"]
-    proc = subprocess.Popen(exe, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    exe = [
+        sys.executable,
+        "-m",
+        "siu3r_cli",
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(synthetic_data),
+        "--out",
+        str(run),
+        "--steps",
+        "200",
+        "--set",
+        "image_size=64",
+        "--set",
+        "checkpoint_every=1",
+        "--set",
+        "mask_points=512",
+        "--set",
+        "val_every=0",
+        "--quiet",
+    ]
+    proc = subprocess.Popen(
+        exe, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "OMP_NUM_THREADS": "1"}
+    )
     deadline = time.time() + 240
     while time.time() < deadline and len(list_checkpoints(run)) < 2:
         time.sleep(0.2)
@@ -129,21 +159,69 @@ def test_sigkill_during_training_leaves_loadable_checkpoint(synthetic_data, tmp_
 
 @pytest.mark.slow
 def test_ddp_two_processes_equal_one_process(synthetic_data, tmp_path):
-    common = ["--config", "tiny", "--data", str(synthetic_data), "--steps", "2", "--quiet",
-              "--set", "image_size=64", "--set", "freeze_batchnorm=true", "--set", "mask_points=512",
-              "--set", "val_every=0", "--set", "checkpoint_every=2", "--set", "num_extra_targets=1",
-              # plain SGD: the update is linear in the gradient, so float-level gradient differences stay
-              # float-level (Adam amplifies them on parameters whose gradient is ~0)
-              "--set", "optimizer=\"sgd\"", "--set", "lr_backbone=0.05", "--set", "lr_gaussian_head=0.05",
-              "--set", "lr_segmentation=0.05", "--set", "weight_decay=0.0"]
+    common = [
+        "--config",
+        "tiny",
+        "--data",
+        str(synthetic_data),
+        "--steps",
+        "2",
+        "--quiet",
+        "--set",
+        "image_size=64",
+        "--set",
+        "freeze_batchnorm=true",
+        "--set",
+        "mask_points=512",
+        "--set",
+        "val_every=0",
+        "--set",
+        "checkpoint_every=2",
+        "--set",
+        "num_extra_targets=1",
+        # plain SGD: the update is linear in the gradient, so float-level gradient differences stay
+        # float-level (Adam amplifies them on parameters whose gradient is ~0)
+        "--set",
+        'optimizer="sgd"',
+        "--set",
+        "lr_backbone=0.05",
+        "--set",
+        "lr_gaussian_head=0.05",
+        "--set",
+        "lr_segmentation=0.05",
+        "--set",
+        "weight_decay=0.0",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    one = subprocess.run([sys.executable, "-m", "siu3r_cli", "train", *common, "--batch-size", "2",
-                          "--out", str(tmp_path / "one")], capture_output=True, text=True, env=env, timeout=600)
+    one = subprocess.run(
+        [sys.executable, "-m", "siu3r_cli", "train", *common, "--batch-size", "2", "--out", str(tmp_path / "one")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert one.returncode == 0, one.stderr
     torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
-    two = subprocess.run([torchrun, "--standalone", "--nproc_per_node", "2", "-m", "siu3r_cli", "train", *common,
-                          "--batch-size", "1", "--out", str(tmp_path / "two")], capture_output=True, text=True,
-                         env=env, timeout=600)
+    two = subprocess.run(
+        [
+            torchrun,
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            "-m",
+            "siu3r_cli",
+            "train",
+            *common,
+            "--batch-size",
+            "1",
+            "--out",
+            str(tmp_path / "two"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert two.returncode == 0, two.stderr[-3000:]
     from safetensors.torch import load_file
 
@@ -173,8 +251,9 @@ def test_config_errors(tmp_path, synthetic_data, cli):
         TrainConfig.from_dict({"steps": "many"})
     r = cli("train", "--config", "tiny", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r"))
     assert r.returncode == 2 and "no such data directory" in r.stderr
-    r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(tmp_path / "r"),
-            "--set", "bogus=1")
+    r = cli(
+        "train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(tmp_path / "r"), "--set", "bogus=1"
+    )
     assert r.returncode == 2 and "unknown config key" in r.stderr
     empty = tmp_path / "empty"
     (empty / "train").mkdir(parents=True)
@@ -182,13 +261,26 @@ def test_config_errors(tmp_path, synthetic_data, cli):
     assert r.returncode == 2 and "no scenes" in r.stderr
     r = cli("train", "--resume", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "nothing to resume" in r.stderr
-    r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(tmp_path / "r3"),
-            "--init", str(tmp_path / "nope.pth"))
+    r = cli(
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(synthetic_data),
+        "--out",
+        str(tmp_path / "r3"),
+        "--init",
+        str(tmp_path / "nope.pth"),
+    )
     assert r.returncode == 2 and "no such checkpoint" in r.stderr
-    r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(tmp_path / "r4"),
-            "--set", "steps")
+    r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(tmp_path / "r4"), "--set", "steps")
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1] == "error: --set expects KEY=VALUE, got 'steps'"
     assert not (tmp_path / "r4").exists()
     from siu3r.train import config_overrides  # the same parsing from Python
-    assert config_overrides(["steps=3", "name=x y", "lr=[1, 2]"], batch_size=2) == \
-        {"steps": 3, "name": "x y", "lr": [1, 2], "batch_size": 2}
+
+    assert config_overrides(["steps=3", "name=x y", "lr=[1, 2]"], batch_size=2) == {
+        "steps": 3,
+        "name": "x y",
+        "lr": [1, 2],
+        "batch_size": 2,
+    }

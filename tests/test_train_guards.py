@@ -5,6 +5,7 @@ Faults are injected through a gradient hook on the loss: at chosen steps the los
 becomes NaN (the reported failure). In-process tests patch ``loop.compute_losses``; CLI tests do the same from a
 ``sitecustomize`` module put on PYTHONPATH, so the real ``siu3r train`` process runs with the fault.
 """
+
 import json
 import os
 import subprocess
@@ -20,13 +21,27 @@ from siu3r_core.train.checkpointing import checkpoint_dir, latest_checkpoint, li
 from siu3r_core.train.config import TrainConfig, load_train_config
 from siu3r_core.train.guards import TrainingStoppedError
 
-FAST = {"image_size": 64, "mask_points": 1024, "log_every": 1, "val_every": 0, "num_extra_targets": 1,
-        "warmup_steps": 2}
-SMALL_CLI = ["--set", "image_size=64", "--set", "mask_points=512", "--set", "val_every=0",
-             "--set", "num_extra_targets=1"]
+FAST = {
+    "image_size": 64,
+    "mask_points": 1024,
+    "log_every": 1,
+    "val_every": 0,
+    "num_extra_targets": 1,
+    "warmup_steps": 2,
+}
+SMALL_CLI = [
+    "--set",
+    "image_size=64",
+    "--set",
+    "mask_points=512",
+    "--set",
+    "val_every=0",
+    "--set",
+    "num_extra_targets=1",
+]
 
 # the fault as a module imported at interpreter start-up (used by the CLI tests)
-SITECUSTOMIZE = '''
+SITECUSTOMIZE = """
 import json, os
 _spec = os.environ.get("SIU3R_TEST_FAULT")
 if _spec:
@@ -44,7 +59,7 @@ if _spec:
         return so
 
     _loop.compute_losses = _faulty
-'''
+"""
 
 
 def _cfg(**kw):
@@ -119,8 +134,10 @@ def test_nan_gradient_step_is_skipped_and_equals_never_seeing_that_batch(synthet
 
     # the skipped step changed nothing: weights, BatchNorm statistics, optimizer state, schedule
     run = tmp_path / "a"
-    before, after = _weights(checkpoint_dir(run, 2) / "model.safetensors"), _weights(
-        checkpoint_dir(run, 3) / "model.safetensors")
+    before, after = (
+        _weights(checkpoint_dir(run, 2) / "model.safetensors"),
+        _weights(checkpoint_dir(run, 3) / "model.safetensors"),
+    )
     assert _same(before, after)
     sb, sa = load_state(checkpoint_dir(run, 2)), load_state(checkpoint_dir(run, 3))
     assert _same(sb["optimizer"], sa["optimizer"]) and _same(sb["scheduler"], sa["scheduler"])
@@ -128,8 +145,10 @@ def test_nan_gradient_step_is_skipped_and_equals_never_seeing_that_batch(synthet
     # training went on: the next step moved the weights, and the end result is finite
     nxt = _weights(checkpoint_dir(run, 4) / "model.safetensors")
     assert any(not torch.equal(after[k], nxt[k]) for k in after)
-    assert _all_finite(_weights(run / "model.safetensors")) and load_state(checkpoint_dir(run, 4))[
-        "consecutive_skips"] == 0
+    assert (
+        _all_finite(_weights(run / "model.safetensors"))
+        and load_state(checkpoint_dir(run, 4))["consecutive_skips"] == 0
+    )
 
     # the run that never saw batch 2
     b = tmp_path / "b"
@@ -212,16 +231,33 @@ def _fault_env(tmp_path, **spec):
     site = tmp_path / "fault_site"
     site.mkdir(exist_ok=True)
     (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
-    return {"PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]),
-            "SIU3R_TEST_FAULT": json.dumps(spec)}
+    return {
+        "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]),
+        "SIU3R_TEST_FAULT": json.dumps(spec),
+    }
 
 
 @pytest.mark.slow
 def test_persistent_nan_gradients_exit_1_with_a_finite_last_checkpoint(synthetic_data, tmp_path, cli):
     run = tmp_path / "run"
-    r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(run), "--steps", "20",
-            *SMALL_CLI, "--set", "checkpoint_every=1", "--set", "keep_checkpoints=10", "--quiet",
-            env=_fault_env(tmp_path, kind="grad", first=2, last=10**9))
+    r = cli(
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(synthetic_data),
+        "--out",
+        str(run),
+        "--steps",
+        "20",
+        *SMALL_CLI,
+        "--set",
+        "checkpoint_every=1",
+        "--set",
+        "keep_checkpoints=10",
+        "--quiet",
+        env=_fault_env(tmp_path, kind="grad", first=2, last=10**9),
+    )
     assert r.returncode == 1, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "training stopped at step 7: 5 consecutive steps skipped" in lines[0], r.stderr
@@ -251,8 +287,21 @@ def test_non_finite_init_file_is_exit_2(synthetic_data, tmp_path, cli):
     bad = tmp_path / "poisoned.safetensors"
     save_native(model, bad)
     out = tmp_path / "r"
-    r = cli("train", "--config", "tiny", "--data", str(synthetic_data), "--out", str(out), "--steps", "1",
-            "--init", str(bad), *SMALL_CLI, "--quiet")
+    r = cli(
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        str(synthetic_data),
+        "--out",
+        str(out),
+        "--steps",
+        "1",
+        "--init",
+        str(bad),
+        *SMALL_CLI,
+        "--quiet",
+    )
     assert r.returncode == 2, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and str(bad) in r.stderr and "NaN" in r.stderr, r.stderr
     assert not (out / "model.safetensors").exists()
@@ -265,18 +314,61 @@ def test_ddp_ranks_skip_together(synthetic_data, tmp_path, cli):
     """Only rank 1 sees a non-finite loss at step index 1 (its gradients stay finite, so DDP's gradient all-reduce
     would not spread it): rank 0 must skip too (its metrics say so), and the two-process run must equal a
     one-process run that skipped the same step (a rank that stepped alone would make the replicas drift)."""
-    common = ["--config", "tiny", "--data", str(synthetic_data), "--steps", "3", "--quiet", *SMALL_CLI,
-              "--set", "freeze_batchnorm=true", "--set", "checkpoint_every=3",
-              "--set", "optimizer=\"sgd\"", "--set", "lr_backbone=0.05", "--set", "lr_gaussian_head=0.05",
-              "--set", "lr_segmentation=0.05", "--set", "weight_decay=0.0"]
-    one = cli("train", *common, "--batch-size", "2", "--out", str(tmp_path / "one"),
-              env=_fault_env(tmp_path, kind="loss", first=1, last=1, rank=0))
+    common = [
+        "--config",
+        "tiny",
+        "--data",
+        str(synthetic_data),
+        "--steps",
+        "3",
+        "--quiet",
+        *SMALL_CLI,
+        "--set",
+        "freeze_batchnorm=true",
+        "--set",
+        "checkpoint_every=3",
+        "--set",
+        'optimizer="sgd"',
+        "--set",
+        "lr_backbone=0.05",
+        "--set",
+        "lr_gaussian_head=0.05",
+        "--set",
+        "lr_segmentation=0.05",
+        "--set",
+        "weight_decay=0.0",
+    ]
+    one = cli(
+        "train",
+        *common,
+        "--batch-size",
+        "2",
+        "--out",
+        str(tmp_path / "one"),
+        env=_fault_env(tmp_path, kind="loss", first=1, last=1, rank=0),
+    )
     assert one.returncode == 0, one.stderr
     torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
-    two = subprocess.run([torchrun, "--standalone", "--nproc_per_node", "2", "-m", "siu3r_cli", "train", *common,
-                          "--batch-size", "1", "--out", str(tmp_path / "two")], capture_output=True, text=True,
-                         env={**os.environ, "OMP_NUM_THREADS": "1",
-                              **_fault_env(tmp_path, kind="loss", first=1, last=1, rank=1)}, timeout=600)
+    two = subprocess.run(
+        [
+            torchrun,
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            "-m",
+            "siu3r_cli",
+            "train",
+            *common,
+            "--batch-size",
+            "1",
+            "--out",
+            str(tmp_path / "two"),
+        ],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1", **_fault_env(tmp_path, kind="loss", first=1, last=1, rank=1)},
+        timeout=600,
+    )
     assert two.returncode == 0, two.stderr[-3000:]
     recs = _metrics(tmp_path / "two")
     assert [bool(r.get("skipped")) for r in recs] == [False, True, False]

@@ -1,4 +1,5 @@
 """`siu3r infer VIDEO` and `--batch` under torchrun: the real command on small real videos."""
+
 import json
 import os
 import shutil
@@ -30,14 +31,15 @@ def videos(tmp_path_factory):
 @pytest.mark.slow
 def test_infer_video_records_keyframes(cli, videos, tiny_checkpoint, tmp_path):
     out = tmp_path / "scene"
-    r = cli("infer", str(videos[3]), "-c", str(tiny_checkpoint), "--text", "the chair", "--out", str(out),
-            "--json")
+    r = cli("infer", str(videos[3]), "-c", str(tiny_checkpoint), "--text", "the chair", "--out", str(out), "--json")
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)["scenes"][0]
     kfs = s["video"]["keyframes"]
     assert len(kfs) == 2 and kfs[0]["frame"] < kfs[1]["frame"]
-    assert s["intrinsics_source"] == ["intrinsics: default field of view (no --fx/--fov/EXIF given); videos "
-                                      "carry no EXIF"] * 2
+    assert (
+        s["intrinsics_source"]
+        == ["intrinsics: default field of view (no --fx/--fov/EXIF given); videos carry no EXIF"] * 2
+    )
     meta = json.loads((out / "scene.json").read_text())
     video = meta["provenance"]["video"]
     assert video["path"] == str(videos[3]) and video["selection"] == "auto" and video["fps"] == 8
@@ -56,15 +58,27 @@ def test_infer_video_records_keyframes(cli, videos, tiny_checkpoint, tmp_path):
 @pytest.mark.slow
 def test_infer_video_frames_at_and_fov(cli, videos, tiny_checkpoint, tmp_path):
     out = tmp_path / "picked"
-    r = cli("infer", str(videos[5]), "-c", str(tiny_checkpoint), "--frames-at", "0.25,1.5", "--fov", "60",
-            "--out", str(out), "--json")
+    r = cli(
+        "infer",
+        str(videos[5]),
+        "-c",
+        str(tiny_checkpoint),
+        "--frames-at",
+        "0.25,1.5",
+        "--fov",
+        "60",
+        "--out",
+        str(out),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     video = json.loads((out / "scene.json").read_text())["provenance"]["video"]
     assert [k["frame"] for k in video["keyframes"]] == [2, 12] and video["selection"] == "frames_at"
     prov = json.loads((out / "scene.json").read_text())["provenance"]
     assert prov["intrinsics_source"] == ["intrinsics from --fov 60"] * 2
-    r = cli("infer", str(videos[3]), "-c", str(tiny_checkpoint), "--frames", "3", "--out", str(tmp_path / "three"),
-            "--json")
+    r = cli(
+        "infer", str(videos[3]), "-c", str(tiny_checkpoint), "--frames", "3", "--out", str(tmp_path / "three"), "--json"
+    )
     assert r.returncode == 0, r.stderr
     assert len(json.loads(r.stdout)["scenes"][0]["video"]["keyframes"]) == 3
 
@@ -80,8 +94,9 @@ def test_predict_video_from_python(videos, tiny_checkpoint):
     assert pred.labels(0)[0].shape == (96, 96)  # labels in the video frame's own size
 
 
-@pytest.mark.parametrize("case", ["static", "garbage", "two_videos", "mix", "frames_on_images", "past_end",
-                                  "bad_times", "frames_1"])
+@pytest.mark.parametrize(
+    "case", ["static", "garbage", "two_videos", "mix", "frames_on_images", "past_end", "bad_times", "frames_1"]
+)
 @pytest.mark.slow
 def test_bad_video_inputs_exit_2(cli, videos, tiny_checkpoint, tmp_path, case):
     garbage = tmp_path / "garbage.mov"
@@ -91,8 +106,10 @@ def test_bad_video_inputs_exit_2(cli, videos, tiny_checkpoint, tmp_path, case):
         "garbage": ([str(garbage)], "not a readable video"),
         "two_videos": ([str(videos[3]), str(videos[5])], "several videos"),
         "mix": ([str(videos[3]), str(videos["photo"])], "a mix of videos and images"),
-        "frames_on_images": ([str(videos["photo"]), str(videos["photo"]), "--frames", "3"],
-                             "--frames applies to a video"),
+        "frames_on_images": (
+            [str(videos["photo"]), str(videos["photo"]), "--frames", "3"],
+            "--frames applies to a video",
+        ),
         "past_end": ([str(videos[3]), "--frames-at", "0,40"], "--frames-at 40 s is past the end"),
         "bad_times": ([str(videos[3]), "--frames-at", "1,two"], "--frames-at: expects comma-separated seconds"),
         "frames_1": ([str(videos[3]), "--frames", "1"], "--frames must be at least 2"),
@@ -115,10 +132,30 @@ def _free_port() -> int:
 
 def _torchrun(args, nproc, env, timeout=600):
     torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
-    return subprocess.run([torchrun, "--nnodes", "1", "--node-rank", "0", "--nproc-per-node", str(nproc),
-                           "--master-addr", "127.0.0.1", "--master-port", str(_free_port()),
-                           "-m", "siu3r_cli", "infer", *args], capture_output=True, text=True, env=env,
-                          timeout=timeout, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [
+            torchrun,
+            "--nnodes",
+            "1",
+            "--node-rank",
+            "0",
+            "--nproc-per-node",
+            str(nproc),
+            "--master-addr",
+            "127.0.0.1",
+            "--master-port",
+            str(_free_port()),
+            "-m",
+            "siu3r_cli",
+            "infer",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _tree(root: Path) -> dict:
@@ -129,9 +166,13 @@ def _tree(root: Path) -> dict:
 def test_batch_two_ranks_equal_one_process_and_resume(cli, videos, tiny_checkpoint, synthetic_data, tmp_path):
     imgs = sorted((sorted((synthetic_data / "val").iterdir())[0] / "color").iterdir())
     batch = tmp_path / "scenes.txt"
-    lines = [f"{videos[3]} --out s0", f"{imgs[0]} {imgs[4]} --out s1 --text 'the bed'",
-             f"{videos[5]} --frames-at 0.25,1.5 --out s2", f"{videos['static']} --out s3",
-             f"{videos[3]} --frames 3 --out s4"]
+    lines = [
+        f"{videos[3]} --out s0",
+        f"{imgs[0]} {imgs[4]} --out s1 --text 'the bed'",
+        f"{videos[5]} --frames-at 0.25,1.5 --out s2",
+        f"{videos['static']} --out s3",
+        f"{videos[3]} --frames 3 --out s4",
+    ]
     batch.write_text("\n".join(lines) + "\n")
     common = ["--batch", str(batch), "-c", str(tiny_checkpoint), "--json"]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "SIU3R_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo"}

@@ -1,4 +1,5 @@
 """Keyframes from a video (siu3r_core.keyframes, io.video_frames): real MP4s written by OpenCV, every bad case."""
+
 import tracemalloc
 
 import cv2
@@ -96,8 +97,22 @@ def test_rotation_metadata_is_applied(walk, tmp_path):
     wide = [np.ascontiguousarray(np.concatenate([f, f[:, :32]], 1)) for f in frames[:6]]  # 128 high, 160 wide
     plain = write_video(tmp_path / "plain.mp4", wide)
     path = tmp_path / "rot.mp4"
-    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-display_rotation", "90",
-                    "-i", str(plain), "-c", "copy", str(path)], check=True)
+    subprocess.run(
+        [
+            imageio_ffmpeg.get_ffmpeg_exe(),
+            "-y",
+            "-loglevel",
+            "error",
+            "-display_rotation",
+            "90",
+            "-i",
+            str(plain),
+            "-c",
+            "copy",
+            str(path),
+        ],
+        check=True,
+    )
     cap, info = open_video(path)
     cap.release()
     assert info.rotation in (90, 270) and (info.width, info.height) == (128, 160)

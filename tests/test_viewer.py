@@ -2,6 +2,7 @@
 an end-to-end check in a real headless Chromium driven over the Chrome DevTools Protocol (CDP): the page loads, the
 splats render, and choosing "semantic" in the panel's "Colour by" dropdown (real mouse clicks) changes the colours.
 """
+
 from __future__ import annotations
 
 import base64
@@ -54,7 +55,7 @@ def test_covariances_are_the_plys_exactly(data):
     ref = (rs @ rs.transpose(-1, -2)).numpy()  # float64 R S S^T R^T from the PLY's fields
     np.testing.assert_allclose(data.covariances, ref, rtol=1e-9, atol=1e-15)
     # the scaled frame sent to the browser keeps them in float16's normal range (no flushed variances)
-    k2 = data.cov_scale ** 2
+    k2 = data.cov_scale**2
     diag = np.diagonal(data.covariances, axis1=1, axis2=2) * k2
     assert diag.min() > 6.2e-5 and diag.max() < 6e4
     back = (data.covariances * k2).astype(np.float16).astype(np.float64) / k2
@@ -144,7 +145,8 @@ def test_view_without_viser_names_the_install_command(cli, tmp_path):
     (block / "sitecustomize.py").write_text(
         "import sys\nclass _B:\n    def find_spec(self, name, path=None, target=None):\n"
         "        if name == 'viser' or name.startswith('viser.'):\n"
-        "            raise ModuleNotFoundError(name)\n        return None\nsys.meta_path.insert(0, _B())\n")
+        "            raise ModuleNotFoundError(name)\n        return None\nsys.meta_path.insert(0, _B())\n"
+    )
     env = {"PYTHONPATH": os.pathsep.join([str(block), os.environ.get("PYTHONPATH", "")])}
     r = cli("view", str(DEMO), "--port", "0", env=env)
     assert r.returncode == 2, r.stderr
@@ -174,12 +176,28 @@ class Chromium:
 
         self.profile = tempfile.mkdtemp(prefix="siu3r-chromium-")
         self.proc = subprocess.Popen(
-            [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-             f"--user-data-dir={self.profile}", "--remote-debugging-address=127.0.0.1",
-             "--remote-debugging-port=0", f"--window-size={width},{height}", url],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            [
+                exe,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--use-gl=angle",
+                "--use-angle=swiftshader",
+                "--enable-unsafe-swiftshader",
+                f"--user-data-dir={self.profile}",
+                "--remote-debugging-address=127.0.0.1",
+                "--remote-debugging-port=0",
+                f"--window-size={width},{height}",
+                url,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         port_file = Path(self.profile) / "DevToolsActivePort"
         deadline = time.time() + 30
         while time.time() < deadline and not (port_file.is_file() and len(port_file.read_text().split()) >= 2):
@@ -189,8 +207,7 @@ class Chromium:
         page = next(t for t in tabs if t["type"] == "page")
         self.ws = websocket.create_connection(page["webSocketDebuggerUrl"], suppress_origin=True, timeout=60)
         self._ids = itertools.count(1)
-        self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
-                  mobile=False)
+        self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
 
     def call(self, method: str, **params):
         i = next(self._ids)
@@ -226,8 +243,10 @@ class Chromium:
 
     def centre_of(self, js_element: str):
         """Scroll an element into view and return its centre, or None while it does not exist."""
-        return self.js(f"(() => {{ const e = {js_element}; if (!e) return null; e.scrollIntoView({{block: 'center'}});"
-                       f" const b = e.getBoundingClientRect(); return [b.x + b.width / 2, b.y + b.height / 2]; }})()")
+        return self.js(
+            f"(() => {{ const e = {js_element}; if (!e) return null; e.scrollIntoView({{block: 'center'}});"
+            f" const b = e.getBoundingClientRect(); return [b.x + b.width / 2, b.y + b.height / 2]; }})()"
+        )
 
     def wait_for(self, js_element: str, timeout: float = 30):
         deadline = time.time() + timeout
@@ -251,11 +270,13 @@ class Chromium:
 
 
 # the panel's visible input whose row is labelled `label`
-_INPUT_BY_LABEL = ("(() => {{ const lab = [...document.querySelectorAll('label, div, span, p')]"
-                   ".find(e => e.childElementCount === 0 && e.textContent.trim() === {label!r}); if (!lab) return null;"
-                   " let row = lab; for (let i = 0; i < 6 && row; i++, row = row.parentElement) {{"
-                   " const inp = [...row.querySelectorAll('input')].find(x => x.type !== 'hidden' && x.offsetParent);"
-                   " if (inp) return inp; }} return null; }})()")
+_INPUT_BY_LABEL = (
+    "(() => {{ const lab = [...document.querySelectorAll('label, div, span, p')]"
+    ".find(e => e.childElementCount === 0 && e.textContent.trim() === {label!r}); if (!lab) return null;"
+    " let row = lab; for (let i = 0; i < 6 && row; i++, row = row.parentElement) {{"
+    " const inp = [...row.querySelectorAll('input')].find(x => x.type !== 'hidden' && x.offsetParent);"
+    " if (inp) return inp; }} return null; }})()"
+)
 _OPTION = "[...document.querySelectorAll('[role=option]')].find(e => e.textContent.trim() === {text!r})"
 _BUTTON = "[...document.querySelectorAll('button')].find(e => e.textContent.trim() === {text!r})"
 
@@ -263,7 +284,7 @@ _BUTTON = "[...document.querySelectorAll('button')].find(e => e.textContent.trim
 def _scene_area(img: np.ndarray) -> np.ndarray:
     """The 3D view left of the control panel, below the notification area."""
     h, w, _ = img.shape
-    return img[int(0.25 * h):, : int(0.6 * w)]
+    return img[int(0.25 * h) :, : int(0.6 * w)]
 
 
 def _wait_for_render(browser: Chromium, path: Path, timeout: float = 240) -> np.ndarray:
@@ -292,9 +313,14 @@ def test_view_in_headless_chromium(tmp_path):
     port = _free_port()
     siu3r = Path(sys.executable).with_name("siu3r")
     cmd = [str(siu3r)] if siu3r.exists() else [sys.executable, "-m", "siu3r_cli"]
-    server = subprocess.Popen(cmd + ["view", str(DEMO), "--port", str(port), "--json"], stdout=subprocess.PIPE,
-                              stderr=open(tmp_path / "server.log", "w"), text=True, stdin=subprocess.DEVNULL,
-                              env={**os.environ, "OMP_NUM_THREADS": "1"})
+    server = subprocess.Popen(
+        cmd + ["view", str(DEMO), "--port", str(port), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=open(tmp_path / "server.log", "w"),
+        text=True,
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     browser = None
     try:
         ready = json.loads(server.stdout.readline())
@@ -367,9 +393,13 @@ def test_infer_view_serves_the_result(synthetic_data, tiny_checkpoint, tmp_path)
     siu3r = Path(sys.executable).with_name("siu3r")
     cmd = [str(siu3r)] if siu3r.exists() else [sys.executable, "-m", "siu3r_cli"]
     log = tmp_path / "infer.log"
-    proc = subprocess.Popen(cmd + ["infer", str(imgs[0]), str(imgs[3]), "-c", str(tiny_checkpoint), "--out", str(out),
-                                   "--view"], stdout=subprocess.DEVNULL, stderr=open(log, "w"),
-                            stdin=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": "1", "BROWSER": "true"})
+    proc = subprocess.Popen(
+        cmd + ["infer", str(imgs[0]), str(imgs[3]), "-c", str(tiny_checkpoint), "--out", str(out), "--view"],
+        stdout=subprocess.DEVNULL,
+        stderr=open(log, "w"),
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "BROWSER": "true"},
+    )
     try:
         deadline, url = time.time() + 300, None
         while time.time() < deadline and url is None and proc.poll() is None:

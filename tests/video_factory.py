@@ -1,4 +1,5 @@
 """Small real videos for tests: a synthetic room walk-through written as MP4 (OpenCV's mp4v), and bad videos."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -30,8 +31,9 @@ def write_video(path: Path, frames, fps: float = 8.0, fourcc: str = "mp4v") -> P
 def static_frames(frame: np.ndarray, n: int = 12, seed: int = 0):
     """A camera on a tripod: the same view with sensor noise."""
     rng = np.random.default_rng(seed)
-    return [np.clip(frame.astype(np.int16) + rng.integers(-2, 3, frame.shape), 0, 255).astype(np.uint8)
-            for _ in range(n)]
+    return [
+        np.clip(frame.astype(np.int16) + rng.integers(-2, 3, frame.shape), 0, 255).astype(np.uint8) for _ in range(n)
+    ]
 
 
 def blurred(frames, sigma: float = 6.0):

@@ -25,6 +25,7 @@ re-exports, ``siu3r.X`` <- ``siu3r_core.X``:
 
 Every name here is the core's own name for the same object; nothing is renamed on the way out.
 """
+
 from __future__ import annotations
 
 from ._lazy import lazy_module
@@ -51,8 +52,20 @@ EXPORTS = {
 }
 
 # public submodules (each a lazy re-export, see its docstring); infer: the old name of infer_job
-SUBMODULES = ("checkpoints", "data", "download", "edit", "evaluation", "export", "infer", "infer_job", "io", "options",
-              "train", "viewer")
+SUBMODULES = (
+    "checkpoints",
+    "data",
+    "download",
+    "edit",
+    "evaluation",
+    "export",
+    "infer",
+    "infer_job",
+    "io",
+    "options",
+    "train",
+    "viewer",
+)
 
 
 def _version() -> str:

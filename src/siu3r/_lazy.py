@@ -6,6 +6,7 @@ Each public module holds one table, ``EXPORTS = {core module: (names...)}``, and
 stubs beside each module, written by ``scripts/gen_facade_stubs.py`` (``tests/test_facade.py`` fails when a
 stub is out of date, and basedpyright resolves every stub import against the core in CI).
 """
+
 from __future__ import annotations
 
 from importlib import import_module
@@ -26,8 +27,13 @@ def exported_names(exports: Exports) -> dict[str, str]:
     return where
 
 
-def lazy_module(module_name: str, exports: Exports, namespace: dict, submodules: tuple[str, ...] = (),
-                computed: dict[str, Callable[[], object]] | None = None) -> None:
+def lazy_module(
+    module_name: str,
+    exports: Exports,
+    namespace: dict,
+    submodules: tuple[str, ...] = (),
+    computed: dict[str, Callable[[], object]] | None = None,
+) -> None:
     """Give the module ``module_name`` (whose globals are ``namespace``) ``__all__``, ``__getattr__`` and
     ``__dir__``: the names of ``exports``, its public ``submodules`` (``siu3r.train`` without ``import siu3r.train``
     first) and ``computed`` values (made on first use, like ``__version__``)."""

@@ -1,4 +1,5 @@
 """Checkpoint files: load, check (before a long run), convert to the native safetensors format; model configs."""
+
 from ._lazy import lazy_module
 
 EXPORTS = {

@@ -1,4 +1,5 @@
 """Evaluation (``siu3r eval``): run a model on validation pairs, score a prediction directory, report tables."""
+
 from ._lazy import lazy_module
 
 EXPORTS = {

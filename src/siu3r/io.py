@@ -1,4 +1,5 @@
 """Scene bundles on disk and safe outputs: read / write a bundle, its scene.json summary, atomic-write checks."""
+
 from ._lazy import lazy_module
 
 EXPORTS = {

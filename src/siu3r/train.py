@@ -1,4 +1,5 @@
 """Training (``siu3r train``): recipes and config, and the training loop."""
+
 from ._lazy import lazy_module
 
 EXPORTS = {

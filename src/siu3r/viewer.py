@@ -1,4 +1,5 @@
 """The browser viewer (``siu3r view``; needs the optional viser package, the ``[viewer]`` extra)."""
+
 from ._lazy import lazy_module
 
 EXPORTS = {

@@ -1,4 +1,5 @@
 """``siu3r infer --batch FILE``: the batch file, one scene per line, read into jobs."""
+
 from __future__ import annotations
 
 import shlex
@@ -19,8 +20,13 @@ def parse_times(value: str, where: str) -> list[float]:
         raise BadInputError(None, f"{where}: expects comma-separated seconds like 1.5,4.0 (got {value!r})") from None
 
 
-def parse_batch_file(path: Path, default_texts: list[str], out_root: Path, default_frames: Optional[int] = None,
-                     default_frames_at: Optional[list[float]] = None) -> "list[SceneJob]":
+def parse_batch_file(
+    path: Path,
+    default_texts: list[str],
+    out_root: Path,
+    default_frames: Optional[int] = None,
+    default_frames_at: Optional[list[float]] = None,
+) -> "list[SceneJob]":
     """One scene per line: image paths (or one video), then optionally ``--text "..."`` (repeatable),
     ``--out DIR`` and, for a video, ``--frames N`` or ``--frames-at T1,T2,...``.
 
@@ -61,8 +67,9 @@ def parse_batch_file(path: Path, default_texts: list[str], out_root: Path, defau
                     try:
                         frames = int(tokens[i + 1])
                     except ValueError:
-                        raise BadInputError(path, f"line {n}: --frames needs a whole number "
-                                                  f"(got {tokens[i + 1]!r})") from None
+                        raise BadInputError(
+                            path, f"line {n}: --frames needs a whole number (got {tokens[i + 1]!r})"
+                        ) from None
                 else:
                     frames_at = parse_times(tokens[i + 1], f"{path}: line {n}: --frames-at")
                 i += 2

@@ -8,6 +8,7 @@
   ``--quiet`` silences progress;
 - never a prompt.
 """
+
 from __future__ import annotations
 
 import functools
@@ -126,8 +127,12 @@ def handle_errors(fn: Callable) -> Callable:
         except KeyboardInterrupt:
             fail("interrupted", 130)
         except Terminated:
-            fail("terminated (SIGTERM); partial outputs removed" if writes and _outputs_pending[0]
-                 else "terminated (SIGTERM)", 143)
+            fail(
+                "terminated (SIGTERM); partial outputs removed"
+                if writes and _outputs_pending[0]
+                else "terminated (SIGTERM)",
+                143,
+            )
         except MemoryError:
             fail("out of memory", EXIT_INTERNAL)
         except Exception as exc:  # noqa: BLE001 - the CLI promises one line, never a traceback

@@ -5,6 +5,7 @@ SHA-256 and converted once to siu3r's safetensors format; then `--checkpoint NAM
 `scannet` goes to --dest (default $SIU3R_DATA or ./data/scannet), where `siu3r eval` and `siu3r train` look.
 Nothing is downloaded unless asked; an interrupted download resumes when the command is run again.
 """
+
 from __future__ import annotations
 
 import sys
@@ -48,8 +49,15 @@ class _Bar:
             TransferSpeedColumn,
         )
 
-        self._rich = Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(),
-                              TransferSpeedColumn(), TimeRemainingColumn(), console=_stderr, transient=True)
+        self._rich = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            DownloadColumn(),
+            TransferSpeedColumn(),
+            TimeRemainingColumn(),
+            console=_stderr,
+            transient=True,
+        )
         self._rich.start()
         self._task = self._rich.add_task(self.label, total=self.total)
 
@@ -75,8 +83,10 @@ class _Bar:
                 if tenth != self._last:
                     self._last = tenth
                     rate = self.done / max(time.perf_counter() - self._t0, 1e-6)
-                    _stderr.print(f"{self.label}: {_human(self.done)} / {_human(self.total)} "
-                                  f"({_human(int(rate))}/s)", markup=False)
+                    _stderr.print(
+                        f"{self.label}: {_human(self.done)} / {_human(self.total)} ({_human(int(rate))}/s)",
+                        markup=False,
+                    )
 
     def finish(self) -> None:
         with self.lock:
@@ -88,8 +98,9 @@ class _Bar:
 @handle_errors
 @expand_options
 def download(
-    names: List[str] = typer.Argument(..., help="What to download (see `siu3r models`): siu3r-large, "
-                                      "coco-seg-init, mast3r-init, scannet."),
+    names: List[str] = typer.Argument(
+        ..., help="What to download (see `siu3r models`): siu3r-large, coco-seg-init, mast3r-init, scannet."
+    ),
     options: DownloadOptions = fields_of(DownloadOptions),
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
@@ -127,11 +138,14 @@ def _say_done(rep: Reporter, e, res: dict, split: str, source: Optional[Path]) -
         how = f"verified ({res['sha256_source']})" if res.get("verified") else "not verified (no known hash)"
         rep.info(f"{e.name}: {source} {how}, converted to {res['path']}")
     elif e.kind == "dataset":
-        rep.info(f"{e.name}: {len(res['scenes'])} {split} scenes, {res['frames']} frames in {res['path']} "
-                 f"({_human(res['bytes'])} fetched; {res['check']})")
+        rep.info(
+            f"{e.name}: {len(res['scenes'])} {split} scenes, {res['frames']} frames in {res['path']} "
+            f"({_human(res['bytes'])} fetched; {res['check']})"
+        )
     elif res.get("status") == "downloaded":
-        rep.info(f"{e.name}: {_human(res['size'])} verified (sha256 {res['sha256'][:12]}...), converted to "
-                 f"{res['path']}")
+        rep.info(
+            f"{e.name}: {_human(res['size'])} verified (sha256 {res['sha256'][:12]}...), converted to {res['path']}"
+        )
 
 
 @handle_errors
@@ -145,11 +159,28 @@ def models(json_out: bool = JsonOption, quiet: bool = QuietOption) -> None:
         st = status(e)
         size = st.get("size") or e.size
         size_text = _human(size) if size else (f">= {_human(e.min_size)}" if e.min_size else "listed at download")
-        out.append({"name": e.name, "kind": e.kind, "description": e.description, "size": size,
-                    "min_size": e.min_size or None, "licence": e.licence, "source": e.source_url() or "bundled",
-                    **st})
-        rows.append([e.name, e.kind, size_text, "yes" if st["present"] else "no", st.get("where") or "-",
-                     e.source_url() or "bundled"])
+        out.append(
+            {
+                "name": e.name,
+                "kind": e.kind,
+                "description": e.description,
+                "size": size,
+                "min_size": e.min_size or None,
+                "licence": e.licence,
+                "source": e.source_url() or "bundled",
+                **st,
+            }
+        )
+        rows.append(
+            [
+                e.name,
+                e.kind,
+                size_text,
+                "yes" if st["present"] else "no",
+                st.get("where") or "-",
+                e.source_url() or "bundled",
+            ]
+        )
     rep.table("siu3r models", ["name", "kind", "size", "present", "where", "source"], rows)
     if not json_out and not quiet:
         for e in entries():

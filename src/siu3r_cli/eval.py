@@ -7,6 +7,7 @@ the corrected protocol is the default, the authors' official one is computed alo
 bundled model, --out to a new timestamped directory. `siu3r eval --predictions DIR` scores predictions already
 written in the authors' on-disk layout.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,29 +38,50 @@ from .options import expand_options, fields_of
 @handle_errors
 @expand_options
 def eval_cmd(
-    data: Optional[Path] = typer.Option(None, "--data", help="Processed dataset (default $SIU3R_DATA or "
-                                        "./data/scannet)."),
+    data: Optional[Path] = typer.Option(
+        None, "--data", help="Processed dataset (default $SIU3R_DATA or ./data/scannet)."
+    ),
     split: str = typer.Option("val", "--split", help="Split folder to evaluate."),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", "-c", help="Model file or name "
-                                              "(`siu3r models`; default $SIU3R_CHECKPOINT, else the bundled tiny)."),
+    checkpoint: Optional[Path] = typer.Option(
+        None,
+        "--checkpoint",
+        "-c",
+        help="Model file or name (`siu3r models`; default $SIU3R_CHECKPOINT, else the bundled tiny).",
+    ),
     config: Optional[str] = typer.Option(None, "--config", help="Model config for checkpoints without one."),
     report: ReportOptions = fields_of(ReportOptions),
     pairs: Optional[Path] = typer.Option(None, "--pairs", help="Pairs file (default DATA/val_pair.json)."),
-    no_aggregation: bool = typer.Option(False, "--no-aggregation", help="2D-only decoding (the paper's "
-                                        "w/o R->U ablation)."),
+    no_aggregation: bool = typer.Option(
+        False, "--no-aggregation", help="2D-only decoding (the paper's w/o R->U ablation)."
+    ),
     no_text: bool = typer.Option(False, "--no-text", help="Skip the text-referral pairs."),
-    no_relations: bool = typer.Option(False, "--no-relations", help="Text queries by class name / text module "
-                                      "only: relational sentences are not resolved in 3D."),
+    no_relations: bool = typer.Option(
+        False,
+        "--no-relations",
+        help="Text queries by class name / text module only: relational sentences are not resolved in 3D.",
+    ),
     limit: Optional[int] = typer.Option(None, "--limit", help="Evaluate only the first N pairs."),
-    predictions: Optional[Path] = typer.Option(None, "--predictions", help="Score an existing prediction "
-                                               "directory in the authors' layout instead of running a model."),
-    allow_missing: bool = typer.Option(False, "--allow-missing", help="Report coverage instead of failing on "
-                                       "missing scenes or predictions."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output directory (default: "
-                                       "siu3r_eval/<time>); an existing one resumes from its cache."),
-    precision: str = typer.Option("exact", "--precision", help="exact (default: scores that do not depend on "
-                                  "the machine) | auto | fast: as in `siu3r infer --precision` (fast = bf16 "
-                                  "decoder + DPT heads; same labels, geometry within bf16)."),
+    predictions: Optional[Path] = typer.Option(
+        None,
+        "--predictions",
+        help="Score an existing prediction directory in the authors' layout instead of running a model.",
+    ),
+    allow_missing: bool = typer.Option(
+        False, "--allow-missing", help="Report coverage instead of failing on missing scenes or predictions."
+    ),
+    out: Optional[Path] = typer.Option(
+        None,
+        "--out",
+        "-o",
+        help="Output directory (default: siu3r_eval/<time>); an existing one resumes from its cache.",
+    ),
+    precision: str = typer.Option(
+        "exact",
+        "--precision",
+        help="exact (default: scores that do not depend on "
+        "the machine) | auto | fast: as in `siu3r infer --precision` (fast = bf16 "
+        "decoder + DPT heads; same labels, geometry within bf16).",
+    ),
     device: str = DeviceOption,
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
@@ -84,9 +106,16 @@ def eval_cmd(
     out = out or Path("siu3r_eval") / datetime.now().strftime("%Y%m%d-%H%M%S")
     dev = resolve_device(device)
     with rep.stage("loading model"):
-        predictor = quiet_precision_warning(lambda: Predictor(resolve_checkpoint(checkpoint), dev, config,
-                                                              LiftingConfig(aggregation=not no_aggregation),
-                                                              precision=precision, relations=not no_relations))
+        predictor = quiet_precision_warning(
+            lambda: Predictor(
+                resolve_checkpoint(checkpoint),
+                dev,
+                config,
+                LiftingConfig(aggregation=not no_aggregation),
+                precision=precision,
+                relations=not no_relations,
+            )
+        )
     report_precision(rep, predictor.precision)
     opts = EvalOptions(protocols=report.protocols, limit=limit, text=not no_text, allow_missing=allow_missing)
 
@@ -99,13 +128,20 @@ def eval_cmd(
         return
     results = doc[report.protocol]
     printed = report.reported(results)
-    rep.result({**printed, "out": str(out)} if report.protocol != "official" else printed,
-               render_table1(results, protocol=report.protocol) + f"\nwrote {out}/results.json, table.md, "
-                                                                   "per_scene.csv")
+    rep.result(
+        {**printed, "out": str(out)} if report.protocol != "official" else printed,
+        render_table1(results, protocol=report.protocol) + f"\nwrote {out}/results.json, table.md, per_scene.csv",
+    )
 
 
-def _score_predictions(rep: Reporter, predictions: Path, report: ReportOptions, pairs: Optional[Path],
-                       allow_missing: bool, limit: Optional[int]) -> None:
+def _score_predictions(
+    rep: Reporter,
+    predictions: Path,
+    report: ReportOptions,
+    pairs: Optional[Path],
+    allow_missing: bool,
+    limit: Optional[int],
+) -> None:
     """--predictions DIR: score predictions already written in the authors' layout (no model)."""
     from siu3r.evaluation import render_table1, score_prediction_dir
 
@@ -116,5 +152,7 @@ def _score_predictions(rep: Reporter, predictions: Path, report: ReportOptions, 
     results = res["results"][report.protocol]
     printed = report.reported(results)
     rep.info(render_table1(results, protocol=report.protocol))
-    rep.result({**printed, "coverage": res.get("coverage")} if report.protocol != "official" else printed,
-               json.dumps(printed, indent=1, default=str))
+    rep.result(
+        {**printed, "coverage": res.get("coverage")} if report.protocol != "official" else printed,
+        json.dumps(printed, indent=1, default=str),
+    )

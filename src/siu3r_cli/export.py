@@ -1,5 +1,6 @@
 """Export a scene bundle: viewer-ready PLY, per-instance PLYs, point clouds, COLMAP or nerfstudio cameras,
 labelled meshes (one of the scene, or one per instance)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -22,8 +23,9 @@ def _formats_taking(name: str) -> str:
 def export(
     scene_dir: Path = typer.Argument(..., help="Scene bundle directory (contains scene.json)."),
     fmt: str = typer.Option(..., "--format", "-f", help=f"One of: {', '.join(FORMATS)}."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output file (ply, ply-dc, points; mesh: .ply, .glb or .obj) "
-                             "or directory."),
+    out: Path = typer.Option(
+        ..., "--out", "-o", help="Output file (ply, ply-dc, points; mesh: .ply, .glb or .obj) or directory."
+    ),
     options: dict = given_fields_of(*FORMAT_OPTIONS.values()),
     overwrite: bool = OverwriteOption,
     json_out: bool = JsonOption,

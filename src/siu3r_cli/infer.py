@@ -5,6 +5,7 @@ parallax; --frames-at picks them by time). Under torchrun, a --batch list is sha
 are in original-image pixels (--fx/--fy/--cx/--cy, one value for all images or one per image), or --fov, or a
 file; else EXIF focal length; else a default field of view.
 """
+
 from __future__ import annotations
 
 from datetime import datetime
@@ -41,28 +42,43 @@ def _default_out(first_image: Path) -> Path:
 @handle_errors
 @expand_options
 def infer(
-    images: Optional[List[Path]] = typer.Argument(None, help="Two or more images of one scene, or one video "
-                                                  "(mp4, mov, avi, mkv, webm)."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output bundle directory "
-                                       "(default: a new siu3r_out/<image>-<time> directory)."),
+    images: Optional[List[Path]] = typer.Argument(
+        None, help="Two or more images of one scene, or one video (mp4, mov, avi, mkv, webm)."
+    ),
+    out: Optional[Path] = typer.Option(
+        None, "--out", "-o", help="Output bundle directory (default: a new siu3r_out/<image>-<time> directory)."
+    ),
     text: Optional[List[str]] = typer.Option(None, "--text", "-t", help="Referring sentence (repeatable)."),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", "-c", help="Model file or name "
-                                              "(`siu3r models`; default $SIU3R_CHECKPOINT, else the bundled tiny)."),
-    config: Optional[str] = typer.Option(None, "--config", help="Model config for checkpoints without one: "
-                                         "large | tiny."),
+    checkpoint: Optional[Path] = typer.Option(
+        None,
+        "--checkpoint",
+        "-c",
+        help="Model file or name (`siu3r models`; default $SIU3R_CHECKPOINT, else the bundled tiny).",
+    ),
+    config: Optional[str] = typer.Option(
+        None, "--config", help="Model config for checkpoints without one: large | tiny."
+    ),
     intrinsics: IntrinsicsSpec = fields_of(IntrinsicsSpec),
     lifting: LiftingConfig = fields_of(LiftingConfig),
     render_orbit: int = typer.Option(0, "--render-orbit", help="Render N novel views on an orbit (PNG + GIF/MP4)."),
     framing: FramingOptions = fields_of(FramingOptions),
     precision: PrecisionOptions = fields_of(PrecisionOptions),
-    batch: Optional[Path] = typer.Option(None, "--batch", help="File with one scene per line: images, optional "
-                                         "--text and --out. One model load; failures do not stop the rest."),
+    batch: Optional[Path] = typer.Option(
+        None,
+        "--batch",
+        help="File with one scene per line: images, optional "
+        "--text and --out. One model load; failures do not stop the rest.",
+    ),
     n_frames: Optional[int] = typer.Option(None, "--frames", help="Video: how many keyframes to choose (default 2)."),
-    frames_at: Optional[str] = typer.Option(None, "--frames-at", help="Video: take the frames at these times "
-                                            "instead, in seconds (e.g. 1.5,4.0)."),
+    frames_at: Optional[str] = typer.Option(
+        None, "--frames-at", help="Video: take the frames at these times instead, in seconds (e.g. 1.5,4.0)."
+    ),
     resume: bool = typer.Option(False, "--resume", help="--batch: skip scenes whose bundle is already complete."),
-    view: bool = typer.Option(False, "--view", help="When done, serve the result in the browser viewer "
-                              "(siu3r view; needs the \\[viewer] extra) until Ctrl-C."),
+    view: bool = typer.Option(
+        False,
+        "--view",
+        help="When done, serve the result in the browser viewer (siu3r view; needs the \\[viewer] extra) until Ctrl-C.",
+    ),
     device: str = DeviceOption,
     overwrite: bool = OverwriteOption,
     json_out: bool = JsonOption,
@@ -80,15 +96,29 @@ def infer(
         jobs = parse_batch_file(batch, texts, out or Path("siu3r_out") / batch.stem, n_frames, times)
     else:
         jobs = [SceneJob(list(images), out or _default_out(images[0]), texts, n_frames, times)]
-    report = run_batch(jobs, checkpoint=checkpoint, device=resolve_device(device), config=config, lifting=lifting,
-                       framing=framing, precision=precision.chosen, intrinsics=intrinsics, render_orbit=render_orbit,
-                       overwrite=overwrite, resume=resume, keep_going=batch is not None,
-                       protected=[intrinsics.file, batch, checkpoint if checkpoint and checkpoint.exists() else None],
-                       hooks=_Hooks(rep, batch is not None, bool(texts), json_out or quiet),
-                       describe_error=lambda exc: error_message(exc, command_flags(infer)))
+    report = run_batch(
+        jobs,
+        checkpoint=checkpoint,
+        device=resolve_device(device),
+        config=config,
+        lifting=lifting,
+        framing=framing,
+        precision=precision.chosen,
+        intrinsics=intrinsics,
+        render_orbit=render_orbit,
+        overwrite=overwrite,
+        resume=resume,
+        keep_going=batch is not None,
+        protected=[intrinsics.file, batch, checkpoint if checkpoint and checkpoint.exists() else None],
+        hooks=_Hooks(rep, batch is not None, bool(texts), json_out or quiet),
+        describe_error=lambda exc: error_message(exc, command_flags(infer)),
+    )
     if batch is not None and not json_out:
-        rep.table("batch summary", ["out", "status"],
-                  [[st["out"], st["status"] + (f": {st['error']}" if "error" in st else "")] for st in report.status])
+        rep.table(
+            "batch summary",
+            ["out", "status"],
+            [[st["out"], st["status"] + (f": {st['error']}" if "error" in st else "")] for st in report.status],
+        )
     if dinfo.is_main:
         rep.result(report.to_json(), "\n".join(f"wrote {r['out']}" for r in report.scenes))
     if report.exit_code:  # 2 only when every scene failed on bad input; any other failure is 1 (every rank agrees)
@@ -147,13 +177,21 @@ class _Hooks:
             rep.warn(f"{out}: {w}" if self.batch else w)
         if self.terse:
             return
-        rep.table(f"{out}: {len(s.instances)} instances", ["id", "class", "score", "gaussians"],
-                  [[i.id, i.class_name, f"{i.score:.2f}", i.num_gaussians] for i in s.instances])
+        rep.table(
+            f"{out}: {len(s.instances)} instances",
+            ["id", "class", "score", "gaussians"],
+            [[i.id, i.class_name, f"{i.score:.2f}", i.num_gaussians] for i in s.instances],
+        )
         for q in s.text_queries:
-            rep.info(f'text "{q.text}" -> no match ({q.method})' if q.instance_id == 0 else
-                     f'text "{q.text}" -> instance {q.instance_id} (score {q.score:.2f}, {q.method})')
-        rep.info(f"gaussians: {s.num_gaussians} kept in scene.ply of {s.num_predicted} predicted (one per "
-                 "pixel; the others are transparent or invalid)")
+            rep.info(
+                f'text "{q.text}" -> no match ({q.method})'
+                if q.instance_id == 0
+                else f'text "{q.text}" -> instance {q.instance_id} (score {q.score:.2f}, {q.method})'
+            )
+        rep.info(
+            f"gaussians: {s.num_gaussians} kept in scene.ply of {s.num_predicted} predicted (one per "
+            "pixel; the others are transparent or invalid)"
+        )
         for n in s.notes:
             rep.info(f"note: {n}")
         if len(set(s.provenance.intrinsics_source)) == 1:

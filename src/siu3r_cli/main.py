@@ -1,5 +1,6 @@
 """The ``siu3r`` command-line tool (typer). Subcommands live in their own modules; each only parses arguments,
 reports progress and calls the library through its public package, ``siu3r``."""
+
 from __future__ import annotations
 
 import sys
@@ -21,7 +22,7 @@ from . import view as view_cmd
 app = typer.Typer(
     name="siu3r",
     help="Understood 3D Gaussian scenes from unposed photos (SIU3R). Exit codes: 0 ok, 1 internal error, "
-         "2 bad input or usage.",
+    "2 bad input or usage.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -48,10 +49,14 @@ _command("convert", convert_cmd, convert_cmd.convert)
 _command("download", download_cmd, download_cmd.download, no_args_is_help=True)
 app.command("models", help=download_cmd.models.__doc__)(download_cmd.models)
 _command("view", view_cmd, view_cmd.view)
-app.add_typer(prepare_cmd.app, name="prepare", short_help="Build datasets: raw ScanNet (+ScanRefer) or synthetic "
-                                                          "rooms, in the paper's processed layout.")
-app.add_typer(edit_cmd.app, name="edit", short_help="3D editing of a scene bundle: remove, recolor, move, "
-                                                    "extract, duplicate.")
+app.add_typer(
+    prepare_cmd.app,
+    name="prepare",
+    short_help="Build datasets: raw ScanNet (+ScanRefer) or synthetic rooms, in the paper's processed layout.",
+)
+app.add_typer(
+    edit_cmd.app, name="edit", short_help="3D editing of a scene bundle: remove, recolor, move, extract, duplicate."
+)
 
 
 def _version_callback(value: bool) -> None:
@@ -63,8 +68,11 @@ def _version_callback(value: bool) -> None:
 
 
 @app.callback()
-def _root(version: bool = typer.Option(False, "--version", callback=_version_callback, is_eager=True,
-                                       help="Print the version and exit.")) -> None:
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version_callback, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
     pass
 
 

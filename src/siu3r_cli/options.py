@@ -5,6 +5,7 @@ A command parameter whose default is ``fields_of(Cls)`` is replaced by one optio
 command receives a ``Cls`` instance; ``given_fields_of(ClsA, ClsB, ...)`` gives the union of their fields as options
 and the command receives a dict of only those the user gave (so the core can refuse one that does not apply).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -88,17 +89,23 @@ def _parameters(spec: _Fields, where_of) -> list[inspect.Parameter]:
         for f, hint in option_fields(cls):
             if not f.metadata.get("cli", True) or f.name in seen:
                 continue
-            default = f.default if f.default is not dataclasses.MISSING else (
-                f.default_factory() if f.default_factory is not dataclasses.MISSING else ...)
+            default = (
+                f.default
+                if f.default is not dataclasses.MISSING
+                else (f.default_factory() if f.default_factory is not dataclasses.MISSING else ...)
+            )
             flags = [flag_name(f)] + ([f.metadata["short"]] if f.metadata.get("short") else [])
             if f.metadata.get("negate"):
                 annotation, default = bool, False
             else:
                 annotation = _cli_type(hint)
-            opt = typer.Option(default, *flags, help=_help(spec.classes, f, hint, where_of(f.name)),
-                               show_default=_shows_default(default))
-            seen[f.name] = inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=opt,
-                                             annotation=annotation)
+            opt = typer.Option(
+                default,
+                *flags,
+                help=_help(spec.classes, f, hint, where_of(f.name)),
+                show_default=_shows_default(default),
+            )
+            seen[f.name] = inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=opt, annotation=annotation)
     return list(seen.values())
 
 

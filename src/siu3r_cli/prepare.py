@@ -2,6 +2,7 @@
 
 Parsing, progress and summaries only; the work is in ``siu3r.data``.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,15 +15,20 @@ from siu3r.options import ScannetPrepareOptions
 from siu3r_cli.common import JsonOption, QuietOption, Reporter, handle_errors
 from siu3r_cli.options import expand_options, fields_of
 
-app = typer.Typer(help="Build the processed dataset layout: from raw ScanNet (+ ScanRefer) or synthetic rooms.",
-                  no_args_is_help=True, add_completion=False)
+app = typer.Typer(
+    help="Build the processed dataset layout: from raw ScanNet (+ ScanRefer) or synthetic rooms.",
+    no_args_is_help=True,
+    add_completion=False,
+)
 
 
 @app.command("scannet")
 @handle_errors
 @expand_options
 def scannet(
-    raw_dir: Path = typer.Argument(..., help="ScanNet release folder (with scans/ and the label table) or a scans/ folder."),
+    raw_dir: Path = typer.Argument(
+        ..., help="ScanNet release folder (with scans/ and the label table) or a scans/ folder."
+    ),
     out: Path = typer.Option(..., "--out", help="Processed dataset folder (scenes go to OUT/<split>/)."),
     options: ScannetPrepareOptions = fields_of(ScannetPrepareOptions),
     json_out: bool = JsonOption,
@@ -40,11 +46,26 @@ def scannet(
 
     result = prepare_scannet(raw_dir, out, options, on_scene=on_scene)
     summaries, pairs = result["scenes"], result["val_pairs"]
-    rep.table("prepared scenes", ["scene", "frames", "bad poses", "bad frames", "seconds", "status"],
-              [[s["scene"], s["frames_written"], s["frames_skipped_pose"], s["frames_skipped_other"], s["seconds"],
-                "skipped (done)" if s["skipped_existing"] else "ok"] for s in summaries])
-    rep.result(result, f"prepared {len(summaries)} scene(s) into {out / options.split}"
-               + (f"; {pairs} validation pairs" if pairs is not None else ""))
+    rep.table(
+        "prepared scenes",
+        ["scene", "frames", "bad poses", "bad frames", "seconds", "status"],
+        [
+            [
+                s["scene"],
+                s["frames_written"],
+                s["frames_skipped_pose"],
+                s["frames_skipped_other"],
+                s["seconds"],
+                "skipped (done)" if s["skipped_existing"] else "ok",
+            ]
+            for s in summaries
+        ],
+    )
+    rep.result(
+        result,
+        f"prepared {len(summaries)} scene(s) into {out / options.split}"
+        + (f"; {pairs} validation pairs" if pairs is not None else ""),
+    )
 
 
 @app.command("scanrefer")
@@ -65,9 +86,11 @@ def scanrefer(
         texts = read_scanrefer(scanrefer_json)
     with rep.stage("matching objects to panoptic instances"):
         counts = write_refer_files(data, texts)
-    rep.result({"data": str(data), **counts},
-               f"refer files written: train {counts['train']['objects']} objects, val {counts['val']['objects']} "
-               f"objects, {counts['val_refer_pairs']} val refer pairs")
+    rep.result(
+        {"data": str(data), **counts},
+        f"refer files written: train {counts['train']['objects']} objects, val {counts['val']['objects']} "
+        f"objects, {counts['val_refer_pairs']} val refer pairs",
+    )
 
 
 @app.command("synthetic")
@@ -78,8 +101,12 @@ def synthetic(
     seed: int = typer.Option(0, "--seed", help="Dataset seed (scene i uses seed (S, i))."),
     size: int = typer.Option(256, "--size", min=16, help="Image size in pixels (square)."),
     frames: int = typer.Option(30, "--frames", min=12, help="Frames per room."),
-    val_scenes: Optional[int] = typer.Option(None, "--val-scenes", min=0, help="Rooms put in val/ (default N//5, at least 1)."),
-    raw: bool = typer.Option(False, "--raw", help="Write the raw ScanNet release layout instead (.sens, label zips, tsv)."),
+    val_scenes: Optional[int] = typer.Option(
+        None, "--val-scenes", min=0, help="Rooms put in val/ (default N//5, at least 1)."
+    ),
+    raw: bool = typer.Option(
+        False, "--raw", help="Write the raw ScanNet release layout instead (.sens, label zips, tsv)."
+    ),
     workers: int = typer.Option(1, "--workers", min=1, help="Rooms rendered in parallel."),
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,
@@ -95,21 +122,28 @@ def synthetic(
 
     def progress(s: dict) -> None:
         done.append(s)
-        rep.info(f"scene {len(done)}/{scenes}: {s.get('scene')}"
-                 + (" (already done)" if s.get("skipped_existing") else ""))
+        rep.info(
+            f"scene {len(done)}/{scenes}: {s.get('scene')}" + (" (already done)" if s.get("skipped_existing") else "")
+        )
 
     if raw:
         result = generate_raw_dataset(out, cfg, progress=progress)
-        rep.result({"out": str(out), "raw": True, **result},
-                   f"wrote {scenes} raw ScanNet-style scene(s) to {out}")
+        rep.result({"out": str(out), "raw": True, **result}, f"wrote {scenes} raw ScanNet-style scene(s) to {out}")
         return
     result = generate_dataset(out, cfg, workers=workers, progress=progress)
-    rep.table("synthetic scenes", ["scene", "room", "objects", "seconds"],
-              [[s.get("scene"), s.get("room_type", "-"), s.get("objects", "-"), s.get("total_s", "-")]
-               for s in result["scenes"]])
-    rep.result({"out": str(out), "raw": False, **result},
-               f"wrote {result['train_scenes']} train + {result['val_scenes']} val scene(s), "
-               f"{result['val_pairs']} validation pairs, to {out}")
+    rep.table(
+        "synthetic scenes",
+        ["scene", "room", "objects", "seconds"],
+        [
+            [s.get("scene"), s.get("room_type", "-"), s.get("objects", "-"), s.get("total_s", "-")]
+            for s in result["scenes"]
+        ],
+    )
+    rep.result(
+        {"out": str(out), "raw": False, **result},
+        f"wrote {result['train_scenes']} train + {result['val_scenes']} val scene(s), "
+        f"{result['val_pairs']} validation pairs, to {out}",
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover - `python -m siu3r_cli.prepare` until `siu3r prepare` is wired

@@ -6,6 +6,7 @@ Examples:
   torchrun --nproc_per_node 8 -m siu3r_cli train --config large --data data/scannet --out runs/large \\
       --init MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth --init coco_seg.ckpt
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -35,9 +36,13 @@ def train(
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue this run directory exactly."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Override the number of optimisation steps."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Per-process batch size."),
-    init: Optional[List[Path]] = typer.Option(None, "--init", help="Initialise from DUSt3R/MASt3R, the COCO "
-                                              "segmentation checkpoint, the authors' release or ours, a file or a "
-                                              "name (mast3r-init, coco-seg-init; repeatable)."),
+    init: Optional[List[Path]] = typer.Option(
+        None,
+        "--init",
+        help="Initialise from DUSt3R/MASt3R, the COCO "
+        "segmentation checkpoint, the authors' release or ours, a file or a "
+        "name (mast3r-init, coco-seg-init; repeatable).",
+    ),
     settings: Optional[List[str]] = typer.Option(None, "--set", help="Override a config key: KEY=JSON_VALUE."),
     device: str = DeviceOption,
     overwrite: bool = OverwriteOption,
@@ -53,11 +58,18 @@ def train(
     log = _EventLog(rep, not quiet)
     try:
         if resume is not None:
-            res = jobs.resume(resume, overrides, data_dir=data, overwrite=overwrite, device=resolve_device(device),
-                              log=log)
+            res = jobs.resume(
+                resume, overrides, data_dir=data, overwrite=overwrite, device=resolve_device(device), log=log
+            )
         else:
-            res = jobs.train(jobs.load_train_config(config, overrides), data, out, overwrite=overwrite,
-                             device=resolve_device(device), log=log)
+            res = jobs.train(
+                jobs.load_train_config(config, overrides),
+                data,
+                out,
+                overwrite=overwrite,
+                device=resolve_device(device),
+                log=log,
+            )
     finally:
         log.stop()
     if res.is_main:  # under torchrun, rank 0 reports the run
@@ -78,9 +90,14 @@ class _EventLog:
         if self.bar is None and self.rep.is_tty:
             from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-            self.bar = Progress(TextColumn("{task.description}"), BarColumn(),
-                                TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
-                                TextColumn("{task.fields[terms]}"), transient=False)
+            self.bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                TextColumn("{task.completed}/{task.total}"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[terms]}"),
+                transient=False,
+            )
             self.task = self.bar.add_task("training", total=d["total_steps"], terms="")
             self.bar.start()
         if self.bar is not None:
@@ -93,12 +110,17 @@ class _EventLog:
             return
         rep, ev = self.rep, d.get("event")
         if ev == "log":
-            terms = " ".join(f"{k}={d[k]:.4g}" for k in ("total", "photometric", "mask", "continuity", "text",
-                                                          "pointmap", "lpips") if k in d)
+            terms = " ".join(
+                f"{k}={d[k]:.4g}"
+                for k in ("total", "photometric", "mask", "continuity", "text", "pointmap", "lpips")
+                if k in d
+            )
             self._progress(d, f"{terms} ({d['step_s']:.2f}s/step, {d['samples_per_s']:.2f} samples/s)")
         elif ev == "validation":
-            rep.info(f"validation at step {d['step']}: PSNR {d['val_psnr']:.2f}, AbsRel {d['val_absrel']:.3f}, "
-                     f"pixel accuracy {d['val_pixel_acc']:.3f}")
+            rep.info(
+                f"validation at step {d['step']}: PSNR {d['val_psnr']:.2f}, AbsRel {d['val_absrel']:.3f}, "
+                f"pixel accuracy {d['val_pixel_acc']:.3f}"
+            )
         elif ev == "checkpoint":
             rep.info(f"checkpoint {d['path']}")
         elif ev == "resume":

@@ -4,6 +4,7 @@ RGB / semantic / instance / text query, class and instance lists (show/hide, iso
 
 Needs the optional viser package: pip install 'siu3r[viewer]'.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -43,8 +44,10 @@ def serve(bundle: Path, host: str, port: int, open_browser: bool, rep: Reporter,
     check_viewer_installed()
     check_address(host, port)
     if host not in LOCAL_HOSTS:
-        rep.warn(f"--host {host}: the viewer (and your scene) is reachable from other machines on the network; "
-                 f"it has no authentication")
+        rep.warn(
+            f"--host {host}: the viewer (and your scene) is reachable from other machines on the network; "
+            f"it has no authentication"
+        )
     with rep.stage("reading bundle"):
         data = load_viewer_data(bundle)
     viewer = SceneViewer(data, host=host, port=port, log=rep.info)
@@ -55,8 +58,15 @@ def serve(bundle: Path, host: str, port: int, open_browser: bool, rep: Reporter,
             url = viewer.start()
         if port and viewer.bound_port != port:
             rep.warn(f"port {port} is busy; serving on {viewer.bound_port} instead")
-        info = {"url": url, "host": host, "port": viewer.bound_port, "pid": os.getpid(), "bundle": str(bundle),
-                "gaussians": int(len(data.centers)), "instances": len(data.scene.instances)}
+        info = {
+            "url": url,
+            "host": host,
+            "port": viewer.bound_port,
+            "pid": os.getpid(),
+            "bundle": str(bundle),
+            "gaussians": int(len(data.centers)),
+            "instances": len(data.scene.instances),
+        }
         if json_ready:
             real_stdout.write(json.dumps(info) + "\n")
             real_stdout.flush()
@@ -76,8 +86,9 @@ def serve(bundle: Path, host: str, port: int, open_browser: bool, rep: Reporter,
 def view(
     scene_dir: Path = typer.Argument(Path("."), help="Scene bundle directory (default: the current directory)."),
     port: int = typer.Option(8080, "--port", "-p", help="Port (0 = any free port; a busy one moves up)."),
-    host: str = typer.Option("127.0.0.1", "--host", help="Address to bind; 0.0.0.0 exposes the viewer to the "
-                             "network (a warning is printed)."),
+    host: str = typer.Option(
+        "127.0.0.1", "--host", help="Address to bind; 0.0.0.0 exposes the viewer to the network (a warning is printed)."
+    ),
     open_browser: bool = typer.Option(False, "--open", help="Open the viewer in the default browser."),
     json_out: bool = JsonOption,
     quiet: bool = QuietOption,

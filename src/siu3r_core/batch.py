@@ -6,6 +6,7 @@ The policy: each scene's inputs and output are checked before the model loads; i
 whose bundle is already complete is skipped when ``resume``; a single scene's failure is raised. Under torchrun
 the list is shared among the ranks and the report merged back in the list's order.
 """
+
 from __future__ import annotations
 
 import time
@@ -42,14 +43,21 @@ class SceneResult:
         s = self.prediction.scene
         prov = s.provenance
         return {
-            "out": str(self.job.out), "images": [str(p) for p in self.job.images], "gaussians": s.num_gaussians,
+            "out": str(self.job.out),
+            "images": [str(p) for p in self.job.images],
+            "gaussians": s.num_gaussians,
             "gaussians_predicted": s.num_predicted,
             "instances": [i.to_json() for i in s.instances],
             "text_queries": [q.to_json() for q in s.text_queries],
-            "segmentation": prov.segmentation, "pose_estimation": prov.pose_estimation,
-            "intrinsics_source": prov.intrinsics_source, "notes": s.notes,
-            "warnings": prov.warnings or [], "timings_s": self.timings,
-            "output_frame": s.output_frame, "crop": prov.crop, "precision": prov.precision,
+            "segmentation": prov.segmentation,
+            "pose_estimation": prov.pose_estimation,
+            "intrinsics_source": prov.intrinsics_source,
+            "notes": s.notes,
+            "warnings": prov.warnings or [],
+            "timings_s": self.timings,
+            "output_frame": s.output_frame,
+            "crop": prov.crop,
+            "precision": prov.precision,
             **({"video": prov.video} if "video" in prov else {}),
         }
 
@@ -67,8 +75,12 @@ class SceneFailure:
         return isinstance(self.error, Siu3rError) and self.error.exit_code == 2
 
     def to_json(self) -> dict:
-        return {"out": str(self.job.out), "images": [str(p) for p in self.job.images], "error": self.message,
-                "bad_input": self.bad_input}
+        return {
+            "out": str(self.job.out),
+            "images": [str(p) for p in self.job.images],
+            "error": self.message,
+            "bad_input": self.bad_input,
+        }
 
 
 @dataclass
@@ -92,8 +104,15 @@ class BatchReport:
         return 2 if not self.scenes and all(f["bad_input"] for f in self.failed) else 1
 
     def to_json(self) -> dict:
-        return {"scenes": self.scenes, "failed": self.failed, "ok": len(self.scenes), "errors": len(self.failed),
-                "skipped": self.skipped, "status": self.status, "processes": self.processes}
+        return {
+            "scenes": self.scenes,
+            "failed": self.failed,
+            "ok": len(self.scenes),
+            "errors": len(self.failed),
+            "skipped": self.skipped,
+            "status": self.status,
+            "processes": self.processes,
+        }
 
 
 class BatchHooks:
@@ -120,11 +139,24 @@ class BatchHooks:
         pass
 
 
-def run_batch(jobs: Sequence[SceneJob], *, checkpoint=None, device: str = "cpu", config: str | None = None,
-              lifting=None, framing=None, precision: str = "auto", intrinsics=None, render_orbit: int = 0,
-              overwrite: bool = False, resume: bool = False, keep_going: bool = True,
-              protected: Sequence[Path | None] = (), hooks: BatchHooks | None = None,
-              describe_error: Callable[[BaseException], str] = str) -> BatchReport:
+def run_batch(
+    jobs: Sequence[SceneJob],
+    *,
+    checkpoint=None,
+    device: str = "cpu",
+    config: str | None = None,
+    lifting=None,
+    framing=None,
+    precision: str = "auto",
+    intrinsics=None,
+    render_orbit: int = 0,
+    overwrite: bool = False,
+    resume: bool = False,
+    keep_going: bool = True,
+    protected: Sequence[Path | None] = (),
+    hooks: BatchHooks | None = None,
+    describe_error: Callable[[BaseException], str] = str,
+) -> BatchReport:
     """Infer every scene of ``jobs`` with one ``Predictor`` (``checkpoint`` on ``device``; ``lifting``,
     ``framing``: ``LiftingConfig``, ``FramingOptions``) and write each bundle to its ``out``.
 
@@ -180,9 +212,17 @@ def run_batch(jobs: Sequence[SceneJob], *, checkpoint=None, device: str = "cpu",
                 record_failure(job, exc)
     if ready:  # no model load when every scene failed its checks
         with hooks.stage("loading model"):
-            predictor = hooks.load(lambda: Predictor(resolve_checkpoint(checkpoint), dev, config, lifting,
-                                                     crop=framing.crop, output_size=framing.output_size,
-                                                     precision=precision))
+            predictor = hooks.load(
+                lambda: Predictor(
+                    resolve_checkpoint(checkpoint),
+                    dev,
+                    config,
+                    lifting,
+                    crop=framing.crop,
+                    output_size=framing.output_size,
+                    precision=precision,
+                )
+            )
         hooks.model_loaded(predictor)
     for job in hooks.progress(ready) if ready else ():
         t0 = time.perf_counter()
@@ -190,8 +230,17 @@ def run_batch(jobs: Sequence[SceneJob], *, checkpoint=None, device: str = "cpu",
             if keep_going:  # again: an earlier scene of the batch may have written there meanwhile
                 check_output(job.out, overwrite, "bundle", inputs=[*job.images, *protected])
             with hooks.stage(f"inferring {job.out}"):
-                pred, write_s = run_scene(predictor, job.images, job.out, job.texts, intrinsics, render_orbit,
-                                          overwrite, job.frames, job.frames_at)
+                pred, write_s = run_scene(
+                    predictor,
+                    job.images,
+                    job.out,
+                    job.texts,
+                    intrinsics,
+                    render_orbit,
+                    overwrite,
+                    job.frames,
+                    job.frames_at,
+                )
         except (KeyboardInterrupt, MemoryError):
             raise
         except Exception as exc:  # noqa: BLE001 - batch: one scene's failure (even internal) never stops the rest
@@ -200,9 +249,12 @@ def run_batch(jobs: Sequence[SceneJob], *, checkpoint=None, device: str = "cpu",
             record_failure(job, exc)
             continue
         statuses.append({"out": str(job.out), "status": "ok", "_i": order[id(job)]})
-        timings = {"model_load": round(predictor.load_seconds, 3),
-                   **{k: round(v, 3) for k, v in pred.timings.items()}, "write": round(write_s, 3),
-                   "total": round(time.perf_counter() - t0, 3)}
+        timings = {
+            "model_load": round(predictor.load_seconds, 3),
+            **{k: round(v, 3) for k, v in pred.timings.items()},
+            "write": round(write_s, 3),
+            "total": round(time.perf_counter() - t0, 3),
+        }
         result = SceneResult(job, pred, timings)
         results.append({**result.to_json(), "_i": order[id(job)]})
         hooks.scene_written(result)

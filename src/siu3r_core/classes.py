@@ -5,6 +5,7 @@ Conventions (see docs/FORMAT.md):
   and in the per-Gaussian ``semantic_label`` field;
 - *model index* = semantic id - 1 (0..19); the model's class head has one more output, the no-object class.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -1,6 +1,7 @@
 """Process-group helpers shared by ``train``, ``eval`` and ``infer --batch`` under torchrun: the torchrun
 environment, each rank's device (``cuda:LOCAL_RANK``, or its share of the CPU threads), rank-0-only side effects,
 all-reduce of scalars, gathering Python objects, sharding a job list by rank."""
+
 from __future__ import annotations
 
 import os
@@ -27,8 +28,9 @@ class DistInfo:
 
 def env_info() -> DistInfo:
     """Rank, world size and local rank from the torchrun environment (a single process: 0, 1, 0)."""
-    return DistInfo(int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1")),
-                    int(os.environ.get("LOCAL_RANK", "0")))
+    return DistInfo(
+        int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("LOCAL_RANK", "0"))
+    )
 
 
 def init_distributed(device: str) -> DistInfo:

@@ -3,6 +3,7 @@
 What the bundle writer, ``infer``'s overlays, eval's figures, the viewer and exports colour labels with; the data
 they draw lives in ``scene``.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -81,8 +82,9 @@ def with_legend(image: np.ndarray, entries: list[tuple[str, tuple[int, int, int]
     for label, color in entries:
         sw = row_h - 2
         canvas[y + 1 : y + 1 + sw, w + pad : w + pad + sw] = np.asarray(color, np.uint8)
-        cv2.putText(canvas, label, (w + 2 * pad + row_h, y + int(row_h * 0.75)), font, fscale, (0, 0, 0), thick,
-                    cv2.LINE_AA)
+        cv2.putText(
+            canvas, label, (w + 2 * pad + row_h, y + int(row_h * 0.75)), font, fscale, (0, 0, 0), thick, cv2.LINE_AA
+        )
         y += row_h
     return canvas
 
@@ -97,8 +99,12 @@ def semantic_legend(semantic: np.ndarray, class_table: ClassTable = SCANNET20) -
     return out
 
 
-def instance_legend(instance: np.ndarray, semantic: np.ndarray | None, instances: list[InstanceInfo],
-                    class_table: ClassTable = SCANNET20) -> list[tuple[str, tuple]]:
+def instance_legend(
+    instance: np.ndarray,
+    semantic: np.ndarray | None,
+    instances: list[InstanceInfo],
+    class_table: ClassTable = SCANNET20,
+) -> list[tuple[str, tuple]]:
     """Legend entries ("#<id> <class>", colour) for the instance ids present in a map (0 left out).
 
     The class is the scene's instance table entry, else the majority semantic id under the instance."""

@@ -4,6 +4,7 @@ Every Gaussian carries an instance id and a class, so a selection is exact. Edit
 the result is a new bundle with updated instances, an edit history entry and re-rendered views (plus
 before/after PNGs side by side).
 """
+
 from __future__ import annotations
 
 import math
@@ -49,8 +50,14 @@ def _require_labels(scene: Scene, bundle: Path) -> None:
         raise BadInputError(bundle, "the scene has no instance labels to select from")
 
 
-def select(scene: Scene, bundle: Path, ids: Sequence[int] = (), class_name: str | None = None,
-           text: str | None = None, encoder=None) -> Selection:
+def select(
+    scene: Scene,
+    bundle: Path,
+    ids: Sequence[int] = (),
+    class_name: str | None = None,
+    text: str | None = None,
+    encoder=None,
+) -> Selection:
     """Gaussians of the given instance ids, of a class, or of the instance a sentence refers to."""
     _require_labels(scene, bundle)
     given = sum(bool(x) for x in (list(ids), class_name, text))
@@ -199,8 +206,15 @@ def floor_plane(scene: Scene) -> tuple[np.ndarray, float] | None:
     return n, float(-n @ c)
 
 
-def move(scene: Scene, sel: Selection, translate: Sequence[float] = (0, 0, 0), rotate_deg: Sequence[float] = (0, 0, 0),
-         around: str = "centroid", snap_to_floor: bool = False, rotate_sh: bool = True) -> tuple[Gaussians, list[str]]:
+def move(
+    scene: Scene,
+    sel: Selection,
+    translate: Sequence[float] = (0, 0, 0),
+    rotate_deg: Sequence[float] = (0, 0, 0),
+    around: str = "centroid",
+    snap_to_floor: bool = False,
+    rotate_sh: bool = True,
+) -> tuple[Gaussians, list[str]]:
     """Rigid transform of the selection (SH rotated exactly); optionally rest it on the floor plane."""
     g = scene.gaussians
     notes = []
@@ -232,8 +246,11 @@ def _check_finite_positions(means: torch.Tensor, params: list[str]) -> None:
     write, deleting the object while the edit reports success."""
     if not torch.isfinite(means).all():
         named = " / ".join("{" + p + "}" for p in params)
-        raise ParameterError(params, f"{named}: the moved Gaussians' positions are not finite in float32 (largest "
-                                     "magnitude 3.4e38); give a smaller move")
+        raise ParameterError(
+            params,
+            f"{named}: the moved Gaussians' positions are not finite in float32 (largest "
+            "magnitude 3.4e38); give a smaller move",
+        )
 
 
 def duplicate(g: Gaussians, sel: Selection, translate: Sequence[float]) -> tuple[Gaussians, dict[int, int]]:
@@ -266,30 +283,57 @@ class EditResult:
 
     def to_json(self, op: str) -> dict:
         """The edit's summary as ``siu3r edit OP --json`` prints it."""
-        return {"op": op, "out": str(self.out), "selected_ids": self.selected,
-                "gaussians_before": self.gaussians_before, "gaussians_after": self.gaussians_after,
-                "instances": [i.to_json() for i in self.scene.instances], "notes": self.notes, "holes": self.holes}
+        return {
+            "op": op,
+            "out": str(self.out),
+            "selected_ids": self.selected,
+            "gaussians_before": self.gaussians_before,
+            "gaussians_after": self.gaussians_after,
+            "instances": [i.to_json() for i in self.scene.instances],
+            "notes": self.notes,
+            "holes": self.holes,
+        }
 
 
 def history_entry(op: str, sel: Selection, params: dict, **extra) -> dict:
     """One ``scene.json`` ``edit_history`` record: the operation, what it selected, its parameters, when."""
-    return {"op": op, "selection": {"how": sel.how, "ids": sel.ids, "gaussians": int(sel.mask.sum())},
-            "params": params, "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "note": sel.note, **extra}
+    return {
+        "op": op,
+        "selection": {"how": sel.how, "ids": sel.ids, "gaussians": int(sel.mask.sum())},
+        "params": params,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "note": sel.note,
+        **extra,
+    }
 
 
-def finish(scene: Scene, new_g: Gaussians, op: str, params: dict, sel: Selection, out: Path, overwrite: bool,
-           notes: list[str] | None = None, extra: dict[str, bytes] | None = None) -> EditResult:
+def finish(
+    scene: Scene,
+    new_g: Gaussians,
+    op: str,
+    params: dict,
+    sel: Selection,
+    out: Path,
+    overwrite: bool,
+    notes: list[str] | None = None,
+    extra: dict[str, bytes] | None = None,
+) -> EditResult:
     """Write the edited bundle: instances recomputed, history appended, views re-rendered, before/after PNGs."""
     from .io.images import encode_png
 
     scores = {i.id: i.score for i in scene.instances}
     edited = Scene(
-        gaussians=new_g, cameras=scene.cameras, class_table=scene.class_table,
+        gaussians=new_g,
+        cameras=scene.cameras,
+        class_table=scene.class_table,
         instances=summarize_instances(new_g.filter(renderable_mask(new_g)), scene.class_table, scores),
         text_queries=[],
-        view_names=list(scene.view_names), provenance=scene.provenance.copy(),
+        view_names=list(scene.view_names),
+        provenance=scene.provenance.copy(),
         edit_history=list(scene.edit_history) + [history_entry(op, sel, params)],
-        notes=list(scene.notes) + list(notes or []), frames=list(scene.frames), output_frame=scene.output_frame,
+        notes=list(scene.notes) + list(notes or []),
+        frames=list(scene.frames),
+        output_frame=scene.output_frame,
     )
     from .render.labelled import render_scene_views
 
@@ -298,7 +342,8 @@ def finish(scene: Scene, new_g: Gaussians, op: str, params: dict, sel: Selection
     files = dict(extra or {})
     for b, a in zip(before, edited.views):
         files[f"views/{a.name}_before_after.png"] = encode_png(
-            np.concatenate([float_to_uint8(b.rgb), float_to_uint8(a.rgb)], 1))
+            np.concatenate([float_to_uint8(b.rgb), float_to_uint8(a.rgb)], 1)
+        )
     write_bundle(edited, out, overwrite=overwrite, extra_files=files)
     shown = ([sel.note] if sel.note else []) + list(notes or [])  # how a --text selection was matched, too
     return EditResult(edited, out, sel.ids, scene.num_gaussians, edited.num_gaussians, shown)
@@ -315,8 +360,9 @@ def default_out(bundle: Path, op: str) -> Path:
     return cand
 
 
-def refill_images(scene: Scene, sel: Selection, bundle: Path, radius: int = 5, inpaint: str = "telea"
-                  ) -> tuple[list[np.ndarray], list[dict]]:
+def refill_images(
+    scene: Scene, sel: Selection, bundle: Path, radius: int = 5, inpaint: str = "telea"
+) -> tuple[list[np.ndarray], list[dict]]:
     """The paper's appendix recipe, steps 1-3: render the edited scene into the input views, find the holes the
     removed object leaves, and fill them in the input images with an off-the-shelf inpainting method."""
     import cv2
@@ -350,17 +396,28 @@ def refill_checkpoint(scene: Scene, checkpoint: str | Path | None = None) -> Pat
     a file here."""
     from .download import resolve_checkpoint
 
-    ckpt = resolve_checkpoint(checkpoint, use_env=False) or scene.provenance.checkpoint \
-        or resolve_checkpoint(None)
+    ckpt = resolve_checkpoint(checkpoint, use_env=False) or scene.provenance.checkpoint or resolve_checkpoint(None)
     if not ckpt or not Path(ckpt).is_file():
-        raise ParameterError(["refill", "checkpoint"], f"{{refill}} needs the model: pass {{checkpoint}} (the "
-                                                       f"bundle's {ckpt!r} is not available)")
+        raise ParameterError(
+            ["refill", "checkpoint"],
+            f"{{refill}} needs the model: pass {{checkpoint}} (the bundle's {ckpt!r} is not available)",
+        )
     return Path(ckpt)
 
 
-def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None, *, checkpoint: str | Path | None = None,
-           device: str = "cpu", inpaint: str = "telea", overwrite: bool = False, method: str | None = None
-           ) -> EditResult:
+def refill(
+    scene: Scene,
+    sel: Selection,
+    bundle: Path,
+    out: Path,
+    predictor=None,
+    *,
+    checkpoint: str | Path | None = None,
+    device: str = "cpu",
+    inpaint: str = "telea",
+    overwrite: bool = False,
+    method: str | None = None,
+) -> EditResult:
     """Remove the selection and rebuild the scene from its inpainted input views (the paper's appendix recipe).
 
     The holes the selection leaves in each view are inpainted (``refill_images``), then the model runs again on
@@ -388,8 +445,9 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
     # the views are the model's (bands of an earlier crop="pad" run included): bands stay empty, and the rebuilt
     # bundle keeps the frames that tie its maps to the user's photos
     masks = np.stack([f.image_mask_in_model() for f in scene.frames]) if framed else None
-    pred = predictor.predict_views(filled, scene.cameras.pixel_intrinsics(), poses=scene.cameras.extrinsics,
-                                   scene_masks=masks)
+    pred = predictor.predict_views(
+        filled, scene.cameras.pixel_intrinsics(), poses=scene.cameras.extrinsics, scene_masks=masks
+    )
     rebuilt = pred.scene
     if framed:
         rebuilt.frames, rebuilt.output_frame = list(scene.frames), scene.output_frame
@@ -401,12 +459,28 @@ def refill(scene: Scene, sel: Selection, bundle: Path, out: Path, predictor=None
     rebuilt.provenance.refilled_from = str(bundle)
     extra = {f"refill/{name}_filled.png": encode_png(img) for name, img in zip(scene.view_names, filled)}
     write_bundle(rebuilt, out, overwrite=overwrite, extra_files=extra)
-    return EditResult(rebuilt, out, sel.ids, scene.num_gaussians, rebuilt.num_gaussians,
-                      ["rebuilt by re-running inference on the inpainted input views"], holes)
+    return EditResult(
+        rebuilt,
+        out,
+        sel.ids,
+        scene.num_gaussians,
+        rebuilt.num_gaussians,
+        ["rebuilt by re-running inference on the inpainted input views"],
+        holes,
+    )
 
 
-def run(op: str, bundle: str | Path, selection: SelectionOptions, options=None, *, out: str | Path | None = None,
-        overwrite: bool = False, device: str = "cpu", predictor=None) -> EditResult:
+def run(
+    op: str,
+    bundle: str | Path,
+    selection: SelectionOptions,
+    options=None,
+    *,
+    out: str | Path | None = None,
+    overwrite: bool = False,
+    device: str = "cpu",
+    predictor=None,
+) -> EditResult:
     """``siu3r edit OP`` as one call: the edit ``op`` (one of ``OPERATIONS``) of the instances ``selection`` picks
     in ``bundle``, written to ``out`` (default ``default_out(bundle, op)``), never over the input bundle.
 
@@ -430,19 +504,40 @@ def run(op: str, bundle: str | Path, selection: SelectionOptions, options=None, 
     sel = select(scene, bundle, list(selection.ids), selection.class_name, selection.text)
     if isinstance(options, RemoveOptions):
         if options.refill:
-            return refill(scene, sel, bundle, target, predictor, checkpoint=options.checkpoint, device=device,
-                          inpaint=options.inpaint, overwrite=overwrite)
+            return refill(
+                scene,
+                sel,
+                bundle,
+                target,
+                predictor,
+                checkpoint=options.checkpoint,
+                device=device,
+                inpaint=options.inpaint,
+                overwrite=overwrite,
+            )
         return finish(scene, remove(scene.gaussians, sel), op, {}, sel, target, overwrite)
     if isinstance(options, RecolorOptions):
         g = recolor(scene.gaussians, sel, options.color, options.hue_shift)
         return finish(scene, g, op, {"color": options.color, "hue_shift": options.hue_shift}, sel, target, overwrite)
     if isinstance(options, MoveOptions):
         g, notes = move(scene, sel, options.translate, options.rotate_deg, options.around, options.snap_to_floor)
-        params = {"translate": list(options.translate), "rotate_deg": list(options.rotate_deg),
-                  "around": options.around, "snap_to_floor": options.snap_to_floor}
+        params = {
+            "translate": list(options.translate),
+            "rotate_deg": list(options.rotate_deg),
+            "around": options.around,
+            "snap_to_floor": options.snap_to_floor,
+        }
         return finish(scene, g, op, params, sel, target, overwrite, notes)
     if isinstance(options, DuplicateOptions):
         g, mapping = duplicate(scene.gaussians, sel, options.translate)
-        return finish(scene, g, op, {"translate": list(options.translate), "new_ids": mapping}, sel, target,
-                      overwrite, [f"copy of {k} is instance {v}" for k, v in mapping.items()])
+        return finish(
+            scene,
+            g,
+            op,
+            {"translate": list(options.translate), "new_ids": mapping},
+            sel,
+            target,
+            overwrite,
+            [f"copy of {k} is instance {v}" for k, v in mapping.items()],
+        )
     return finish(scene, extract(scene.gaussians, sel), op, {}, sel, target, overwrite)

@@ -3,6 +3,7 @@
 
 Light on purpose (no numpy, no torch): ``siu3r edit OP --help`` reads it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -32,10 +33,12 @@ class SelectionOptions:
 class RemoveOptions:
     """``remove``: drop the selected Gaussians; with ``refill``, rebuild the views they covered."""
 
-    refill: bool = option(False, "Inpaint the holes in the input views and re-run inference on them (the paper's "
-                                 "appendix recipe).")
-    checkpoint: Path | str | None = option(None, "Model file or name for {refill} (default: the one that made "
-                                                 "the bundle).")
+    refill: bool = option(
+        False, "Inpaint the holes in the input views and re-run inference on them (the paper's appendix recipe)."
+    )
+    checkpoint: Path | str | None = option(
+        None, "Model file or name for {refill} (default: the one that made the bundle)."
+    )
     inpaint: InpaintMethod = option("telea", "{refill} method (OpenCV inpainting).")
 
     def __post_init__(self) -> None:
@@ -79,5 +82,10 @@ class DuplicateOptions:
     translate: tuple[float, float, float] = option(help="X Y Z offset.")
 
 
-OPERATION_OPTIONS: dict[str, type] = {"remove": RemoveOptions, "recolor": RecolorOptions, "move": MoveOptions,
-                                      "extract": ExtractOptions, "duplicate": DuplicateOptions}
+OPERATION_OPTIONS: dict[str, type] = {
+    "remove": RemoveOptions,
+    "recolor": RecolorOptions,
+    "move": MoveOptions,
+    "extract": ExtractOptions,
+    "duplicate": DuplicateOptions,
+}

@@ -4,6 +4,7 @@ The core speaks in its own terms: an error about a parameter names the parameter
 (``fov_deg``, ``overwrite``), never a command-line flag. ``ParameterError`` carries the names, so a front end can
 show its own spelling (the CLI maps each to its flag, ``--fov``, ``--overwrite``) through ``spelled``.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -2,6 +2,7 @@
 
 Light on purpose (no numpy, no torch): ``siu3r eval --help`` reads it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

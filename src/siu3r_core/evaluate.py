@@ -7,6 +7,7 @@ processed layout, scored by ``metrics.MultiScorer``. Records are cached per pair
 fingerprint covers everything that changes a score (checkpoint content, decoding and thresholds, text method,
 protocols, data split and pairs, LPIPS availability), so a reused ``--out`` never mixes scores of another run.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -63,8 +64,13 @@ def _upsample(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return y if x.dim() == 4 else y[..., 0]
 
 
-def predict_pair(predictor: Predictor, scene_dir: Path, context_ids: Sequence[int], target_ids: Sequence[int],
-                 texts: Sequence[str] = ()) -> tuple[Sample, object]:
+def predict_pair(
+    predictor: Predictor,
+    scene_dir: Path,
+    context_ids: Sequence[int],
+    target_ids: Sequence[int],
+    texts: Sequence[str] = (),
+) -> tuple[Sample, object]:
     """Prediction ``Sample`` of one pair (maps at the dataset's resolution)."""
     sd = layout.SceneDir(scene_dir)
     k = sd.intrinsics()
@@ -103,9 +109,17 @@ def _image_size(sd: layout.SceneDir, fid: int) -> tuple[int, int]:
     return int(img.shape[0]), int(img.shape[1])
 
 
-def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split: str = "val",
-             pairs_file: str | Path | None = None, options: EvalOptions | None = None,
-             progress: ProgressFn | None = None, rank: int | None = None, world: int | None = None) -> dict:
+def evaluate(
+    predictor: Predictor,
+    data: str | Path,
+    out_dir: str | Path,
+    split: str = "val",
+    pairs_file: str | Path | None = None,
+    options: EvalOptions | None = None,
+    progress: ProgressFn | None = None,
+    rank: int | None = None,
+    world: int | None = None,
+) -> dict:
     """Evaluate ``predictor`` on ``data``'s ``split``; writes results.json, table.md, per_scene.csv, qualitative/.
 
     Under torchrun each rank scores its share of the pairs (``rank``, ``world``: by default this process's,
@@ -125,8 +139,11 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
         raise BadInputError(pairs_path, "pairs file must be a non-empty JSON list")
     missing = [p["scan"] for p in pairs if not (split_dir / p["scan"]).is_dir()]
     if missing and not options.allow_missing:
-        raise ParameterError("allow_missing", f"scene of {len(missing)} pair(s) missing ({{allow_missing}} scores "
-                                              "the rest)", split_dir / missing[0])
+        raise ParameterError(
+            "allow_missing",
+            f"scene of {len(missing)} pair(s) missing ({{allow_missing}} scores the rest)",
+            split_dir / missing[0],
+        )
     pairs = [p for p in pairs if (split_dir / p["scan"]).is_dir()]
     if options.limit:
         pairs = pairs[: options.limit]
@@ -141,26 +158,32 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
         except (json.JSONDecodeError, UnicodeDecodeError):
             same = False
         if not same:  # a hash collision or a hand-edited cache: never reuse its scores
-            raise ParameterError("out", "this evaluation cache was written by a different run; use another {out}",
-                                     cache)
+            raise ParameterError(
+                "out", "this evaluation cache was written by a different run; use another {out}", cache
+            )
     else:
         write_text_atomic(manifest, json.dumps(fingerprint, indent=1, sort_keys=True))
     qual = out_dir / "qualitative"
     refers = layout.read_text_referrals(data, split, options.limit) if options.text else []
     # a referral pair's novel views: the target views of the val pair with its scene and context views
-    targets_of = {(p["scan"], tuple(int(f) for f in p["context_ids"])): [int(f) for f in p["target_ids"]]
-                  for p in pairs}
+    targets_of = {
+        (p["scan"], tuple(int(f) for f in p["context_ids"])): [int(f) for f in p["target_ids"]] for p in pairs
+    }
     jobs = [("pair", i, p) for i, p in enumerate(pairs)] + [("text", i, r) for i, r in enumerate(refers)]
     mine = jobs[rank::world]
     t0 = time.perf_counter()
     for n, (kind, i, job) in enumerate(mine):
-        key = (sample_key(job["scan"], job["context_ids"]) if kind == "pair"
-               else f"text_{i:05d}_{job['scene']}")
+        key = sample_key(job["scan"], job["context_ids"]) if kind == "pair" else f"text_{i:05d}_{job['scene']}"
         path = cache / f"{key}.json"
         if progress:
             progress(n, len(mine), key)
-        novel = [] if kind == "pair" else [
-            f for f in targets_of.get((job["scene"], tuple(job["context_ids"])), []) if f not in job["context_ids"]]
+        novel = (
+            []
+            if kind == "pair"
+            else [
+                f for f in targets_of.get((job["scene"], tuple(job["context_ids"])), []) if f not in job["context_ids"]
+            ]
+        )
         if path.is_file() and (kind == "pair" or not novel or _has_target_text(path)):
             continue  # (a text record written before novel views were scored is scored again)
         if kind == "pair":
@@ -182,8 +205,7 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
     scorer = MultiScorer(options.protocols, **_lpips_kwargs())
     text_ious = []
     for kind, i, job in jobs:
-        key = (sample_key(job["scan"], job["context_ids"]) if kind == "pair"
-               else f"text_{i:05d}_{job['scene']}")
+        key = sample_key(job["scan"], job["context_ids"]) if kind == "pair" else f"text_{i:05d}_{job['scene']}"
         data_ = json.loads((cache / f"{key}.json").read_text())
         if kind == "pair":
             scorer.add({k: SampleRecord.from_json(v) for k, v in data_.items()})
@@ -203,11 +225,17 @@ def evaluate(predictor: Predictor, data: str | Path, out_dir: str | Path, split:
                 if per_t:  # novel views of the referral pairs that have a val pair (the corrected "target")
                     results[name]["target_text_miou"] = float(np.mean(per_t))
                     results[name]["target_text_pairs"] = len(per_t)
-    meta = {"checkpoint": str(predictor.checkpoint), "checkpoint_sha256": predictor.checkpoint_sha256,
-            "model": predictor.cfg.name, "data": str(data), "split": split, "pairs": len(pairs),
-            "segmentation": "2D-only" if not predictor.lifting.aggregation else "multi-view mask aggregation",
-            "text_method": "text_module" if predictor.text_module_trained else "class_name_fallback",
-            "seconds": round(time.perf_counter() - t0, 2)}
+    meta = {
+        "checkpoint": str(predictor.checkpoint),
+        "checkpoint_sha256": predictor.checkpoint_sha256,
+        "model": predictor.cfg.name,
+        "data": str(data),
+        "split": split,
+        "pairs": len(pairs),
+        "segmentation": "2D-only" if not predictor.lifting.aggregation else "multi-view mask aggregation",
+        "text_method": "text_module" if predictor.text_module_trained else "class_name_fallback",
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
     doc = results_document(results, options.protocols[0], meta)
     write_text_atomic(out_dir / "results.json", results_json(doc))
     tables = [render_table1(results[p], protocol=p) for p in options.protocols]
@@ -286,12 +314,19 @@ def _score_text(predictor: Predictor, scene_dir: Path, job: dict, novel: Sequenc
         tposes = torch.tensor(np.stack([ref_inv @ sd.extrinsic(f) for f in novel])).float()
         cams = Cameras(tposes, k_norm.expand(len(novel), 3, 3).clone(), w, h)
         # the selected instance(s) of the lifted scene, labelled in the novel views as the pairs' target maps are
-        r = render_labelled(pred.scene.gaussians, cams,
-                            scene_channels(pred.lift_result, predictor.class_table, predictor.lifting), rgb=False)
+        r = render_labelled(
+            pred.scene.gaussians,
+            cams,
+            scene_channels(pred.lift_result, predictor.class_table, predictor.lifting),
+            rgb=False,
+        )
         tmask = torch.isin(r.instance, torch.tensor(ids, dtype=r.instance.dtype))
         tgt = torch.stack([torch.from_numpy(sd.panoptic(f)[1] == job["object"]) for f in novel])
-        rec.update(target_views=[int(f) for f in novel], target_intersection=int((tmask & tgt).sum()),
-                   target_union=int((tmask | tgt).sum()))
+        rec.update(
+            target_views=[int(f) for f in novel],
+            target_intersection=int((tmask & tgt).sum()),
+            target_union=int((tmask | tgt).sum()),
+        )
     return rec
 
 
@@ -301,10 +336,16 @@ def _qualitative(path: Path, pred: Sample, gt: Sample, predictor: Predictor) -> 
     for v in range(pred.target.num_views):
         g_rgb = gt.target.rgb[v].numpy()
         p_rgb = pred.target.rgb[v].numpy()
-        g_sem = overlay(g_rgb, semantic_colors(gt.target.semantic[v].numpy(), predictor.class_table),
-                        gt.target.semantic[v].numpy() > 0)
-        p_sem = overlay(p_rgb, semantic_colors(pred.target.semantic[v].numpy(), predictor.class_table),
-                        pred.target.semantic[v].numpy() > 0)
+        g_sem = overlay(
+            g_rgb,
+            semantic_colors(gt.target.semantic[v].numpy(), predictor.class_table),
+            gt.target.semantic[v].numpy() > 0,
+        )
+        p_sem = overlay(
+            p_rgb,
+            semantic_colors(pred.target.semantic[v].numpy(), predictor.class_table),
+            pred.target.semantic[v].numpy() > 0,
+        )
         rows.append(np.concatenate([float_to_uint8(g_rgb), float_to_uint8(p_rgb), g_sem, p_sem], 1))
     write_png(path, np.concatenate(rows, 0))
 

@@ -3,6 +3,7 @@
 ``exporter(scene, bundle_dir, out, options) -> ExportResult``, ``options`` the format's dataclass
 (``export_options.py``, where each format's options are declared).
 """
+
 from __future__ import annotations
 
 import json
@@ -59,9 +60,17 @@ def opencv_to_gltf(points: np.ndarray) -> np.ndarray:
 
 def _export_ply(scene: Scene, bundle: Path, out: Path, opts: PlyOptions) -> ExportResult:
     info = write_ply(out, scene.gaussians, max_sh_degree=opts.sh_degree, include_labels=opts.labels)
-    return ExportResult("ply", out, [out], {"gaussians": info.written, "sh_degree": info.sh_degree,
-                                             "dropped_nonfinite": info.dropped_nonfinite,
-                                             "dropped_transparent": info.dropped_transparent})
+    return ExportResult(
+        "ply",
+        out,
+        [out],
+        {
+            "gaussians": info.written,
+            "sh_degree": info.sh_degree,
+            "dropped_nonfinite": info.dropped_nonfinite,
+            "dropped_transparent": info.dropped_transparent,
+        },
+    )
 
 
 def _export_ply_dc(scene: Scene, bundle: Path, out: Path, opts: PlyDcOptions) -> ExportResult:
@@ -91,11 +100,13 @@ def _export_instances(scene: Scene, bundle: Path, out: Path, opts: InstancesOpti
                 inst = by_id.get(int(iid))
                 cls = inst.class_name if inst else "unknown"
                 kind = ("thing" if inst.is_thing else "stuff") if inst else "thing"
-                fname = (f"stuff_{_slug(cls)}.ply" if kind == "stuff" else f"instance_{int(iid):03d}_{_slug(cls)}.ply")
-            info = write_ply(tmp / fname, g.filter(torch.from_numpy(sel)), max_sh_degree=opts.sh_degree,
-                             include_labels=opts.labels)
-            index.append({"file": fname, "instance_id": int(iid), "class_name": cls, "type": kind,
-                          "gaussians": info.written})
+                fname = f"stuff_{_slug(cls)}.ply" if kind == "stuff" else f"instance_{int(iid):03d}_{_slug(cls)}.ply"
+            info = write_ply(
+                tmp / fname, g.filter(torch.from_numpy(sel)), max_sh_degree=opts.sh_degree, include_labels=opts.labels
+            )
+            index.append(
+                {"file": fname, "instance_id": int(iid), "class_name": cls, "type": kind, "gaussians": info.written}
+            )
             files.append(out / fname)
         write_text_atomic(tmp / "index.json", json.dumps({"parts": index}, indent=1))
     files.append(out / "index.json")
@@ -121,7 +132,7 @@ def _export_points(scene: Scene, bundle: Path, out: Path, opts: PointsOptions) -
     color_by, min_opacity, labels = opts.color_by, opts.min_opacity, opts.labels
     g = scene.gaussians
     colors = _point_colors(scene, color_by)
-    keep = (g.opacities.detach().cpu().numpy() >= min_opacity)
+    keep = g.opacities.detach().cpu().numpy() >= min_opacity
     pts = g.means.detach().cpu().numpy()[keep]
     cols = colors[keep]
     suffix = out.suffix.lower()
@@ -130,11 +141,15 @@ def _export_points(scene: Scene, bundle: Path, out: Path, opts: PointsOptions) -
         from trimesh.exchange.gltf import export_glb
 
         if len(pts) == 0:
-            raise BadInputError(bundle, f"no point to export (no Gaussian has opacity >= {min_opacity:g}); a .glb "
-                                        "point cloud needs at least one: write .ply for an empty cloud")
-        pc = trimesh.PointCloud(opencv_to_gltf(pts),
-                                colors=np.concatenate([np.round(cols * 255), np.full((len(cols), 1), 255)], 1)
-                                .astype(np.uint8))
+            raise BadInputError(
+                bundle,
+                f"no point to export (no Gaussian has opacity >= {min_opacity:g}); a .glb "
+                "point cloud needs at least one: write .ply for an empty cloud",
+            )
+        pc = trimesh.PointCloud(
+            opencv_to_gltf(pts),
+            colors=np.concatenate([np.round(cols * 255), np.full((len(cols), 1), 255)], 1).astype(np.uint8),
+        )
         data = export_glb(trimesh.Scene(pc), tree_postprocessor=mark_glb)
         with atomic_path(out) as tmp:
             tmp.write_bytes(data)
@@ -188,9 +203,17 @@ def _export_colmap(scene: Scene, bundle: Path, out: Path, opts: ColmapOptions) -
         (tmp / "sparse" / "0").mkdir(parents=True)
         write_colmap_text(tmp / "sparse" / "0", scene.cameras, [Path(r).name for r in rel], pts, cols, obs)
     files = [out / "sparse" / "0" / f for f in ("cameras.txt", "images.txt", "points3D.txt")]
-    return ExportResult("colmap", out, files, {"cameras": len(scene.cameras), "points3D": int(len(pts)),
-                                               "observations": int(len(obs.point)),
-                                               "dropped_unobserved": int(unobserved)})
+    return ExportResult(
+        "colmap",
+        out,
+        files,
+        {
+            "cameras": len(scene.cameras),
+            "points3D": int(len(pts)),
+            "observations": int(len(obs.point)),
+            "dropped_unobserved": int(unobserved),
+        },
+    )
 
 
 def _export_nerfstudio(scene: Scene, bundle: Path, out: Path, opts: NerfstudioOptions) -> ExportResult:
@@ -199,21 +222,42 @@ def _export_nerfstudio(scene: Scene, bundle: Path, out: Path, opts: NerfstudioOp
         pts, cols = _sparse_points(scene)
         write_point_cloud_ply(tmp / "points3D.ply", pts, cols)
         write_transforms_json(tmp / "transforms.json", scene.cameras, rel, ply_file_path="points3D.ply")
-    return ExportResult("nerfstudio", out, [out / "transforms.json", out / "points3D.ply"],
-                        {"cameras": len(scene.cameras), "points3D": int(len(pts))})
+    return ExportResult(
+        "nerfstudio",
+        out,
+        [out / "transforms.json", out / "points3D.ply"],
+        {"cameras": len(scene.cameras), "points3D": int(len(pts))},
+    )
 
 
-def _mesh_options(views: int | None = None, voxel_size: float | None = None, trunc: float | None = None,
-                  min_component: float | None = None, max_memory_bytes: int | None = None):
+def _mesh_options(
+    views: int | None = None,
+    voxel_size: float | None = None,
+    trunc: float | None = None,
+    min_component: float | None = None,
+    max_memory_bytes: int | None = None,
+):
     from .meshing import MeshOptions
 
     o = MeshOptions()
-    return MeshOptions(o.views if views is None else int(views), voxel_size, trunc,
-                       o.min_component if min_component is None else float(min_component), max_memory_bytes)
+    return MeshOptions(
+        o.views if views is None else int(views),
+        voxel_size,
+        trunc,
+        o.min_component if min_component is None else float(min_component),
+        max_memory_bytes,
+    )
 
 
-def mesh(scene: Scene, *, views: int | None = None, voxel_size: float | None = None, trunc: float | None = None,
-         min_component: float | None = None, max_memory_bytes: int | None = None):
+def mesh(
+    scene: Scene,
+    *,
+    views: int | None = None,
+    voxel_size: float | None = None,
+    trunc: float | None = None,
+    min_component: float | None = None,
+    max_memory_bytes: int | None = None,
+):
     """The scene's labelled triangle mesh as a ``trimesh.Trimesh`` (bundle frame, OpenCV axes): vertex colours,
     ``vertex_attributes["semantic_label"]`` / ``["instance_label"]`` (int32) and ``metadata["siu3r"]`` (voxel
     size, truncation, views fused). Options: see ``siu3r_core.meshing.MeshOptions`` (None = the default)."""
@@ -225,9 +269,15 @@ def mesh(scene: Scene, *, views: int | None = None, voxel_size: float | None = N
     return out
 
 
-def instance_meshes(scene: Scene, *, views: int | None = None, voxel_size: float | None = None,
-                    trunc: float | None = None, min_component: float | None = None,
-                    max_memory_bytes: int | None = None) -> tuple[list[tuple[dict, object]], list[dict]]:
+def instance_meshes(
+    scene: Scene,
+    *,
+    views: int | None = None,
+    voxel_size: float | None = None,
+    trunc: float | None = None,
+    min_component: float | None = None,
+    max_memory_bytes: int | None = None,
+) -> tuple[list[tuple[dict, object]], list[dict]]:
     """One ``trimesh.Trimesh`` per thing instance and per stuff class, each fused from its own Gaussians only.
 
     Returns ``(parts, skipped)``: parts are (entry, mesh) with entry as in ``index.json`` (docs/FORMAT.md) less
@@ -252,13 +302,22 @@ def instance_meshes(scene: Scene, *, views: int | None = None, voxel_size: float
             continue
         m = fused.to_trimesh()
         watertight = bool(m.is_watertight)
-        entry = {"id": seg.instance_ids[0], "instance_ids": seg.instance_ids, "class_id": seg.class_id,
-                 "class_name": seg.class_name, "type": "thing" if seg.is_thing else "stuff",
-                 "vertices": int(len(m.vertices)), "faces": int(len(m.faces)),
-                 "bbox_min": _rounded(m.bounds[0]), "bbox_max": _rounded(m.bounds[1]),
-                 "centroid": _rounded(m.centroid), "surface_area": round(float(m.area), 6),
-                 "watertight": watertight, "volume": round(float(abs(m.volume)), 6) if watertight else None,
-                 **_fused_summary(fused)}
+        entry = {
+            "id": seg.instance_ids[0],
+            "instance_ids": seg.instance_ids,
+            "class_id": seg.class_id,
+            "class_name": seg.class_name,
+            "type": "thing" if seg.is_thing else "stuff",
+            "vertices": int(len(m.vertices)),
+            "faces": int(len(m.faces)),
+            "bbox_min": _rounded(m.bounds[0]),
+            "bbox_max": _rounded(m.bounds[1]),
+            "centroid": _rounded(m.centroid),
+            "surface_area": round(float(m.area), 6),
+            "watertight": watertight,
+            "volume": round(float(abs(m.volume)), 6) if watertight else None,
+            **_fused_summary(fused),
+        }
         m.metadata["siu3r"] = entry
         parts.append((entry, m))
     if not parts:
@@ -272,8 +331,12 @@ def _rounded(v) -> list[float]:
 
 
 def _fused_summary(fused) -> dict:
-    return {"voxel_size": round(fused.voxel_size, 6), "trunc": round(fused.trunc, 6), "views_fused": fused.views,
-            "removed_components": fused.removed_components}
+    return {
+        "voxel_size": round(fused.voxel_size, 6),
+        "trunc": round(fused.trunc, 6),
+        "views_fused": fused.views,
+        "removed_components": fused.removed_components,
+    }
 
 
 def _export_mesh(scene: Scene, bundle: Path, out: Path, opts: MeshOptions) -> ExportResult:
@@ -284,30 +347,49 @@ def _export_mesh(scene: Scene, bundle: Path, out: Path, opts: MeshOptions) -> Ex
         raise BadInputError(out, f"a mesh is written as {', '.join(MESH_SUFFIXES)}; choose one of those extensions")
     fused = scene_mesh(scene, _mesh_options(opts.views, opts.voxel_size, opts.trunc, opts.min_component))
     write_mesh(out, fused.vertices, fused.faces, fused.colors, fused.semantic, fused.instance, scene.class_table)
-    return ExportResult("mesh", out, [out], {"vertices": int(len(fused.vertices)), "faces": int(len(fused.faces)),
-                                             **_fused_summary(fused), "notes": fused.notes})
+    return ExportResult(
+        "mesh",
+        out,
+        [out],
+        {
+            "vertices": int(len(fused.vertices)),
+            "faces": int(len(fused.faces)),
+            **_fused_summary(fused),
+            "notes": fused.notes,
+        },
+    )
 
 
 def _export_instance_meshes(scene: Scene, bundle: Path, out: Path, opts: InstanceMeshesOptions) -> ExportResult:
     from .io.mesh_files import write_mesh_ply
 
     if out.suffix.lower() in (".ply", ".glb", ".obj"):
-        raise BadInputError(out, "instance-meshes writes a directory (one PLY per segment and index.json), "
-                                 "not a mesh file")
-    parts, skipped = instance_meshes(scene, views=opts.views, voxel_size=opts.voxel_size, trunc=opts.trunc,
-                                     min_component=opts.min_component)
+        raise BadInputError(
+            out, "instance-meshes writes a directory (one PLY per segment and index.json), not a mesh file"
+        )
+    parts, skipped = instance_meshes(
+        scene, views=opts.views, voxel_size=opts.voxel_size, trunc=opts.trunc, min_component=opts.min_component
+    )
     files: list[Path] = []
     index = []
     with atomic_directory(out, overwrite=True) as tmp:
         for entry, m in parts:
             fname = f"{entry_key(entry)}.ply"
             rgb = np.asarray(m.visual.vertex_colors)[:, :3]
-            write_mesh_ply(tmp / fname, m.vertices, m.faces, rgb, m.vertex_attributes["semantic_label"],
-                           m.vertex_attributes["instance_label"])
+            write_mesh_ply(
+                tmp / fname,
+                m.vertices,
+                m.faces,
+                rgb,
+                m.vertex_attributes["semantic_label"],
+                m.vertex_attributes["instance_label"],
+            )
             index.append({"file": fname, **entry})
             files.append(out / fname)
-        write_text_atomic(tmp / "index.json", json.dumps({"frame": "bundle (OpenCV axes, view 0)", "parts": index,
-                                                          "skipped": skipped}, indent=1))
+        write_text_atomic(
+            tmp / "index.json",
+            json.dumps({"frame": "bundle (OpenCV axes, view 0)", "parts": index, "skipped": skipped}, indent=1),
+        )
     files.append(out / "index.json")
     return ExportResult("instance-meshes", out, files, {"parts": len(index), "skipped": len(skipped)})
 
@@ -338,8 +420,9 @@ def check_export_output(bundle: str | Path, fmt: str, out: str | Path, overwrite
         raise BadInputError(out, "points export writes .ply or .glb; choose one of those extensions")
 
 
-def export_scene(scene: Scene, bundle: str | Path, fmt: str, out: str | Path, overwrite: bool = False,
-                 options=None, **given) -> ExportResult:
+def export_scene(
+    scene: Scene, bundle: str | Path, fmt: str, out: str | Path, overwrite: bool = False, options=None, **given
+) -> ExportResult:
     """Export a loaded bundle ``scene`` (read from ``bundle``) as ``fmt`` to ``out``. ``overwrite`` replaces only
     a previous export of the same format, never the bundle or a path holding it.
 

@@ -3,6 +3,7 @@
 
 Light on purpose (no numpy, no torch): ``siu3r export --help`` reads it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -15,8 +16,11 @@ ColorBy = Literal["rgb", "semantic", "instance"]
 
 @dataclass(frozen=True)
 class _Labels:
-    labels: bool = option(True, "Leave out the int32 semantic_label / instance_label columns, for readers that "
-                                "expect the plain INRIA layout.", negate="no-labels")
+    labels: bool = option(
+        True,
+        "Leave out the int32 semantic_label / instance_label columns, for readers that expect the plain INRIA layout.",
+        negate="no-labels",
+    )
 
 
 @dataclass(frozen=True)
@@ -69,11 +73,11 @@ class MeshOptions:
     """``mesh``: a labelled triangle mesh (.ply, .glb or .obj) fused from rendered depth (TSDF)."""
 
     views: int | None = option(None, "Virtual cameras fused besides the input ones (default 12).")
-    voxel_size: float | None = option(None, "TSDF voxel edge in scene units (default: the scene's longest "
-                                            "side / 256).")
+    voxel_size: float | None = option(None, "TSDF voxel edge in scene units (default: the scene's longest side / 256).")
     trunc: float | None = option(None, "TSDF truncation distance (default: 4 voxels).")
-    min_component: float | None = option(None, "Drop connected components with fewer than this fraction of the "
-                                               "faces (default 0.01).")
+    min_component: float | None = option(
+        None, "Drop connected components with fewer than this fraction of the faces (default 0.01)."
+    )
 
 
 @dataclass(frozen=True)

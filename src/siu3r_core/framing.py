@@ -11,6 +11,7 @@ Label maps go back to the original frame by nearest-neighbour lookup (ids are ne
 bilinear that uses only valid neighbours and falls back to the nearest one across depth edges. Original pixels
 the model never saw (outside a centre crop) get 0 = unknown.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -66,8 +67,7 @@ class ImageFrame:
     def model_to_original(self, uv: np.ndarray) -> np.ndarray:
         """[..., 2] continuous model pixels -> original pixels."""
         uv = np.asarray(uv, dtype=np.float64)
-        return np.stack([(uv[..., 0] - self.offset_x) / self.scale_x, (uv[..., 1] - self.offset_y) / self.scale_y],
-                        -1)
+        return np.stack([(uv[..., 0] - self.offset_x) / self.scale_x, (uv[..., 1] - self.offset_y) / self.scale_y], -1)
 
     def window_in_original(self) -> tuple[float, float, float, float]:
         """(x0, y0, x1, y1): the part of the original image the model sees, in continuous original pixels."""
@@ -82,8 +82,12 @@ class ImageFrame:
     def image_mask_in_model(self) -> np.ndarray:
         """[h, w] bool: model pixels whose centre shows the original image (False on letterbox bands)."""
         rows, cols = self._model_to_original_centres()
-        return (rows[:, None] >= 0) & (rows[:, None] < self.original_height) & \
-            (cols[None, :] >= 0) & (cols[None, :] < self.original_width)
+        return (
+            (rows[:, None] >= 0)
+            & (rows[:, None] < self.original_height)
+            & (cols[None, :] >= 0)
+            & (cols[None, :] < self.original_width)
+        )
 
     def _model_to_original_centres(self) -> tuple[np.ndarray, np.ndarray]:
         u = (np.arange(self.model_width) + 0.5 - self.offset_x) / self.scale_x
@@ -93,17 +97,29 @@ class ImageFrame:
     # ------------------------------------------------------------------------------------------------ JSON
     def to_json(self) -> dict:
         return {
-            "width": self.original_width, "height": self.original_height,
+            "width": self.original_width,
+            "height": self.original_height,
             "K_pixels": np.asarray(self.K_original, dtype=np.float64).tolist(),
-            "crop": self.mode, "scale": [self.scale_x, self.scale_y], "offset": [self.offset_x, self.offset_y],
+            "crop": self.mode,
+            "scale": [self.scale_x, self.scale_y],
+            "offset": [self.offset_x, self.offset_y],
             "visible_fraction": round(self.visible_fraction(), 6),
         }
 
     @classmethod
     def from_json(cls, d: dict, model_width: int, model_height: int) -> "ImageFrame":
-        return cls(int(d["width"]), int(d["height"]), int(model_width), int(model_height), str(d["crop"]),
-                   float(d["scale"][0]), float(d["scale"][1]), float(d["offset"][0]), float(d["offset"][1]),
-                   np.asarray(d["K_pixels"], dtype=np.float64))
+        return cls(
+            int(d["width"]),
+            int(d["height"]),
+            int(model_width),
+            int(model_height),
+            str(d["crop"]),
+            float(d["scale"][0]),
+            float(d["scale"][1]),
+            float(d["offset"][0]),
+            float(d["offset"][1]),
+            np.asarray(d["K_pixels"], dtype=np.float64),
+        )
 
     # ------------------------------------------------------------------------------------------------ maps
     def _sample_positions(self, rows: slice | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -138,8 +154,10 @@ class ImageFrame:
         The inverse of :meth:`labels_to_original` on every model pixel whose centre lies in the image."""
         values = np.asarray(values)
         if values.shape[:2] != (self.original_height, self.original_width):
-            raise ValueError(f"expected an original-frame map of {self.original_height}x{self.original_width}, "
-                             f"got {values.shape[0]}x{values.shape[1]}")
+            raise ValueError(
+                f"expected an original-frame map of {self.original_height}x{self.original_width}, "
+                f"got {values.shape[0]}x{values.shape[1]}"
+            )
         rows, cols = self._model_to_original_centres()
         ri, ci = np.floor(rows).astype(np.int64), np.floor(cols).astype(np.int64)
         ok_r, ok_c = (ri >= 0) & (ri < self.original_height), (ci >= 0) & (ci < self.original_width)
@@ -188,8 +206,9 @@ class ImageFrame:
                     den += wt
                     lo = np.where(val > 0, np.minimum(lo, val), lo)
                     hi = np.maximum(hi, val)
-            nearest = d[np.ix_(np.clip(np.floor(v).astype(np.int64), 0, h - 1),
-                               np.clip(np.floor(u).astype(np.int64), 0, w - 1))]
+            nearest = d[
+                np.ix_(np.clip(np.floor(v).astype(np.int64), 0, h - 1), np.clip(np.floor(u).astype(np.int64), 0, w - 1))
+            ]
             with np.errstate(invalid="ignore", divide="ignore"):
                 blended = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
                 edge = hi > lo * DEPTH_EDGE_RATIO
@@ -204,8 +223,13 @@ class ImageFrame:
         v, u = self._sample_positions()
         map_x = np.broadcast_to((u - 0.5).astype(np.float32)[None, :], (len(v), len(u)))
         map_y = np.broadcast_to((v - 0.5).astype(np.float32)[:, None], (len(v), len(u)))
-        out = cv2.remap(np.ascontiguousarray(img.astype(np.float32)), np.ascontiguousarray(map_x),
-                        np.ascontiguousarray(map_y), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out = cv2.remap(
+            np.ascontiguousarray(img.astype(np.float32)),
+            np.ascontiguousarray(map_x),
+            np.ascontiguousarray(map_y),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
         out = out.reshape(len(v), len(u), *img.shape[2:])
         inside = ((v >= 0) & (v < self.model_height))[:, None] & ((u >= 0) & (u < self.model_width))[None, :]
         out = np.where(inside.reshape(inside.shape + (1,) * (out.ndim - 2)), out, 0)
@@ -218,12 +242,14 @@ class ImageFrame:
 
     def _check_model_shape(self, a: np.ndarray) -> None:
         if a.shape[:2] != (self.model_height, self.model_width):
-            raise ValueError(f"map of shape {a.shape[:2]} is not at the model resolution "
-                             f"{self.model_height}x{self.model_width}")
+            raise ValueError(
+                f"map of shape {a.shape[:2]} is not at the model resolution {self.model_height}x{self.model_width}"
+            )
 
 
-def fit_image(image: np.ndarray, K: np.ndarray, size: int | tuple[int, int], mode: str = "center"
-              ) -> tuple[np.ndarray, ImageFrame]:
+def fit_image(
+    image: np.ndarray, K: np.ndarray, size: int | tuple[int, int], mode: str = "center"
+) -> tuple[np.ndarray, ImageFrame]:
     """Resize + centre-crop (``"center"``) or resize + letterbox (``"pad"``) an image to the model's size.
 
     Args:

@@ -1,4 +1,5 @@
 """Run ``Predictor`` on one scene and write its bundle (shared by ``siu3r infer`` and batch runs)."""
+
 from __future__ import annotations
 
 import json
@@ -25,13 +26,18 @@ def check_image_path(path: Path, kind: str = "image") -> None:
     if reason is not None:
         raise BadInputError(path, reason.replace("image file", f"{kind} file"))
     if path.stat().st_size == 0:
-        raise BadInputError(path, f"empty file (0 bytes), not an {kind}" if kind == "image" else
-                            f"empty file (0 bytes), not a {kind}")
+        raise BadInputError(
+            path, f"empty file (0 bytes), not an {kind}" if kind == "image" else f"empty file (0 bytes), not a {kind}"
+        )
 
 
-def check_scene_inputs(paths: Sequence[str | Path], intrinsics: IntrinsicsSpec | None = None,
-                       texts: Sequence[str] = (), n_frames: int | None = None,
-                       frames_at: Sequence[float] | None = None) -> str:
+def check_scene_inputs(
+    paths: Sequence[str | Path],
+    intrinsics: IntrinsicsSpec | None = None,
+    texts: Sequence[str] = (),
+    n_frames: int | None = None,
+    frames_at: Sequence[float] | None = None,
+) -> str:
     """Everything about one scene's inputs that needs no model, checked before it loads. Returns "video" (one
     video file) or "images" (two or more images).
 
@@ -45,16 +51,16 @@ def check_scene_inputs(paths: Sequence[str | Path], intrinsics: IntrinsicsSpec |
         raise BadInputError(None, "no input: give two or more images or one video")
     if videos and len(paths) > 1:
         what = "several videos" if len(videos) == len(paths) else "a mix of videos and images"
-        raise BadInputError(videos[0], f"{what} given: one scene is either one video or two or more images "
-                                       "(make one scene per video)")
+        raise BadInputError(
+            videos[0], f"{what} given: one scene is either one video or two or more images (make one scene per video)"
+        )
     for t in texts:
         if not t.strip():
             raise ParameterError("text", f"{{text}} must be a non-empty sentence, got {t!r}")
     if videos:
         check_image_path(paths[0], "video")
         if frames_at is None and n_frames is not None and n_frames < 2:
-            raise ParameterError("n_frames", f"{{n_frames}} must be at least 2 (got {n_frames}): SIU3R needs two "
-                                             "views")
+            raise ParameterError("n_frames", f"{{n_frames}} must be at least 2 (got {n_frames}): SIU3R needs two views")
         if frames_at is not None and len(frames_at) < 2:
             raise ParameterError("frames_at", f"{{frames_at}} needs at least 2 times (got {len(frames_at)})")
         open_video(paths[0])[0].release()  # an unreadable file fails here, before the model loads
@@ -62,9 +68,11 @@ def check_scene_inputs(paths: Sequence[str | Path], intrinsics: IntrinsicsSpec |
             read_intrinsics_file(Path(intrinsics.file), len(frames_at) if frames_at is not None else n_frames or 2)
         return "video"
     if n_frames is not None or frames_at is not None:
-        raise ParameterError("frames_at" if frames_at is not None else "n_frames",
-                             f"{{{'frames_at' if frames_at is not None else 'n_frames'}}} applies to a video input, "
-                             "not to images", paths[0])
+        raise ParameterError(
+            "frames_at" if frames_at is not None else "n_frames",
+            f"{{{'frames_at' if frames_at is not None else 'n_frames'}}} applies to a video input, not to images",
+            paths[0],
+        )
     if len(paths) < 2:
         raise BadInputError(paths[0], "SIU3R needs at least 2 images of the scene (got 1), or one video")
     for p in paths:
@@ -88,14 +96,21 @@ def orbit_animation(pred: Prediction, class_table) -> dict[str, bytes]:
     return {f"orbit.{ext}": data for ext, data in encode_animation(np.stack(frames)).items()}
 
 
-def run_scene(predictor: Predictor, images: Sequence[str | Path], out: str | Path, texts: Sequence[str] = (),
-              intrinsics: IntrinsicsSpec | None = None, orbit: int = 0, overwrite: bool = False,
-              n_frames: int | None = None, frames_at: Sequence[float] | None = None) -> tuple[Prediction, float]:
+def run_scene(
+    predictor: Predictor,
+    images: Sequence[str | Path],
+    out: str | Path,
+    texts: Sequence[str] = (),
+    intrinsics: IntrinsicsSpec | None = None,
+    orbit: int = 0,
+    overwrite: bool = False,
+    n_frames: int | None = None,
+    frames_at: Sequence[float] | None = None,
+) -> tuple[Prediction, float]:
     """Predict one scene (two or more images, or one video: ``n_frames`` keyframes, default 2, or the frames at
     ``frames_at`` seconds) and write its bundle to ``out`` atomically. Returns the prediction and the write time."""
     if check_scene_inputs(images, intrinsics, texts, n_frames, frames_at) == "video":
-        pred = predictor.predict_video(images[0], list(texts), n_frames or 2, frames_at, intrinsics,
-                                       orbit_views=orbit)
+        pred = predictor.predict_video(images[0], list(texts), n_frames or 2, frames_at, intrinsics, orbit_views=orbit)
     else:
         pred = predictor.predict(list(images), intrinsics, texts=list(texts), orbit_views=orbit)
     t = time.perf_counter()
@@ -126,8 +141,12 @@ def completed_bundle(out: str | Path, inputs: Sequence[str | Path]) -> bool:
     video = prov.get("video")
     recorded = [video.get("path")] if isinstance(video, dict) else list(prov.get("inputs") or [])
     if [_same_path(p) for p in recorded] != [_same_path(p) for p in inputs]:
-        raise ParameterError("resume", f"holds a bundle of other inputs ({', '.join(map(str, recorded))}); {{resume}} "
-                                       "skips only a scene already made from the same inputs", out)
+        raise ParameterError(
+            "resume",
+            f"holds a bundle of other inputs ({', '.join(map(str, recorded))}); {{resume}} "
+            "skips only a scene already made from the same inputs",
+            out,
+        )
     return True
 
 

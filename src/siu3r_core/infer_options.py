@@ -3,6 +3,7 @@ intrinsics resolver take them): where the intrinsics come from, and how photos a
 
 Light on purpose (no numpy, no torch): ``siu3r infer --help`` reads it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -26,20 +27,25 @@ class IntrinsicsSpec:
     cx: Sequence[float] | None = option(None, "Principal point x in original pixels.")
     cy: Sequence[float] | None = option(None, "Principal point y in original pixels.")
     fov_deg: float | None = option(None, "Horizontal field of view in degrees.", flag="fov")
-    file: Path | str | None = option(None, "cameras.json, a JSON with fx/fy/cx/cy, or COLMAP cameras.txt.",
-                                     flag="intrinsics")
+    file: Path | str | None = option(
+        None, "cameras.json, a JSON with fx/fy/cx/cy, or COLMAP cameras.txt.", flag="intrinsics"
+    )
 
     def __post_init__(self) -> None:
         """Refuse sources that contradict each other instead of silently ignoring one of them."""
         given = [n for n in ("fx", "fy", "cx", "cy") if getattr(self, n)]
         if self.file is not None and (given or self.fov_deg is not None):
             others = given + (["fov_deg"] if self.fov_deg is not None else [])
-            raise ParameterError(["file", *others], "{file} conflicts with " + ", ".join(_ref(o) for o in others)
-                                 + ": give one source of intrinsics")
+            raise ParameterError(
+                ["file", *others],
+                "{file} conflicts with " + ", ".join(_ref(o) for o in others) + ": give one source of intrinsics",
+            )
         focal = [g for g in given if g in ("fx", "fy")]
         if self.fov_deg is not None and focal:
-            raise ParameterError(["fov_deg", *focal], "{fov_deg} conflicts with " + " and ".join(map(_ref, focal))
-                                 + ": both set the focal length")
+            raise ParameterError(
+                ["fov_deg", *focal],
+                "{fov_deg} conflicts with " + " and ".join(map(_ref, focal)) + ": both set the focal length",
+            )
 
 
 def _ref(param: str) -> str:
@@ -52,13 +58,20 @@ class FramingOptions:
     """How photos are fitted to the model's square input, and at which size the per-view maps are written
     (``Predictor(crop=..., output_size=...)``)."""
 
-    output_size: OutputSize = option("original", "Per-view maps (depth, semantic, instance, panoptic, text) at "
-                                                 "each photo's own size and framing (original; pixels the model "
-                                                 "did not see are 0 = unknown) or at the model's resolution "
-                                                 "(model).")
+    output_size: OutputSize = option(
+        "original",
+        "Per-view maps (depth, semantic, instance, panoptic, text) at "
+        "each photo's own size and framing (original; pixels the model "
+        "did not see are 0 = unknown) or at the model's resolution "
+        "(model).",
+    )
 
-    crop: CropMode = option("center", "Fit photos to the model's square input by a centre crop (center; warns "
-                                      "when it drops over 10%) or by letterboxing the whole photo (pad).")
+    crop: CropMode = option(
+        "center",
+        "Fit photos to the model's square input by a centre crop (center; warns "
+        "when it drops over 10%) or by letterboxing the whole photo (pad).",
+    )
+
     def __post_init__(self) -> None:
         check_choices(self)
 
@@ -73,12 +86,20 @@ class LiftingConfig:
     mask_threshold: float = option(0.5, "2D-only decoding: a segment's mask threshold.", cli=False)
     overlap_threshold: float = option(0.8, "2D-only decoding: argmax area / thresholded area.", cli=False)
     text_mask_threshold: float = option(0.5, "Text-referred masks: mask threshold.", cli=False)
-    aggregation: bool = option(True, "2D-only decoding (no multi-view mask aggregation), as the authors' "
-                                     "inference.py.", negate="no-aggregation")
+    aggregation: bool = option(
+        True,
+        "2D-only decoding (no multi-view mask aggregation), as the authors' inference.py.",
+        negate="no-aggregation",
+    )
 
     def __post_init__(self) -> None:
-        for name in ("class_threshold", "pixel_threshold", "mask_threshold", "overlap_threshold",
-                     "text_mask_threshold"):
+        for name in (
+            "class_threshold",
+            "pixel_threshold",
+            "mask_threshold",
+            "overlap_threshold",
+            "text_mask_threshold",
+        ):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:  # NaN fails too
                 raise ParameterError(name, f"{{{name}}} must be between 0 and 1 (got {value})")
@@ -88,19 +109,23 @@ class LiftingConfig:
 class PrecisionOptions:
     """The network's arithmetic (``Predictor(precision=...)``; ``chosen`` is the value it takes)."""
 
-    precision: Precision = option("auto", "auto | exact | fast. fast = decoder + DPT heads in bf16: 0.66x of "
-                                          "exact's forward time on CPUs with AVX512-BF16/AMX, 3.9x slower where "
-                                          "bf16 is emulated (AVX2-only CPUs); the network's labels stay exact's, "
-                                          "the lifted labels move with the bf16 geometry (82-91% kept by the "
-                                          "bundled tiny model on the examples). auto = fast only for the large "
-                                          "model where bf16 is native (those CPUs, CUDA from sm_80), else exact.")
+    precision: Precision = option(
+        "auto",
+        "auto | exact | fast. fast = decoder + DPT heads in bf16: 0.66x of "
+        "exact's forward time on CPUs with AVX512-BF16/AMX, 3.9x slower where "
+        "bf16 is emulated (AVX2-only CPUs); the network's labels stay exact's, "
+        "the lifted labels move with the bf16 geometry (82-91% kept by the "
+        "bundled tiny model on the examples). auto = fast only for the large "
+        "model where bf16 is native (those CPUs, CUDA from sm_80), else exact.",
+    )
     fast: bool = option(False, "Same as {precision} fast.")
 
     def __post_init__(self) -> None:
         check_choices(self)
         if self.fast and self.precision not in ("auto", "fast"):
-            raise ParameterError(["fast", "precision"], "{fast} is {precision} fast; it contradicts {precision} "
-                                                        f"{self.precision}")
+            raise ParameterError(
+                ["fast", "precision"], f"{{fast}} is {{precision}} fast; it contradicts {{precision}} {self.precision}"
+            )
 
     @property
     def chosen(self) -> str:

@@ -3,6 +3,7 @@
 Everything here is in **original-image pixels** (before the model's resize + centre crop), pixel-centre
 convention (top-left pixel centre at (0.5, 0.5)).
 """
+
 from __future__ import annotations
 
 import json
@@ -39,8 +40,14 @@ COLMAP_MODELS: dict[str, tuple[int, tuple[int, int, int, int], tuple[int, ...]]]
     "FULL_OPENCV": (12, (0, 1, 2, 3), tuple(range(4, 12))),
 }
 # models whose projection is not a pinhole at all: a pinhole K from them would be wrong everywhere
-COLMAP_FISHEYE = ("SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "OPENCV_FISHEYE", "THIN_PRISM_FISHEYE", "FOV",
-                  "RAD_TAN_THIN_PRISM_FISHEYE")
+COLMAP_FISHEYE = (
+    "SIMPLE_RADIAL_FISHEYE",
+    "RADIAL_FISHEYE",
+    "OPENCV_FISHEYE",
+    "THIN_PRISM_FISHEYE",
+    "FOV",
+    "RAD_TAN_THIN_PRISM_FISHEYE",
+)
 ASPECT_TOLERANCE = 0.01  # a camera of another size is rescaled when its aspect ratio matches within 1%
 
 
@@ -58,41 +65,52 @@ def _colmap_camera(path: Path, n: int, line: str) -> FileCamera:
     p = line.split()
     where = f"line {n}"
     if len(p) < 4:
-        raise BadInputError(path, f"{where}: a COLMAP camera line is CAMERA_ID MODEL WIDTH HEIGHT PARAMS..., "
-                                  f"got {line.strip()!r}")
+        raise BadInputError(
+            path, f"{where}: a COLMAP camera line is CAMERA_ID MODEL WIDTH HEIGHT PARAMS..., got {line.strip()!r}"
+        )
     cam_id, model = p[0], p[1].upper()
     if model in COLMAP_FISHEYE:
-        raise BadInputError(path, f"{where}: camera {cam_id} is a {model} (fisheye) camera; siu3r needs pinhole "
-                                  "images: undistort them first (e.g. colmap image_undistorter)")
+        raise BadInputError(
+            path,
+            f"{where}: camera {cam_id} is a {model} (fisheye) camera; siu3r needs pinhole "
+            "images: undistort them first (e.g. colmap image_undistorter)",
+        )
     if model not in COLMAP_MODELS:
-        raise BadInputError(path, f"{where}: unknown COLMAP camera model {p[1]!r} (siu3r reads "
-                                  f"{', '.join(COLMAP_MODELS)})")
+        raise BadInputError(
+            path, f"{where}: unknown COLMAP camera model {p[1]!r} (siu3r reads {', '.join(COLMAP_MODELS)})"
+        )
     count, (ifx, ify, icx, icy), dist = COLMAP_MODELS[model]
     try:
         width, height = int(p[2]), int(p[3])
         vals = [float(x) for x in p[4:]]
     except ValueError:
-        raise BadInputError(path, f"{where}: WIDTH and HEIGHT must be integers and the parameters numbers, "
-                                  f"got {line.strip()!r}") from None
+        raise BadInputError(
+            path, f"{where}: WIDTH and HEIGHT must be integers and the parameters numbers, got {line.strip()!r}"
+        ) from None
     if len(vals) != count:
-        raise BadInputError(path, f"{where}: a {model} camera has {count} parameters, this line gives "
-                                  f"{len(vals)}")
+        raise BadInputError(path, f"{where}: a {model} camera has {count} parameters, this line gives {len(vals)}")
     if width <= 0 or height <= 0:
         raise BadInputError(path, f"{where}: camera size {width}x{height} must be positive")
-    cam = FileCamera(np.array([[vals[ifx], 0, vals[icx]], [0, vals[ify], vals[icy]], [0, 0, 1]], dtype=np.float64),
-                     (width, height), f"camera {cam_id} ({model})")
+    cam = FileCamera(
+        np.array([[vals[ifx], 0, vals[icx]], [0, vals[ify], vals[icy]], [0, 0, 1]], dtype=np.float64),
+        (width, height),
+        f"camera {cam_id} ({model})",
+    )
     coeffs = [vals[i] for i in dist]
     if any(c != 0.0 for c in coeffs):
-        cam.warnings.append(f"{path}: camera {cam_id} ({model}) has lens distortion ({', '.join(f'{c:g}' for c in coeffs)}) "
-                            "that siu3r does not model; it is ignored, so geometry is only approximate: undistort "
-                            "the photos first (e.g. colmap image_undistorter) for accurate results")
+        cam.warnings.append(
+            f"{path}: camera {cam_id} ({model}) has lens distortion ({', '.join(f'{c:g}' for c in coeffs)}) "
+            "that siu3r does not model; it is ignored, so geometry is only approximate: undistort "
+            "the photos first (e.g. colmap image_undistorter) for accurate results"
+        )
     return cam
 
 
 def _json_camera(path: Path, item: object, where: str) -> FileCamera:
     if not isinstance(item, dict):
-        raise BadInputError(path, f"{where}: expected an object with fx, fy, cx, cy (or K_pixels), got "
-                                  f"{type(item).__name__}")
+        raise BadInputError(
+            path, f"{where}: expected an object with fx, fy, cx, cy (or K_pixels), got {type(item).__name__}"
+        )
     if isinstance(item.get("original"), dict):  # a bundle's cameras.json: the camera of the photo, not the crop
         item = item["original"]
     size = None
@@ -126,13 +144,18 @@ def read_intrinsics_file(path: Path, n: int) -> list[FileCamera]:
 
     reason = not_a_file_reason(path)
     if reason is not None:
-        raise BadInputError(path, "no such intrinsics file" if reason == "no such image file" else
-                            reason.replace("an image file", "an intrinsics file"))
+        raise BadInputError(
+            path,
+            "no such intrinsics file"
+            if reason == "no such image file"
+            else reason.replace("an image file", "an intrinsics file"),
+        )
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
-        raise BadInputError(path, f"not a UTF-8 text file (byte {exc.start}); expected cameras.json or COLMAP "
-                                  "cameras.txt") from None
+        raise BadInputError(
+            path, f"not a UTF-8 text file (byte {exc.start}); expected cameras.json or COLMAP cameras.txt"
+        ) from None
     except OSError as exc:
         raise BadInputError(path, f"cannot be read ({exc.strerror or exc})") from None
     cams: list[FileCamera] = []
@@ -147,8 +170,10 @@ def read_intrinsics_file(path: Path, n: int) -> list[FileCamera]:
             cams = [_json_camera(path, v, f"views[{i}]") for i, v in enumerate(data["views"])]
         else:
             items = data if isinstance(data, list) else [data]
-            cams = [_json_camera(path, it, f"camera {i}" if isinstance(data, list) else "camera")
-                    for i, it in enumerate(items)]
+            cams = [
+                _json_camera(path, it, f"camera {i}" if isinstance(data, list) else "camera")
+                for i, it in enumerate(items)
+            ]
     else:
         for num, line in enumerate(text.splitlines(), 1):
             if not line.strip() or line.lstrip().startswith("#"):
@@ -170,8 +195,11 @@ def _fit_to_image(path: Path, cam: FileCamera, w: int, h: int, notes: list[str])
         return cam.K
     cw, ch = cam.size
     if abs((cw / ch) / (w / h) - 1.0) > ASPECT_TOLERANCE:
-        raise BadInputError(path, f"{cam.label or 'camera'} is for {cw}x{ch} images but the photo is {w}x{h} "
-                                  "(another aspect ratio: cropped, or another camera); give intrinsics for this size")
+        raise BadInputError(
+            path,
+            f"{cam.label or 'camera'} is for {cw}x{ch} images but the photo is {w}x{h} "
+            "(another aspect ratio: cropped, or another camera); give intrinsics for this size",
+        )
     sx, sy = w / cw, h / ch
     k = cam.K.copy()
     k[0, :] *= sx
@@ -180,8 +208,9 @@ def _fit_to_image(path: Path, cam: FileCamera, w: int, h: int, notes: list[str])
     return k
 
 
-def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[ImageInfo],
-                       warnings: list[str] | None = None) -> tuple[list[np.ndarray], list[str]]:
+def resolve_intrinsics(
+    spec: IntrinsicsSpec, image_infos: Sequence[ImageInfo], warnings: list[str] | None = None
+) -> tuple[list[np.ndarray], list[str]]:
     """Pixel K per view for the original images, and a note per view saying where it came from. What the user
     should know (a camera rescaled to the photo's size, lens distortion that is ignored) is appended to
     ``warnings`` when given."""
@@ -205,8 +234,9 @@ def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[ImageInfo],
                 note = "intrinsics from --fx/--fy"
             elif spec.fov_deg is not None:
                 if not 1.0 < spec.fov_deg < 179.0:
-                    raise ParameterError("fov_deg", "{fov_deg} must be between 1 and 179 degrees, "
-                                                    f"got {spec.fov_deg}")
+                    raise ParameterError(
+                        "fov_deg", f"{{fov_deg}} must be between 1 and 179 degrees, got {spec.fov_deg}"
+                    )
                 f_x = f_y = 0.5 * w / math.tan(math.radians(spec.fov_deg) / 2)
                 note = f"intrinsics from --fov {spec.fov_deg:g}"
             elif image_infos[v].focal_35mm:
@@ -225,8 +255,9 @@ def resolve_intrinsics(spec: IntrinsicsSpec, image_infos: Sequence[ImageInfo],
     return ks, notes
 
 
-def check_intrinsics(ks: Sequence[np.ndarray], image_infos: Sequence[ImageInfo],
-                     sources: Sequence[str] | None = None) -> None:
+def check_intrinsics(
+    ks: Sequence[np.ndarray], image_infos: Sequence[ImageInfo], sources: Sequence[str] | None = None
+) -> None:
     """Refuse a K (pixel units of the image ``image_infos[v]`` describes: path, width, height) that no camera has:
     non-positive or non-finite focal, an absurd field of view or aspect, a principal point far off the image.
     ``sources`` (one note per view, as ``resolve_intrinsics`` gives) say in the message where K came from."""
@@ -237,8 +268,10 @@ def check_intrinsics(ks: Sequence[np.ndarray], image_infos: Sequence[ImageInfo],
         if sources:
             src = f" ({sources[v]})"
             if sources[v].startswith("intrinsics: default"):  # say so: the user gave nothing that could be wrong
-                src = (f" (from the default field of view, fx = {DEFAULT_NORMALIZED_FOCAL:.3g} x the shorter side, "
-                       "as no focal length was given: pass the real {fx} or {fov_deg})")
+                src = (
+                    f" (from the default field of view, fx = {DEFAULT_NORMALIZED_FOCAL:.3g} x the shorter side, "
+                    "as no focal length was given: pass the real {fx} or {fov_deg})"
+                )
                 params = ("fx", "fov_deg")
 
         path = image_infos[v].path
@@ -246,8 +279,12 @@ def check_intrinsics(ks: Sequence[np.ndarray], image_infos: Sequence[ImageInfo],
             raise _refusal(path, f"focal length must be positive and finite (fx={f_x}, fy={f_y})", src, params)
         hfov = 2 * math.degrees(math.atan(w / (2 * f_x)))
         if not 5.0 <= hfov <= 170.0 or not 0.2 < f_x / f_y < 5.0:
-            raise _refusal(path, f"absurd intrinsics: fx={f_x:g}, fy={f_y:g} give a {hfov:.1f} degree field of view "
-                                 f"for a {w}x{h} image", src, params)
+            raise _refusal(
+                path,
+                f"absurd intrinsics: fx={f_x:g}, fy={f_y:g} give a {hfov:.1f} degree field of view for a {w}x{h} image",
+                src,
+                params,
+            )
         if not (-0.5 * w <= c_x <= 1.5 * w and -0.5 * h <= c_y <= 1.5 * h):
             raise _refusal(path, f"principal point ({c_x:g}, {c_y:g}) is far outside the {w}x{h} image", src, params)
 
@@ -266,6 +303,7 @@ def as_intrinsics_list(K, n: int) -> list[np.ndarray]:
     if k.shape == (3, 3):
         k = np.broadcast_to(k, (n, 3, 3))
     if k.shape != (n, 3, 3):
-        raise BadInputError(None, f"K must be [3, 3] or [{n}, 3, 3] pixel intrinsics for {n} images "
-                                  f"(got shape {list(k.shape)})")
+        raise BadInputError(
+            None, f"K must be [3, 3] or [{n}, 3, 3] pixel intrinsics for {n} images (got shape {list(k.shape)})"
+        )
     return [np.array(m) for m in k]

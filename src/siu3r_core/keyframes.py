@@ -22,6 +22,7 @@ Two streaming passes over the file (``io.video_frames``), so memory does not gro
 Hand-picked times (``frames_at``) skip the analysis. Every failure is a ``BadInputError`` that says why: a single
 frame, all frames blurred, no two frames that overlap, a camera that gives no parallax.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -111,8 +112,12 @@ class PairStats:
         return self.overlap * self.flow if self.valid else 0.0
 
     def to_json(self) -> dict:
-        return {"overlap": round(self.overlap, 4), "parallax": round(self.parallax, 5), "flow": round(self.flow, 5),
-                "matches": self.matches}
+        return {
+            "overlap": round(self.overlap, 4),
+            "parallax": round(self.parallax, 5),
+            "flow": round(self.flow, 5),
+            "matches": self.matches,
+        }
 
 
 NO_MATCH = PairStats(0.0, 0.0, 0.0, 0)
@@ -185,8 +190,10 @@ class Keyframes:
             "selection": self.method,
             "decoded_frames": self.decoded_frames,
             "candidates": self.candidates,
-            "keyframes": [{"view": n, "frame": f.index, "time_s": round(f.time_s, 4), "sharpness": round(s, 6)}
-                          for n, f, s in zip(self.names, self.frames, self.sharpness)],
+            "keyframes": [
+                {"view": n, "frame": f.index, "time_s": round(f.time_s, 4), "sharpness": round(s, 6)}
+                for n, f, s in zip(self.names, self.frames, self.sharpness)
+            ],
             "pairs": [p.to_json() for p in self.pairs],
         }
 
@@ -218,8 +225,11 @@ def pool_pairs(cands: list[Candidate], n: int, path) -> tuple[list[Candidate], d
     sharp = np.array([c.sharpness for c in cands])
     usable = [i for i, s in enumerate(sharp) if s >= BLUR_THRESHOLD]
     if not usable:
-        raise BadInputError(path, f"every frame is blurred (sharpest: variance of Laplacian {sharp.max():.2e}, "
-                                  f"need {BLUR_THRESHOLD:.0e}): hold the camera steadier or add light")
+        raise BadInputError(
+            path,
+            f"every frame is blurred (sharpest: variance of Laplacian {sharp.max():.2e}, "
+            f"need {BLUR_THRESHOLD:.0e}): hold the camera steadier or add light",
+        )
     ref = float(np.percentile(sharp[usable], 90))
     usable = [i for i in usable if sharp[i] >= RELATIVE_BLUR * ref]
     pool = _spread([cands[i] for i in usable], MATCH_CANDIDATES)
@@ -235,8 +245,9 @@ def pool_pairs(cands: list[Candidate], n: int, path) -> tuple[list[Candidate], d
     return pool, stats
 
 
-def pick(stats: dict[tuple[int, int], PairStats], m: int, n: int, path,
-         score: Callable[[PairStats], float] | None = None) -> list[int]:
+def pick(
+    stats: dict[tuple[int, int], PairStats], m: int, n: int, path, score: Callable[[PairStats], float] | None = None
+) -> list[int]:
     """``n`` of ``m`` pooled frames (indices, unsorted) from their pairs' ``stats``: the best-scoring pair, then
     greedily the frame whose best pair with a chosen one scores highest. ``score``: the rule (default
     ``PairStats.score``; benchmarks re-score logged statistics with other rules)."""
@@ -250,22 +261,33 @@ def pick(stats: dict[tuple[int, int], PairStats], m: int, n: int, path,
         overlapping = [s for s in stats.values() if s.overlap >= MIN_OVERLAP]
         if not overlapping:
             top = max(s.overlap for s in stats.values())
-            raise BadInputError(path, f"no two sharp frames overlap enough to match (best {top:.0%} of features, "
-                                      f"need {MIN_OVERLAP:.0%}): is it one scene, filmed slowly enough?")
+            raise BadInputError(
+                path,
+                f"no two sharp frames overlap enough to match (best {top:.0%} of features, "
+                f"need {MIN_OVERLAP:.0%}): is it one scene, filmed slowly enough?",
+            )
         top = max(s.parallax for s in overlapping)
-        raise BadInputError(path, f"the camera does not move enough for depth: no parallax between any two sharp "
-                                  f"frames (best {top:.2%} of the image diagonal, need {MIN_PARALLAX:.2%}); a static "
-                                  "or only turning camera cannot be reconstructed - walk sideways while filming")
+        raise BadInputError(
+            path,
+            f"the camera does not move enough for depth: no parallax between any two sharp "
+            f"frames (best {top:.2%} of the image diagonal, need {MIN_PARALLAX:.2%}); a static "
+            "or only turning camera cannot be reconstructed - walk sideways while filming",
+        )
     chosen = [best[0], best[1]]
     while len(chosen) < n:
+
         def gain(c: int) -> float:
             if c in chosen or any(st(c, s).parallax < MIN_PARALLAX for s in chosen):
                 return 0.0
             return max(score(st(c, s)) for s in chosen)
+
         c = max(range(m), key=gain)
         if gain(c) <= 0.0:
-            raise BadInputError(path, f"only {len(chosen)} frames overlap and move enough to be views of one scene; "
-                                      f"{n} were asked for (ask for fewer frames)")
+            raise BadInputError(
+                path,
+                f"only {len(chosen)} frames overlap and move enough to be views of one scene; "
+                f"{n} were asked for (ask for fewer frames)",
+            )
         chosen.append(c)
     return chosen
 
@@ -314,8 +336,11 @@ def frames_at_times(path: str | Path, times: Sequence[float]) -> Keyframes:
         n = f.index + 1
     missing = [t for t, i in zip(times, idx) if i not in got]
     if missing:
-        raise ParameterError("frames_at", f"{{frames_at}} {missing[0]:g} s is past the end of the video "
-                                          f"({n} frames decoded, {n / info.fps:.2f} s)", path)
+        raise ParameterError(
+            "frames_at",
+            f"{{frames_at}} {missing[0]:g} s is past the end of the video ({n} frames decoded, {n / info.fps:.2f} s)",
+            path,
+        )
     frames = [got[i] for i in idx]
     return Keyframes(info, frames, [sharpness(_analysis_grey(f.pixels)) for f in frames], "frames_at", 0)
 
@@ -325,6 +350,9 @@ def _analysis_grey(rgb: np.ndarray) -> np.ndarray:
     grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     scale = ANALYSIS_SIDE / max(grey.shape)
     if scale < 1.0:
-        grey = cv2.resize(grey, (max(1, round(grey.shape[1] * scale)), max(1, round(grey.shape[0] * scale))),
-                          interpolation=cv2.INTER_AREA)
+        grey = cv2.resize(
+            grey,
+            (max(1, round(grey.shape[1] * scale)), max(1, round(grey.shape[0] * scale))),
+            interpolation=cv2.INTER_AREA,
+        )
     return grey

@@ -17,6 +17,7 @@ writes) is the official panoptic post-processing of ``siu3r_core.postprocess``.
 Instance ids are compact and the same in every view: stuff classes that occur among the kept queries first (in
 class order), then the kept thing queries in decreasing score.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -82,8 +83,9 @@ def kept_queries(class_logits: torch.Tensor, threshold: float) -> tuple[torch.Te
     return idx, scores[idx], labels[idx]
 
 
-def query_class_maps(class_logits: torch.Tensor, mask_logits: torch.Tensor, queries: torch.Tensor,
-                     size: tuple[int, int]) -> torch.Tensor:
+def query_class_maps(
+    class_logits: torch.Tensor, mask_logits: torch.Tensor, queries: torch.Tensor, size: tuple[int, int]
+) -> torch.Tensor:
     """Z for the given queries: class probability x mask probability.
 
     Args:
@@ -115,8 +117,14 @@ def instance_ids(query_classes: torch.Tensor, class_table: ClassTable) -> tuple[
     return thing_ids, stuff_ids
 
 
-def decode_rendered(z: torch.Tensor, num_classes: int, thing_ids: dict[int, int], stuff_ids: dict[int, int],
-                    class_table: ClassTable, pixel_threshold: float) -> ViewSegmentation:
+def decode_rendered(
+    z: torch.Tensor,
+    num_classes: int,
+    thing_ids: dict[int, int],
+    stuff_ids: dict[int, int],
+    class_table: ClassTable,
+    pixel_threshold: float,
+) -> ViewSegmentation:
     """Decode rendered Z maps.
 
     Args:
@@ -153,9 +161,15 @@ def _gaussians_from_views(seg: ViewSegmentation) -> tuple[torch.Tensor, torch.Te
     return seg.semantic.reshape(-1).clone(), seg.instance.reshape(-1).clone()
 
 
-def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gaussians, cameras: Cameras,
-         class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None,
-         extra: torch.Tensor | None = None) -> LiftResult:
+def lift(
+    class_logits: torch.Tensor,
+    mask_logits: torch.Tensor,
+    gaussians: Gaussians,
+    cameras: Cameras,
+    class_table: ClassTable = SCANNET20,
+    config: LiftingConfig | None = None,
+    extra: torch.Tensor | None = None,
+) -> LiftResult:
     """Algorithm 1 for one sample.
 
     Args:
@@ -185,9 +199,12 @@ def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gauss
     if qk == 0:
         notes.append(f"no query passed the class threshold {config.class_threshold}: nothing is labelled")
     # one pass renders Z (the aggregation) together with the colour and depth of the context views
-    views = render_labelled(gaussians, cameras, aggregated_channels(gz, num_classes, thing_ids, stuff_ids,
-                                                                    class_table, config.pixel_threshold),
-                            extra=extra)
+    views = render_labelled(
+        gaussians,
+        cameras,
+        aggregated_channels(gz, num_classes, thing_ids, stuff_ids, class_table, config.pixel_threshold),
+        extra=extra,
+    )
     seg = ViewSegmentation(views.semantic, views.instance)
     sem_g, ins_g = _gaussians_from_views(seg)
     segments = _segments(seg, idx, scores, classes, thing_ids, stuff_ids, class_table)
@@ -195,12 +212,19 @@ def lift(class_logits: torch.Tensor, mask_logits: torch.Tensor, gaussians: Gauss
     for pos, c in enumerate(classes.tolist()):
         if (c + 1) in stuff_ids:
             q2i[int(idx[pos])] = stuff_ids[c + 1]
-    return LiftResult("aggregation", idx, scores, classes, segments, seg, sem_g, ins_g, gz, q2i, notes,
-                      context_render=views)
+    return LiftResult(
+        "aggregation", idx, scores, classes, segments, seg, sem_g, ins_g, gz, q2i, notes, context_render=views
+    )
 
 
-def aggregated_channels(gz: torch.Tensor, num_classes: int, thing_ids: dict[int, int], stuff_ids: dict[int, int],
-                        class_table: ClassTable, pixel_threshold: float) -> LabelChannels:
+def aggregated_channels(
+    gz: torch.Tensor,
+    num_classes: int,
+    thing_ids: dict[int, int],
+    stuff_ids: dict[int, int],
+    class_table: ClassTable,
+    pixel_threshold: float,
+) -> LabelChannels:
     """Per-Gaussian Z [N, Qk*(K+1)] as render channels, decoded by :func:`decode_rendered` (context or novel
     views). Without kept queries (Qk = 0) one zero channel stands in and every pixel decodes unlabeled."""
     k1 = num_classes + 1
@@ -210,14 +234,16 @@ def aggregated_channels(gz: torch.Tensor, num_classes: int, thing_ids: dict[int,
 
     def decode(feats: torch.Tensor, alpha: torch.Tensor) -> ViewSegmentation:
         c, h, w, _ = feats.shape
-        return decode_rendered(feats.reshape(c, h, w, qk, k1), num_classes, thing_ids, stuff_ids, class_table,
-                               pixel_threshold)
+        return decode_rendered(
+            feats.reshape(c, h, w, qk, k1), num_classes, thing_ids, stuff_ids, class_table, pixel_threshold
+        )
 
     return LabelChannels(gz, decode)
 
 
-def scene_channels(result: LiftResult, class_table: ClassTable = SCANNET20,
-                   config: LiftingConfig | None = None) -> LabelChannels:
+def scene_channels(
+    result: LiftResult, class_table: ClassTable = SCANNET20, config: LiftingConfig | None = None
+) -> LabelChannels:
     """The channels that label any view of a lifted scene: the lifted Z (aggregation mode), or the per-Gaussian
     labels as one-hot features (2D-only mode)."""
     config = config or LiftingConfig()
@@ -257,9 +283,15 @@ def _segments(seg: ViewSegmentation, idx, scores, classes, thing_ids, stuff_ids,
 def _lift_2d(class_logits, mask_logits, size, idx, scores, classes, class_table, config) -> LiftResult:
     """The 2D-only decoding: the official panoptic post-processing on all views jointly."""
     stuff = [c.id - 1 for c in class_table.classes if not c.is_thing]
-    res = panoptic_postprocess(class_logits[None], mask_logits[None], threshold=config.class_threshold,
-                               mask_threshold=config.mask_threshold, overlap_threshold=config.overlap_threshold,
-                               label_ids_to_fuse=stuff, target_size=size)[0]
+    res = panoptic_postprocess(
+        class_logits[None],
+        mask_logits[None],
+        threshold=config.class_threshold,
+        mask_threshold=config.mask_threshold,
+        overlap_threshold=config.overlap_threshold,
+        label_ids_to_fuse=stuff,
+        target_size=size,
+    )[0]
     segmap = res.segmentation.clamp_min(0)
     semantic = torch.zeros_like(segmap)
     segments: dict[int, SegmentInfo] = {}
@@ -271,10 +303,12 @@ def _lift_2d(class_logits, mask_logits, size, idx, scores, classes, class_table,
             segments[s.id].queries.append(s.query)
             segments[s.id].score = max(segments[s.id].score, s.score)
         else:
-            segments[s.id] = SegmentInfo(s.id, s.label_id + 1, class_table.by_id(s.label_id + 1).is_thing,
-                                         float(s.score), [s.query])
+            segments[s.id] = SegmentInfo(
+                s.id, s.label_id + 1, class_table.by_id(s.label_id + 1).is_thing, float(s.score), [s.query]
+            )
     seg = ViewSegmentation(semantic.to(torch.int32), segmap.to(torch.int32))
     sem_g, ins_g = _gaussians_from_views(seg)
     notes = [] if res.segments else ["no segment passed the 2D post-processing thresholds"]
-    return LiftResult("2d", idx, scores, classes, sorted(segments.values(), key=lambda s: s.id), seg, sem_g, ins_g,
-                      None, q2i, notes)
+    return LiftResult(
+        "2d", idx, scores, classes, sorted(segments.values(), key=lambda s: s.id), seg, sem_g, ins_g, None, q2i, notes
+    )

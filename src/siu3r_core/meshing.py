@@ -8,6 +8,7 @@ The TSDF is our own (numpy) on a narrow band of voxels around the rendered surfa
 
 All geometry is in the bundle's frame (OpenCV axes, metres or the model's units); writers convert (io.mesh_files).
 """
+
 from __future__ import annotations
 
 import math
@@ -130,9 +131,12 @@ def check_grid_memory(shape: tuple[int, int, int], voxel: float, max_bytes: int 
     need = int(np.prod(np.asarray(shape, dtype=np.float64))) * BYTES_PER_VOXEL
     limit = int(available_memory_bytes() * MEMORY_FRACTION) if max_bytes is None else int(max_bytes)
     if need > limit or np.prod(np.asarray(shape, dtype=np.float64)) >= 2**31:
-        raise ParameterError("voxel_size", f"{{voxel_size}} {voxel:.4g} needs a {shape[0]}x{shape[1]}x{shape[2]} "
-                                           f"grid ({need / 2**30:.1f} GiB) but only {limit / 2**30:.1f} GiB may be "
-                                           f"used; choose a larger voxel size")
+        raise ParameterError(
+            "voxel_size",
+            f"{{voxel_size}} {voxel:.4g} needs a {shape[0]}x{shape[1]}x{shape[2]} "
+            f"grid ({need / 2**30:.1f} GiB) but only {limit / 2**30:.1f} GiB may be "
+            f"used; choose a larger voxel size",
+        )
 
 
 # ---------------------------------------------------------------------------------------------------- cameras
@@ -148,11 +152,12 @@ def _cap_directions(axis: np.ndarray, n: int, cap_deg: float) -> np.ndarray:
     cos_t = 1 - (1 - math.cos(math.radians(cap_deg))) * k / n
     sin_t = np.sqrt(np.clip(1 - cos_t**2, 0, 1))
     phi = k * math.pi * (3 - math.sqrt(5))
-    return (cos_t[:, None] * axis + sin_t[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))
+    return cos_t[:, None] * axis + sin_t[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v)
 
 
-def covering_cameras(cameras: Cameras, target: np.ndarray, n: int, cap_deg: float,
-                     distance: float | None = None) -> Cameras:
+def covering_cameras(
+    cameras: Cameras, target: np.ndarray, n: int, cap_deg: float, distance: float | None = None
+) -> Cameras:
     """``n`` virtual cameras looking at ``target`` [3] from directions within ``cap_deg`` of the input cameras'
     mean viewing direction, at the input cameras' mean distance (or ``distance``), with camera 0's intrinsics
     (rendered at most ``MAX_RENDER_SIDE`` pixels) and the input cameras' mean image-down direction."""
@@ -214,16 +219,21 @@ def _render_views(gaussians: Gaussians, cameras: Cameras, depth_edge: float) -> 
     plane = torch.cat([p.extra for p in parts]).double().numpy()  # [C, H, W, 3], alpha-weighted sums
     ys, xs = np.mgrid[0:h, 0:w]
     with np.errstate(divide="ignore", invalid="ignore"):
-        depth = ((plane[..., 0] + (xs + 0.5) * plane[..., 1] + (ys + 0.5) * plane[..., 2])
-                 / alpha).astype(np.float32)
+        depth = ((plane[..., 0] + (xs + 0.5) * plane[..., 1] + (ys + 0.5) * plane[..., 2]) / alpha).astype(np.float32)
     valid = (alpha >= MIN_ALPHA) & np.isfinite(depth) & (depth > 0)
     depth = np.where(valid, depth, np.float32(0))
     # a pixel next to a depth jump larger than depth_edge (or 3 % of the depth) blends two surfaces: its depth
     # lies on neither. The test is the depth's bend, not its spread: a plane seen at a grazing angle is kept
     valid &= ~_edge_pixels(depth, valid, np.maximum(depth_edge, EDGE_DEPTH_FRACTION * depth))
-    return _Views(cameras.extrinsics.double().cpu().numpy(), cameras.pixel_intrinsics().double().cpu().numpy(),
-                  torch.cat([p.rgb for p in parts]).numpy().astype(np.float32), depth, valid,
-                  torch.cat([p.semantic for p in parts]).numpy(), torch.cat([p.instance for p in parts]).numpy())
+    return _Views(
+        cameras.extrinsics.double().cpu().numpy(),
+        cameras.pixel_intrinsics().double().cpu().numpy(),
+        torch.cat([p.rgb for p in parts]).numpy().astype(np.float32),
+        depth,
+        valid,
+        torch.cat([p.semantic for p in parts]).numpy(),
+        torch.cat([p.instance for p in parts]).numpy(),
+    )
 
 
 def _flat_normals(gaussians: Gaussians) -> torch.Tensor:
@@ -275,9 +285,9 @@ def _depth_bend(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     v = np.pad(valid, ((0, 0), (1, 1), (1, 1)))
     h, w = depth.shape[1:]
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = d[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-        b = d[:, 1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
-        ok = v[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w] & v[:, 1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
+        a = d[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+        b = d[:, 1 - dy : 1 - dy + h, 1 - dx : 1 - dx + w]
+        ok = v[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] & v[:, 1 - dy : 1 - dy + h, 1 - dx : 1 - dx + w]
         out = np.maximum(out, np.where(ok, np.abs(a + b - 2 * depth), 0))
     return out
 
@@ -294,8 +304,8 @@ def _edge_pixels(depth: np.ndarray, valid: np.ndarray, limit: np.ndarray) -> np.
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             if dy or dx:
-                nb = d[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-                out |= b[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w] & (np.abs(nb - depth) > limit)
+                nb = d[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+                out |= b[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] & (np.abs(nb - depth) > limit)
     return out & valid
 
 
@@ -389,7 +399,7 @@ def _fuse(views_list: list[_Views], voxel: float, trunc: float, max_memory_bytes
     # a cube is extracted only where all 8 corners were observed (no surface against unknown space)
     cube = seen[:-1, :-1, :-1].copy()
     for dx, dy, dz in ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1), (0, 1, 1), (1, 1, 1)):
-        cube &= seen[dx:shape[0] - 1 + dx, dy:shape[1] - 1 + dy, dz:shape[2] - 1 + dz]
+        cube &= seen[dx : shape[0] - 1 + dx, dy : shape[1] - 1 + dy, dz : shape[2] - 1 + dz]
     mask = np.zeros(shape, bool)
     mask[:-1, :-1, :-1] = cube
     return vol, mask, lo, surface
@@ -415,8 +425,9 @@ def _extract(vol: np.ndarray, mask: np.ndarray, lo: np.ndarray, voxel: float) ->
     if not mask.any() or vol[mask].min() > 0 or vol[mask].max() < 0:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
     # "descent" orients the faces towards the positive side, free space (where the cameras are)
-    verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(voxel, voxel, voxel), mask=mask,
-                                        gradient_direction="descent", allow_degenerate=False)
+    verts, faces, _, _ = marching_cubes(
+        vol, level=0.0, spacing=(voxel, voxel, voxel), mask=mask, gradient_direction="descent", allow_degenerate=False
+    )
     return verts.astype(np.float64) + lo, faces.astype(np.int64)
 
 
@@ -479,8 +490,11 @@ def _vertex_attributes(verts: np.ndarray, views_list: list[_Views], trunc: float
             semantic[~seen] = gaussians.semantic_label.cpu().numpy()[near]
         if gaussians.instance_label is not None:
             instance[~seen] = gaussians.instance_label.cpu().numpy()[near]
-    return (np.clip(np.round(colors * 255), 0, 255).astype(np.uint8), semantic.astype(np.int32),
-            instance.astype(np.int32))
+    return (
+        np.clip(np.round(colors * 255), 0, 255).astype(np.uint8),
+        semantic.astype(np.int32),
+        instance.astype(np.int32),
+    )
 
 
 def _majority(votes: np.ndarray, n: int) -> np.ndarray:
@@ -507,9 +521,16 @@ def _checked_options(options: MeshOptions) -> None:
         raise ParameterError("min_component", f"{{min_component}} must be in [0, 1), got {options.min_component}")
 
 
-def fuse_mesh(gaussians: Gaussians, cameras: Cameras, options: MeshOptions | None = None, *,
-              cap_deg: float = SCENE_CAP_DEG, target: np.ndarray | None = None,
-              distance: float | None = None, what: str = "the scene") -> FusedMesh:
+def fuse_mesh(
+    gaussians: Gaussians,
+    cameras: Cameras,
+    options: MeshOptions | None = None,
+    *,
+    cap_deg: float = SCENE_CAP_DEG,
+    target: np.ndarray | None = None,
+    distance: float | None = None,
+    what: str = "the scene",
+) -> FusedMesh:
     """Fuse ``gaussians`` (with their labels) seen from ``cameras`` plus ``options.views`` virtual cameras into a
     labelled mesh.
 
@@ -529,8 +550,9 @@ def fuse_mesh(gaussians: Gaussians, cameras: Cameras, options: MeshOptions | Non
     voxel = float(options.voxel_size) if options.voxel_size is not None else default_voxel_size(means)
     trunc = float(options.trunc) if options.trunc is not None else TRUNC_VOXELS * voxel
     if trunc < voxel:
-        raise ParameterError(("trunc", "voxel_size"), f"{{trunc}} ({trunc:.4g}) must be at least one voxel "
-                                                      f"({{voxel_size}} {voxel:.4g})")
+        raise ParameterError(
+            ("trunc", "voxel_size"), f"{{trunc}} ({trunc:.4g}) must be at least one voxel ({{voxel_size}} {voxel:.4g})"
+        )
     lo, hi = robust_box(means)
     pad = 2 * trunc
     check_grid_memory(grid_shape(lo - pad, hi + pad, voxel), voxel, options.max_memory_bytes)
@@ -560,8 +582,9 @@ def fuse_mesh(gaussians: Gaussians, cameras: Cameras, options: MeshOptions | Non
     if len(faces) == 0:
         raise BadInputError(None, f"{what}: the fused distance field has no surface at voxel size {voxel:.4g}")
     colors, semantic, instance = _vertex_attributes(verts, views_list, trunc, g)
-    return FusedMesh(verts, faces, colors, semantic, instance, voxel, trunc,
-                     sum(len(v.depth) for v in views_list), removed, notes)
+    return FusedMesh(
+        verts, faces, colors, semantic, instance, voxel, trunc, sum(len(v.depth) for v in views_list), removed, notes
+    )
 
 
 # ---------------------------------------------------------------------------------------------------- scenes
@@ -618,16 +641,18 @@ def segment_gaussians(scene, segment: Segment) -> Gaussians:
     return g.filter(sel)
 
 
-def segment_mesh(scene, segment: Segment, options: MeshOptions | None = None,
-                 min_gaussians: int = MIN_SEGMENT_GAUSSIANS) -> FusedMesh:
+def segment_mesh(
+    scene, segment: Segment, options: MeshOptions | None = None, min_gaussians: int = MIN_SEGMENT_GAUSSIANS
+) -> FusedMesh:
     """One segment's mesh, fused from its own Gaussians only (what other objects hid from the input views is
     there): the input cameras plus virtual ones around the segment, at a distance that frames it; the voxel size
     defaults to the whole scene's, so the parts line up with ``scene_mesh``."""
     options = options or MeshOptions()
     g = segment_gaussians(scene, segment)
     if len(g) < min_gaussians:
-        raise BadInputError(None, f"segment {segment.key} has {len(g)} Gaussians, fewer than the {min_gaussians} "
-                                  f"a surface needs")
+        raise BadInputError(
+            None, f"segment {segment.key} has {len(g)} Gaussians, fewer than the {min_gaussians} a surface needs"
+        )
     means = g.means.detach().cpu().numpy().astype(np.float64)
     lo, hi = robust_box(means)
     radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
@@ -636,9 +661,11 @@ def segment_mesh(scene, segment: Segment, options: MeshOptions | None = None,
     distance = radius / math.tan(half_fov) * 1.1
     if options.voxel_size is None:
         whole = scene.kept_gaussians.means.detach().cpu().numpy().astype(np.float64)
-        options = MeshOptions(options.views, default_voxel_size(whole), options.trunc, options.min_component,
-                              options.max_memory_bytes)
+        options = MeshOptions(
+            options.views, default_voxel_size(whole), options.trunc, options.min_component, options.max_memory_bytes
+        )
     # stuff (walls, floors) is a sheet seen from one side: virtual views stay on the inputs' side of it
     cap = SEGMENT_CAP_DEG if segment.is_thing else SCENE_CAP_DEG
-    return fuse_mesh(g, scene.cameras, options, cap_deg=cap, target=(lo + hi) / 2, distance=distance,
-                     what=f"segment {segment.key}")
+    return fuse_mesh(
+        g, scene.cameras, options, cap_deg=cap, target=(lo + hi) / 2, distance=distance, what=f"segment {segment.key}"
+    )

@@ -11,6 +11,7 @@ Field metadata, written by :func:`option`:
 
 This module imports nothing heavy: the CLI reads it to build ``--help``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -19,12 +20,29 @@ from typing import Any, Literal, get_args, get_origin
 
 from .errors import ParameterError
 
-__all__ = ["option", "choices", "choices_text", "check_choice", "check_choices", "option_fields", "options_from", "Literal",
-           "get_args", "or_list"]
+__all__ = [
+    "option",
+    "choices",
+    "choices_text",
+    "check_choice",
+    "check_choices",
+    "option_fields",
+    "options_from",
+    "Literal",
+    "get_args",
+    "or_list",
+]
 
 
-def option(default: Any = dataclasses.MISSING, help: str = "", *, flag: str | None = None, short: str | None = None,
-           negate: str | None = None, cli: bool = True) -> Any:
+def option(
+    default: Any = dataclasses.MISSING,
+    help: str = "",
+    *,
+    flag: str | None = None,
+    short: str | None = None,
+    negate: str | None = None,
+    cli: bool = True,
+) -> Any:
     """A dataclass field that is a user-facing option (see the module docstring for the metadata)."""
     metadata = {"help": help, "flag": flag, "short": short, "negate": negate, "cli": cli}
     if isinstance(default, (list, dict, set)):

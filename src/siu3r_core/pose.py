@@ -3,6 +3,7 @@
 Each view's Gaussians are predicted per pixel, in the frame of view 0. Their centres and the pixel they came from
 form 2D-3D correspondences, so the pose of view v in view 0's frame follows from PnP with view v's intrinsics.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,8 +28,10 @@ class PoseEstimate:
             return self.note
         if self.inliers == 0:
             return f"pose estimation failed ({self.note}); identity pose used"
-        return (f"pose estimation unreliable ({self.note}, under {MIN_INLIER_FRACTION:.0%}); the low-confidence "
-                f"estimate is kept in cameras.json")
+        return (
+            f"pose estimation unreliable ({self.note}, under {MIN_INLIER_FRACTION:.0%}); the low-confidence "
+            f"estimate is kept in cameras.json"
+        )
 
 
 MIN_INLIER_FRACTION = 0.2
@@ -61,8 +64,16 @@ def pixel_grid(width: int, height: int) -> np.ndarray:
     return np.stack([u.ravel(), v.ravel()], 1)
 
 
-def estimate_pose(points: np.ndarray, K: np.ndarray, width: int, height: int, weights: np.ndarray | None = None,
-                  max_points: int = 4000, reproj_px: float = 2.0, seed: int = 0) -> PoseEstimate:
+def estimate_pose(
+    points: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    weights: np.ndarray | None = None,
+    max_points: int = 4000,
+    reproj_px: float = 2.0,
+    seed: int = 0,
+) -> PoseEstimate:
     """Pose of one view from its pixel-aligned 3D points.
 
     Args:
@@ -86,8 +97,8 @@ def estimate_pose(points: np.ndarray, K: np.ndarray, width: int, height: int, we
     Kc[0, 2] -= 0.5
     Kc[1, 2] -= 0.5
     ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-        obj, img, Kc, None, iterationsCount=1000, reprojectionError=reproj_px, confidence=0.999,
-        flags=cv2.SOLVEPNP_EPNP)
+        obj, img, Kc, None, iterationsCount=1000, reprojectionError=reproj_px, confidence=0.999, flags=cv2.SOLVEPNP_EPNP
+    )
     if not ok or inliers is None or len(inliers) < 6:
         return PoseEstimate(np.eye(4), 0, len(idx), float("nan"), False, "PnP-RANSAC found no consistent pose")
     inl = inliers.ravel()

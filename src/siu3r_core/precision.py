@@ -9,6 +9,7 @@ mode (measured 3.9x slower on an AVX2-only AMD EPYC, docs/PERFORMANCE.md "Precis
 query where that file does not exist; :func:`cuda_native_bf16`: the device capability) and picks fast mode only
 where bf16 is native. The CPU model and flags are also what ``benchmarks/`` print beside every figure.
 """
+
 from __future__ import annotations
 
 import functools
@@ -23,8 +24,17 @@ Precision = Literal["auto", "exact", "fast"]
 PRECISIONS = get_args(Precision)
 
 #: oneDNN ISA caps (``ONEDNN_MAX_CPU_ISA``) that still include native bf16 kernels; any other cap disables them
-_BF16_ISAS = ("ALL", "DEFAULT", "AVX512_CORE_BF16", "AVX512_CORE_FP16", "AVX512_CORE_AMX", "AVX512_CORE_AMX_FP16",
-              "AVX10_1_512", "AVX10_1_512_AMX", "AVX10_1_512_AMX_FP16")
+_BF16_ISAS = (
+    "ALL",
+    "DEFAULT",
+    "AVX512_CORE_BF16",
+    "AVX512_CORE_FP16",
+    "AVX512_CORE_AMX",
+    "AVX512_CORE_AMX_FP16",
+    "AVX10_1_512",
+    "AVX10_1_512_AMX",
+    "AVX10_1_512_AMX_FP16",
+)
 #: measured on an AVX2-only CPU (AMD EPYC, 2 threads, golden 2-view input): fast / exact forward time
 EMULATED_FAST_SLOWDOWN = 3.9
 #: model configs that ``auto`` may run in fast mode on native bf16 (docs/MODEL.md "Precision per machine"):
@@ -74,15 +84,28 @@ class CpuInfo:
 
     def summary(self) -> str:
         """One line for notices and benchmark output: model and the four flags that matter."""
-        marks = ", ".join(f"{name} {'yes' if on else 'no'}" for name, on in
-                          (("avx2", self.avx2), ("avx512f", self.avx512f), ("avx512_bf16", self.avx512_bf16),
-                           ("amx", self.amx)))
+        marks = ", ".join(
+            f"{name} {'yes' if on else 'no'}"
+            for name, on in (
+                ("avx2", self.avx2),
+                ("avx512f", self.avx512f),
+                ("avx512_bf16", self.avx512_bf16),
+                ("amx", self.amx),
+            )
+        )
         cap = f", ONEDNN_MAX_CPU_ISA={self.onednn_isa}" if self.onednn_isa else ""
         return f"{self.model} ({marks}{cap})"
 
     def to_json(self) -> dict:
-        return {"model": self.model, "avx2": self.avx2, "avx512f": self.avx512f, "avx512_bf16": self.avx512_bf16,
-                "amx": self.amx, "native_bf16": self.native_bf16, "onednn_max_cpu_isa": self.onednn_isa}
+        return {
+            "model": self.model,
+            "avx2": self.avx2,
+            "avx512f": self.avx512f,
+            "avx512_bf16": self.avx512_bf16,
+            "amx": self.amx,
+            "native_bf16": self.native_bf16,
+            "onednn_max_cpu_isa": self.onednn_isa,
+        }
 
 
 def _read_proc_cpuinfo(path: str = "/proc/cpuinfo") -> tuple[str, frozenset[str]] | None:
@@ -130,8 +153,11 @@ def cpu_info() -> CpuInfo:
         model, flags = found
     else:
         model, flags = (found[0] if found else ""), _torch_flags()
-    return CpuInfo(model or platform.processor() or platform.machine() or "unknown CPU", flags,
-                   os.environ.get("ONEDNN_MAX_CPU_ISA") or None)
+    return CpuInfo(
+        model or platform.processor() or platform.machine() or "unknown CPU",
+        flags,
+        os.environ.get("ONEDNN_MAX_CPU_ISA") or None,
+    )
 
 
 def cuda_native_bf16(device) -> tuple[bool, str]:
@@ -204,8 +230,10 @@ def resolve_precision(requested: str, device, model: str | None = None) -> Preci
             fact = f"this CPU has native bf16: {cpu.summary()}"
         else:
             fact = f"this CPU has no native bf16 (no avx512_bf16 / amx): {cpu.summary()}"
-        slow = (f"bf16 is emulated there: fast mode measured {EMULATED_FAST_SLOWDOWN}x slower than exact on an "
-                "AVX2-only CPU (docs/PERFORMANCE.md)")
+        slow = (
+            f"bf16 is emulated there: fast mode measured {EMULATED_FAST_SLOWDOWN}x slower than exact on an "
+            "AVX2-only CPU (docs/PERFORMANCE.md)"
+        )
     else:
         native, fact = False, f"no bf16 speed data for device type {dev_type!r}"
         slow = "fast mode is unmeasured on this device"
@@ -214,11 +242,19 @@ def resolve_precision(requested: str, device, model: str | None = None) -> Preci
     if requested == "fast":
         if native:
             return PrecisionChoice(requested, True, f"as requested; {fact}")
-        return PrecisionChoice(requested, True, f"as requested; {fact}",
-                               warning=f"precision fast: {fact}; {slow}. Use precision auto or exact")
+        return PrecisionChoice(
+            requested,
+            True,
+            f"as requested; {fact}",
+            warning=f"precision fast: {fact}; {slow}. Use precision auto or exact",
+        )
     if native and model not in AUTO_FAST_MODELS:
-        return PrecisionChoice(requested, False, f"auto: {fact}, but fast mode is verified (and worth it) only for "
-                                                 f"the {', '.join(AUTO_FAST_MODELS)} model, not {model!r}")
+        return PrecisionChoice(
+            requested,
+            False,
+            f"auto: {fact}, but fast mode is verified (and worth it) only for "
+            f"the {', '.join(AUTO_FAST_MODELS)} model, not {model!r}",
+        )
     return PrecisionChoice(requested, native, f"auto: {fact}")
 
 

@@ -14,6 +14,7 @@ Images and depth exist for all target views (contexts included). Pixels are deco
 :mod:`siu3r_core.io.images`; the authors' quantisations are :func:`.metrics.image.authors_rgb_uint8` and
 :func:`.metrics.depth.authors_depth_units`.
 """
+
 from __future__ import annotations
 
 import json
@@ -46,13 +47,21 @@ def _read_depth(path: Path, where: str) -> np.ndarray:
     return read_depth_png(path, f"sample {where}", uint16_only=False)
 
 
-def _read_pair(read: Callable[[Path, str], np.ndarray], pred_path: Path, gt_path: Path, what: str, where: str,
-               preds: list, gts: list) -> None:
+def _read_pair(
+    read: Callable[[Path, str], np.ndarray],
+    pred_path: Path,
+    gt_path: Path,
+    what: str,
+    where: str,
+    preds: list,
+    gts: list,
+) -> None:
     """Read a predicted image and its ground truth (same size, else BadInputError) onto ``preds`` / ``gts``."""
     pr, gr = read(pred_path, where), read(gt_path, where)
     if pr.shape != gr.shape:
-        raise BadInputError(gt_path, f"size {gr.shape[1::-1]} differs from the {what}'s {pr.shape[1::-1]} "
-                                     f"(sample {where})")
+        raise BadInputError(
+            gt_path, f"size {gr.shape[1::-1]} differs from the {what}'s {pr.shape[1::-1]} (sample {where})"
+        )
     preds.append(pr)
     gts.append(gr)
 
@@ -92,9 +101,9 @@ def list_sample_dirs(root: str | Path) -> list[SampleDir]:
 def _view_id(name: str, scene: str, marker: str, where: Path) -> int:
     stem = Path(name).stem
     prefix = f"{scene}_{marker}"
-    if not stem.startswith(prefix) or not stem[len(prefix):].isdigit():
+    if not stem.startswith(prefix) or not stem[len(prefix) :].isdigit():
         raise BadInputError(where / name, f"unexpected file name (want {prefix}<frame id>.png)")
-    return int(stem[len(prefix):])
+    return int(stem[len(prefix) :])
 
 
 def _read_seg_set(sd: SampleDir, mode: str) -> tuple[ViewSet, ViewSet] | None:
@@ -114,7 +123,9 @@ def _read_seg_set(sd: SampleDir, mode: str) -> tuple[ViewSet, ViewSet] | None:
             raise BadInputError(gpath, f"missing ground truth for {mode} view {vid} of sample {sd.key}")
         gid = _read_ids(gpath, sd.key)
         if pid.shape != gid.shape:
-            raise BadInputError(gpath, f"size {gid.shape[::-1]} differs from the prediction's {pid.shape[::-1]} (sample {sd.key})")
+            raise BadInputError(
+                gpath, f"size {gid.shape[::-1]} differs from the prediction's {pid.shape[::-1]} (sample {sd.key})"
+            )
         ids.append(vid)
         for sems, insts, ids_ in ((p_sem, p_inst, pid), (g_sem, g_inst, gid)):
             sem, inst = split_panoptic(ids_)
@@ -172,7 +183,10 @@ def read_sample_dir(sd: SampleDir) -> tuple[Sample, Sample]:
             p_target, g_target = ViewSet(ps.view_ids, png_encoded=True), ViewSet(gs.view_ids, png_encoded=True)
         if ps.view_ids != p_target.view_ids:
             if sorted(ps.view_ids) != sorted(p_target.view_ids):
-                raise BadInputError(sd.path / "target_seg_pred", f"target views {sorted(ps.view_ids)} differ from the rendered views {sorted(p_target.view_ids)} (sample {where})")
+                raise BadInputError(
+                    sd.path / "target_seg_pred",
+                    f"target views {sorted(ps.view_ids)} differ from the rendered views {sorted(p_target.view_ids)} (sample {where})",
+                )
             order = [ps.view_ids.index(v) for v in p_target.view_ids]
             ps, gs = ps.select(order), gs.select(order)
         p_target.semantic, p_target.instance, p_target.segments = ps.semantic, ps.instance, ps.segments
@@ -242,7 +256,9 @@ def read_processed_views(
         if size is None:
             size = shape
         elif shape != size:
-            raise BadInputError(path, f"size {shape[::-1]} differs from {size[::-1]} of the other views (scene {where})")
+            raise BadInputError(
+                path, f"size {shape[::-1]} differs from {size[::-1]} of the other views (scene {where})"
+            )
 
     for fid in frame_ids:
         if rgb:
@@ -305,9 +321,12 @@ def check_coverage(dirs: Sequence[SampleDir], pairs: Sequence[dict] | None, allo
     cov = Coverage(len(want), len(want) - len(missing), missing, extra)
     if missing and not allow_missing:
         more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
-        raise ParameterError("allow_missing", f"the predictions cover {cov.found}/{cov.expected} samples of the "
-                                              f"split; missing: {', '.join(missing[:3])}{more} (pass "
-                                              "{allow_missing} to score the rest)")
+        raise ParameterError(
+            "allow_missing",
+            f"the predictions cover {cov.found}/{cov.expected} samples of the "
+            f"split; missing: {', '.join(missing[:3])}{more} (pass "
+            "{allow_missing} to score the rest)",
+        )
     return cov
 
 
@@ -348,8 +367,10 @@ def score_prediction_dir(
         pred, gt = read_sample_dir(sd)
         expected = want_targets.get(sd.key)
         if expected and sorted(expected) != sorted(gt.target.view_ids):
-            raise BadInputError(sd.path, f"sample {sd.key} has target views {sorted(gt.target.view_ids)}, "
-                                         f"the split lists {sorted(expected)}")
+            raise BadInputError(
+                sd.path,
+                f"sample {sd.key} has target views {sorted(gt.target.view_ids)}, the split lists {sorted(expected)}",
+            )
         scorer.update(pred, gt)
         if progress is not None:
             progress(i + 1, len(dirs), sd.key)

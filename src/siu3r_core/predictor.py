@@ -5,6 +5,7 @@ decoded, intrinsics resolved, then the same path) preprocesses the images, runs 
 estimates the input views' poses from the pixel-aligned Gaussians, lifts the segmentation to 3D (Algorithm 1),
 resolves text queries, and returns a ``Scene`` ready for ``io.bundle.write_bundle``.
 """
+
 from __future__ import annotations
 
 import json
@@ -99,8 +100,9 @@ class Prediction:
             ``LabelledViews``: rgb [C, H, W, 3], depth [C, H, W], alpha [C, H, W], semantic / instance
             [C, H, W] int32 (0 = unlabelled), on the CPU.
         """
-        return render_labelled(self.scene.gaussians, cameras,
-                               scene_channels(self.lift_result, self.scene.class_table, self.lifting))
+        return render_labelled(
+            self.scene.gaussians, cameras, scene_channels(self.lift_result, self.scene.class_table, self.lifting)
+        )
 
     def labels(self, view: int, frame: str = "original") -> tuple[np.ndarray, np.ndarray]:
         """(semantic [H, W] class ids, instance [H, W] ids) of input view ``view``; 0 = unlabelled / unknown.
@@ -142,9 +144,18 @@ class Predictor:
             instances (``text.referral``); False: class name / text module only.
     """
 
-    def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu", config=None,
-                 lifting: LiftingConfig | None = None, text_encoder: str = "minilm", crop: str = "center",
-                 output_size: str = "original", precision: str = "auto", relations: bool = True):
+    def __init__(
+        self,
+        checkpoint: str | Path | None = None,
+        device: str = "cpu",
+        config=None,
+        lifting: LiftingConfig | None = None,
+        text_encoder: str = "minilm",
+        crop: str = "center",
+        output_size: str = "original",
+        precision: str = "auto",
+        relations: bool = True,
+    ):
         from .checkpoints import load_model, read_metadata
         from .model.configs import get_config
 
@@ -152,8 +163,9 @@ class Predictor:
         if crop not in CROP_MODES:
             raise ParameterError("crop", f"{{crop}} must be one of {', '.join(CROP_MODES)} (got {crop!r})")
         if output_size not in OUTPUT_SIZES:
-            raise ParameterError("output_size", f"{{output_size}} must be one of {', '.join(OUTPUT_SIZES)} "
-                                                 f"(got {output_size!r})")
+            raise ParameterError(
+                "output_size", f"{{output_size}} must be one of {', '.join(OUTPUT_SIZES)} (got {output_size!r})"
+            )
         self.crop = crop
         self.relations = relations
         self.output_size = output_size
@@ -246,14 +258,20 @@ class Predictor:
         if len(arrays) < 2:
             raise BadInputError(None, "images: SIU3R needs at least 2 images of the scene")
         labels = [f"image {i}" for i in range(len(arrays))]
-        infos = [ImageInfo(labels[i], a.shape[1], a.shape[0], "array")
-                 for i, a in enumerate(arrays)]
+        infos = [ImageInfo(labels[i], a.shape[1], a.shape[0], "array") for i, a in enumerate(arrays)]
         ks = as_intrinsics_list(K, len(arrays))
         check_intrinsics(ks, infos)
         return self.frame_views(arrays, ks, infos, ["intrinsics given (K)"] * len(arrays), labels)
 
-    def frame_views(self, arrays: list[np.ndarray], ks: list[np.ndarray], infos: list[ImageInfo], notes: list[str],
-                    labels: list[str], names: list[str] | None = None) -> PreparedViews:
+    def frame_views(
+        self,
+        arrays: list[np.ndarray],
+        ks: list[np.ndarray],
+        infos: list[ImageInfo],
+        notes: list[str],
+        labels: list[str],
+        names: list[str] | None = None,
+    ) -> PreparedViews:
         """Resize + centre-crop or letterbox (``self.crop``) each [H, W, 3] float image in [0, 1] to the model
         resolution (its [3, 3] pixel K carried through exactly; each view's ``ImageFrame`` records how)."""
         h, w = self.cfg.image_size
@@ -268,19 +286,30 @@ class Predictor:
             photos.append(float_to_uint8(a))
             dropped = 1.0 - frame.visible_fraction()
             if dropped > CROP_WARN_FRACTION:
-                warnings.append(f"{labels[i]}: the centre crop to the model's {w}x{h} input drops {dropped:.0%} of "
-                                f"this {a.shape[1]}x{a.shape[0]} image (those pixels are 0 = unknown in the maps); "
-                                f"--crop pad keeps all of it")
+                warnings.append(
+                    f"{labels[i]}: the centre crop to the model's {w}x{h} input drops {dropped:.0%} of "
+                    f"this {a.shape[1]}x{a.shape[0]} image (those pixels are 0 = unknown in the maps); "
+                    f"--crop pad keeps all of it"
+                )
             arrays[i] = None  # the float copy is no longer needed (photos keep uint8)
         names = list(names) if names is not None else [f"view{i}" for i in range(len(arrays))]
-        return PreparedViews(torch.stack(crops), torch.stack(kms), list(ks), infos, notes, names, frames, photos,
-                             warnings, list(labels))
+        return PreparedViews(
+            torch.stack(crops), torch.stack(kms), list(ks), infos, notes, names, frames, photos, warnings, list(labels)
+        )
 
     # ------------------------------------------------------------------------------------------------ predict
     @torch.no_grad()
-    def predict(self, images: Sequence[str | Path], K: IntrinsicsSpec | ArrayLike | None = None, poses=None,
-                texts: Sequence[str] = (), orbit_views: int = 0, *, intrinsics: IntrinsicsSpec | None = None,
-                known_poses=None) -> Prediction:
+    def predict(
+        self,
+        images: Sequence[str | Path],
+        K: IntrinsicsSpec | ArrayLike | None = None,
+        poses=None,
+        texts: Sequence[str] = (),
+        orbit_views: int = 0,
+        *,
+        intrinsics: IntrinsicsSpec | None = None,
+        known_poses=None,
+    ) -> Prediction:
         """One scene from image files: load them, resolve their intrinsics, then the same path as
         ``predict_views`` (the same parameters in the same order).
 
@@ -298,24 +327,34 @@ class Predictor:
         prep = self.prepare(images, K)
         return self._predict_prepared(prep, texts, orbit_views, poses, time.perf_counter() - t)
 
-    def prepare_video(self, path: str | Path, n_frames: int = 2, frames_at: Sequence[float] | None = None,
-                      intrinsics: IntrinsicsSpec | None = None) -> tuple[PreparedViews, Keyframes]:
+    def prepare_video(
+        self,
+        path: str | Path,
+        n_frames: int = 2,
+        frames_at: Sequence[float] | None = None,
+        intrinsics: IntrinsicsSpec | None = None,
+    ) -> tuple[PreparedViews, Keyframes]:
         """Choose a video's keyframes (``keyframes.select_keyframes``, or the frames nearest ``frames_at``
         seconds), resolve their intrinsics (videos carry no EXIF: flags, file or the default), then
         ``frame_views``; the view names carry each frame's index and timestamp."""
         kf = frames_at_times(path, frames_at) if frames_at is not None else select_keyframes(path, n_frames)
         labels = [f"{path}@frame{f.index}" for f in kf.frames]
-        infos = [ImageInfo(lab, f.pixels.shape[1], f.pixels.shape[0], "uint8")
-                 for lab, f in zip(labels, kf.frames)]
+        infos = [ImageInfo(lab, f.pixels.shape[1], f.pixels.shape[0], "uint8") for lab, f in zip(labels, kf.frames)]
         ks, notes = resolve_intrinsics(intrinsics or IntrinsicsSpec(), infos)
         notes = [n + "; videos carry no EXIF" if n.startswith("intrinsics: default") else n for n in notes]
         arrays = [f.pixels.astype(np.float32) / 255.0 for f in kf.frames]
         return self.frame_views(arrays, ks, infos, notes, labels, kf.names), kf
 
     @torch.no_grad()
-    def predict_video(self, path: str | Path, texts: Sequence[str] = (), n_frames: int = 2,
-                      frames_at: Sequence[float] | None = None, intrinsics: IntrinsicsSpec | None = None,
-                      orbit_views: int = 0) -> Prediction:
+    def predict_video(
+        self,
+        path: str | Path,
+        texts: Sequence[str] = (),
+        n_frames: int = 2,
+        frames_at: Sequence[float] | None = None,
+        intrinsics: IntrinsicsSpec | None = None,
+        orbit_views: int = 0,
+    ) -> Prediction:
         """One scene from a video file: ``n_frames`` keyframes chosen for sharpness, overlap and parallax (or the
         frames nearest the ``frames_at`` times, in seconds), then the same path as ``predict``. The chosen frame
         indices and timestamps are in ``scene.provenance["video"]`` and in the view names (``view0_f12_t0.40s``)."""
@@ -328,8 +367,9 @@ class Predictor:
         return pred
 
     @torch.no_grad()
-    def predict_views(self, images, K, poses=None, texts: Sequence[str] = (), orbit_views: int = 0,
-                      scene_masks=None) -> Prediction:
+    def predict_views(
+        self, images, K, poses=None, texts: Sequence[str] = (), orbit_views: int = 0, scene_masks=None
+    ) -> Prediction:
         """One scene from images in memory.
 
         Args:
@@ -350,13 +390,15 @@ class Predictor:
         if scene_masks is not None:
             masks = np.asarray(scene_masks, dtype=bool)
             if masks.shape != (len(prep.names), *self.cfg.image_size):
-                raise BadInputError(None, f"scene_masks: expected shape {(len(prep.names), *self.cfg.image_size)}, "
-                                          f"got {masks.shape}")
+                raise BadInputError(
+                    None, f"scene_masks: expected shape {(len(prep.names), *self.cfg.image_size)}, got {masks.shape}"
+                )
             prep.scene_masks = masks
         return self._predict_prepared(prep, texts, orbit_views, poses, time.perf_counter() - t)
 
-    def _predict_prepared(self, prep: PreparedViews, texts: Sequence[str], orbit_views: int,
-                          poses, preprocess_s: float) -> Prediction:
+    def _predict_prepared(
+        self, prep: PreparedViews, texts: Sequence[str], orbit_views: int, poses, preprocess_s: float
+    ) -> Prediction:
         timings: dict[str, float] = {"preprocess": preprocess_s}
         texts = list(texts)
         v = len(prep.names)
@@ -371,8 +413,12 @@ class Predictor:
             timings["text_encoder"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        out = self.model(prep.images[None].to(self.device), K_norm[None].to(self.device), text_embeddings=text_emb,
-                         fast=self.precision.fast)
+        out = self.model(
+            prep.images[None].to(self.device),
+            K_norm[None].to(self.device),
+            text_embeddings=text_emb,
+            fast=self.precision.fast,
+        )
         timings["forward"] = time.perf_counter() - t
         gaussians = out.gaussians(0).to("cpu")
         shown = prep.scene_masks
@@ -387,24 +433,36 @@ class Predictor:
                 poses = poses.detach().cpu()
             poses = torch.as_tensor(np.asarray(poses, dtype=np.float32))
             if tuple(poses.shape) != (v, 4, 4):
-                raise BadInputError(None, f"poses must be [{v}, 4, 4] camera-to-view-0 matrices for {v} images "
-                                          f"(got shape {list(poses.shape)})")
+                raise BadInputError(
+                    None,
+                    f"poses must be [{v}, 4, 4] camera-to-view-0 matrices for {v} images "
+                    f"(got shape {list(poses.shape)})",
+                )
             cams = Cameras.from_pixel_intrinsics(torch.as_tensor(poses).float(), prep.K_model, w, h)
             pose_notes = ["poses given (not estimated)"] * v
         else:
             cams, pose_notes = self._estimate_cameras(gaussians, prep.K_model, w, h, v)
         timings["pose"] = time.perf_counter() - t
         warnings = [f"view{i}: {n}" for i, n in enumerate(pose_notes) if n.startswith("pose estimation")]
-        warnings += [f"view{i} and view{j} are near-duplicate images: the model sees no parallax, so the pose and "
-                     "depth between them are meaningless" for i, j in near_duplicate_views(prep.images.numpy())]
+        warnings += [
+            f"view{i} and view{j} are near-duplicate images: the model sees no parallax, so the pose and "
+            "depth between them are meaningless"
+            for i, j in near_duplicate_views(prep.images.numpy())
+        ]
 
         t = time.perf_counter()
         text_masks = None
         if use_module and self.lifting.aggregation:  # aggregated in the lifting's own render pass
-            text_masks = torch.stack([query_mask(out.mask_logits[0], referred_query(out.text_logits[0, ti])[0], (h, w))
-                                      for ti in range(len(texts))], -1).reshape(-1, len(texts))
-        res = lift(out.class_logits[0], out.mask_logits[0], gaussians, cams, self.class_table, self.lifting,
-                   extra=text_masks)
+            text_masks = torch.stack(
+                [
+                    query_mask(out.mask_logits[0], referred_query(out.text_logits[0, ti])[0], (h, w))
+                    for ti in range(len(texts))
+                ],
+                -1,
+            ).reshape(-1, len(texts))
+        res = lift(
+            out.class_logits[0], out.mask_logits[0], gaussians, cams, self.class_table, self.lifting, extra=text_masks
+        )
         gaussians.semantic_label = res.gaussian_semantic.to(torch.int32)
         gaussians.instance_label = res.gaussian_instance.to(torch.int32)
         selections = []
@@ -412,16 +470,26 @@ class Predictor:
         for ti, text in enumerate(texts):
             if use_module:
                 lifted = None if text_masks is None else res.context_render.extra[..., ti]
-                sel = select_by_text_module(text, out.text_logits[0, ti], out.mask_logits[0], res, gaussians, cams,
-                                            self.lifting, lifted=lifted)
+                sel = select_by_text_module(
+                    text, out.text_logits[0, ti], out.mask_logits[0], res, gaussians, cams, self.lifting, lifted=lifted
+                )
             else:
                 sel = select_by_class_name(text, self.text_encoder, res, self.class_table)
             if self.relations and not parse_referral(text).plain:
                 from .text.referral import pixel_scene_geometry, relational_selection
 
                 geometry = geometry or pixel_scene_geometry(gaussians, cams, self.class_table, res)
-                sel = relational_selection(text, sel, res, gaussians, cams, self.text_encoder, self.class_table,
-                                           out.text_logits[0, ti] if use_module else None, geometry)
+                sel = relational_selection(
+                    text,
+                    sel,
+                    res,
+                    gaussians,
+                    cams,
+                    self.text_encoder,
+                    self.class_table,
+                    out.text_logits[0, ti] if use_module else None,
+                    geometry,
+                )
             selections.append(sel)
         timings["lifting"] = time.perf_counter() - t
 
@@ -432,8 +500,9 @@ class Predictor:
         timings["render"] = time.perf_counter() - t
         return Prediction(scene, res, selections, timings, orbit, self.lifting)
 
-    def _estimate_cameras(self, gaussians: Gaussians, K_model: torch.Tensor, w: int, h: int, v: int
-                          ) -> tuple[Cameras, list[str]]:
+    def _estimate_cameras(
+        self, gaussians: Gaussians, K_model: torch.Tensor, w: int, h: int, v: int
+    ) -> tuple[Cameras, list[str]]:
         means = gaussians.means.numpy().reshape(v, h * w, 3)
         op = gaussians.opacities.numpy().reshape(v, h * w)
         ext = [np.eye(4)]
@@ -444,8 +513,16 @@ class Predictor:
             notes.append(est.summary)  # says which pose cameras.json holds
         return Cameras.from_pixel_intrinsics(torch.tensor(np.stack(ext)).float(), K_model, w, h), notes
 
-    def _scene(self, prep: PreparedViews, gaussians: Gaussians, cams: Cameras, res: LiftResult,
-               selections: list[TextSelection], pose_notes: list[str], images) -> Scene:
+    def _scene(
+        self,
+        prep: PreparedViews,
+        gaussians: Gaussians,
+        cams: Cameras,
+        res: LiftResult,
+        selections: list[TextSelection],
+        pose_notes: list[str],
+        images,
+    ) -> Scene:
         v = len(prep.names)
         h, w = self.cfg.image_size
         means = gaussians.means.numpy().reshape(v, h, w, 3)
@@ -456,23 +533,43 @@ class Predictor:
             cam_pts = means[i] @ w2c[i, :3, :3].T + w2c[i, :3, 3]
             depth = np.where((cam_pts[..., 2] > 0) & seen, cam_pts[..., 2], 0.0).astype(np.float32)
             masks = {s.text: s.masks[i].numpy() & seen for s in selections}
-            views.append(ViewMaps(name, prep.images[i].permute(1, 2, 0).numpy(), depth,
-                                  np.where(seen, res.context.semantic[i].numpy(), 0),
-                                  np.where(seen, res.context.instance[i].numpy(), 0), masks,
-                                  photo=prep.photos[i]))
+            views.append(
+                ViewMaps(
+                    name,
+                    prep.images[i].permute(1, 2, 0).numpy(),
+                    depth,
+                    np.where(seen, res.context.semantic[i].numpy(), 0),
+                    np.where(seen, res.context.instance[i].numpy(), 0),
+                    masks,
+                    photo=prep.photos[i],
+                )
+            )
         rendered = res.context_render  # the aggregation's pass already drew them
         if rendered is None:  # 2D-only decoding renders nothing while lifting
             rendered = render_labelled(gaussians, cams)
-        views += view_maps(rendered, [f"{name}_render" for name in prep.names], labels=False,
-                           seen=[f.image_mask_in_model() for f in prep.frames])
+        views += view_maps(
+            rendered,
+            [f"{name}_render" for name in prep.names],
+            labels=False,
+            seen=[f.image_mask_in_model() for f in prep.frames],
+        )
         scores = {s.id: s.score for s in res.segments}
         keep = renderable_mask(gaussians)  # counts are those of scene.ply, everywhere
         instances = summarize_instances(gaussians.filter(keep), self.class_table, scores)
         queries = []
         for k, s in enumerate(selections):
             files = [f"views/{name}_text{k}.png" for name in prep.names]
-            queries.append(TextQuery(s.text, s.instance_id, s.score, s.method, files,
-                                     list(getattr(s, "instance_ids", [])), getattr(s, "relation", "")))
+            queries.append(
+                TextQuery(
+                    s.text,
+                    s.instance_id,
+                    s.score,
+                    s.method,
+                    files,
+                    list(getattr(s, "instance_ids", [])),
+                    getattr(s, "relation", ""),
+                )
+            )
         notes = list(res.notes) + [s.note for s in selections if s.note]
         scale = float(np.median(np.linalg.norm(cams.extrinsics[1:, :3, 3].numpy(), axis=1))) if v > 1 else 0.0
         provenance = Provenance(
@@ -488,16 +585,28 @@ class Predictor:
             precision=self.precision.to_json(),
             output_frame=self.output_size,
             segmentation="multi-view mask aggregation" if res.method == "aggregation" else "2D-only decoding",
-            text_method=("text_module" if self.text_module_trained else "class_name_fallback") if selections
-            else None,
+            text_method=("text_module" if self.text_module_trained else "class_name_fallback") if selections else None,
             pose_estimation=pose_notes,
-            depth_scale_note=(f"units are the model's: metric metres if it was trained on metric data "
-                              f"(median baseline to view 0: {scale:.3f})"),
+            depth_scale_note=(
+                f"units are the model's: metric metres if it was trained on metric data "
+                f"(median baseline to view 0: {scale:.3f})"
+            ),
             siu3r_version=package_version(),
         )
-        return Scene(gaussians=gaussians, cameras=cams, class_table=self.class_table, instances=instances,
-                     text_queries=queries, views=views, view_names=list(prep.names), provenance=provenance,
-                     notes=notes, frames=list(prep.frames), output_frame=self.output_size, keep=keep)
+        return Scene(
+            gaussians=gaussians,
+            cameras=cams,
+            class_table=self.class_table,
+            instances=instances,
+            text_queries=queries,
+            views=views,
+            view_names=list(prep.names),
+            provenance=provenance,
+            notes=notes,
+            frames=list(prep.frames),
+            output_frame=self.output_size,
+            keep=keep,
+        )
 
     def render_orbit(self, scene: Scene, res: LiftResult, n: int, radius_frac: float = 0.15) -> list[ViewMaps]:
         """``n`` novel views on a circle around the reference camera, looking at the scene's median depth point:
@@ -512,6 +621,7 @@ class Predictor:
 def _legacy_predict_args(K, poses, texts, orbit_views, intrinsics, known_poses):
     """``predict``'s (K, poses, texts, orbit_views) from a call in its old form ``predict(images, texts,
     intrinsics, orbit_views, known_poses)`` (positional or by the old keywords), with a DeprecationWarning."""
+
     def said(old: str, new: str) -> None:
         # said <- _legacy_predict_args <- predict <- torch.no_grad's wrapper <- the caller
         warnings.warn(f"Predictor.predict: {old} is deprecated: {new}", DeprecationWarning, stacklevel=5)
@@ -530,7 +640,6 @@ def _legacy_predict_args(K, poses, texts, orbit_views, intrinsics, known_poses):
     if known_poses is not None:
         said("known_poses=", "pass it as poses=")
         if poses is not None:
-            raise TypeError("Predictor.predict: poses and its deprecated name known_poses are one parameter: "
-                            "give one")
+            raise TypeError("Predictor.predict: poses and its deprecated name known_poses are one parameter: give one")
         poses = known_poses
     return K, poses, texts, orbit_views

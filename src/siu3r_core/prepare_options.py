@@ -3,6 +3,7 @@
 
 Light on purpose (no numpy, no torch): ``siu3r prepare scannet --help`` reads it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -8,6 +8,7 @@ test's own) is kept in ``extra``. It is written back exactly as it was read: the
 Reading by key (``scene.provenance["crop"]``, ``.get``, ``in``, ``dict(...)``) still works, for scripts written
 when this was a dict; new code reads the attributes.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -69,8 +70,9 @@ class Provenance:
         """From scene.json's ``provenance`` object (any keys; a non-object reads as empty)."""
         data = data if isinstance(data, dict) else {}
         known = {f.name for f in dataclasses.fields(cls)} - {"extra", "_order"}
-        prov = cls(**{k: v for k, v in data.items() if k in known},
-                   extra={k: v for k, v in data.items() if k not in known})
+        prov = cls(
+            **{k: v for k, v in data.items() if k in known}, extra={k: v for k, v in data.items() if k not in known}
+        )
         prov._order = list(data)
         return prov
 

@@ -3,6 +3,7 @@
 This is what ``infer`` produces, what a scene bundle stores (``io.bundle``) and what ``export`` / ``edit`` /
 ``eval`` read. Format documentation: docs/FORMAT.md.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -36,17 +37,30 @@ class InstanceInfo:
 
     def to_json(self) -> dict:
         return {
-            "id": self.id, "class_id": self.class_id, "class_name": self.class_name,
-            "type": "thing" if self.is_thing else "stuff", "score": round(float(self.score), 6),
-            "num_gaussians": self.num_gaussians, "centroid": self.centroid,
-            "bbox_min": self.bbox_min, "bbox_max": self.bbox_max,
+            "id": self.id,
+            "class_id": self.class_id,
+            "class_name": self.class_name,
+            "type": "thing" if self.is_thing else "stuff",
+            "score": round(float(self.score), 6),
+            "num_gaussians": self.num_gaussians,
+            "centroid": self.centroid,
+            "bbox_min": self.bbox_min,
+            "bbox_max": self.bbox_max,
         }
 
     @classmethod
     def from_json(cls, d: dict) -> "InstanceInfo":
-        return cls(int(d["id"]), int(d["class_id"]), str(d["class_name"]), d.get("type", "thing") == "thing",
-                   float(d.get("score", 1.0)), int(d.get("num_gaussians", 0)), list(d.get("centroid", [0, 0, 0])),
-                   list(d.get("bbox_min", [0, 0, 0])), list(d.get("bbox_max", [0, 0, 0])))
+        return cls(
+            int(d["id"]),
+            int(d["class_id"]),
+            str(d["class_name"]),
+            d.get("type", "thing") == "thing",
+            float(d.get("score", 1.0)),
+            int(d.get("num_gaussians", 0)),
+            list(d.get("centroid", [0, 0, 0])),
+            list(d.get("bbox_min", [0, 0, 0])),
+            list(d.get("bbox_max", [0, 0, 0])),
+        )
 
 
 @dataclass
@@ -67,8 +81,13 @@ class TextQuery:
         return list(self.instance_ids) or ([self.instance_id] if self.instance_id > 0 else [])
 
     def to_json(self) -> dict:
-        d = {"text": self.text, "instance_id": self.instance_id, "score": round(float(self.score), 6),
-             "method": self.method, "mask_files": self.mask_files}
+        d = {
+            "text": self.text,
+            "instance_id": self.instance_id,
+            "score": round(float(self.score), 6),
+            "method": self.method,
+            "mask_files": self.mask_files,
+        }
         if self.instance_ids:  # written only for relational answers: older bundles and readers stay as they were
             d["instance_ids"] = [int(i) for i in self.instance_ids]
         if self.relation:
@@ -77,9 +96,15 @@ class TextQuery:
 
     @classmethod
     def from_json(cls, d: dict) -> "TextQuery":
-        return cls(str(d["text"]), int(d["instance_id"]), float(d.get("score", 0.0)), str(d.get("method", "")),
-                   list(d.get("mask_files", [])), [int(i) for i in d.get("instance_ids", [])],
-                   str(d.get("relation", "")))
+        return cls(
+            str(d["text"]),
+            int(d["instance_id"]),
+            float(d.get("score", 0.0)),
+            str(d.get("method", "")),
+            list(d.get("mask_files", [])),
+            [int(i) for i in d.get("instance_ids", [])],
+            str(d.get("relation", "")),
+        )
 
 
 @dataclass
@@ -168,13 +193,20 @@ def renderable_mask(gaussians: Gaussians) -> torch.Tensor:
     from .io.ply import MIN_OPACITY
 
     g = gaussians.detach().to("cpu")
-    finite = (torch.isfinite(g.means).all(1) & torch.isfinite(g.scales).all(1) & torch.isfinite(g.quats).all(1)
-              & torch.isfinite(g.opacities) & torch.isfinite(g.sh).flatten(1).all(1) & (g.scales > 0).all(1))
+    finite = (
+        torch.isfinite(g.means).all(1)
+        & torch.isfinite(g.scales).all(1)
+        & torch.isfinite(g.quats).all(1)
+        & torch.isfinite(g.opacities)
+        & torch.isfinite(g.sh).flatten(1).all(1)
+        & (g.scales > 0).all(1)
+    )
     return finite & (g.opacities.double() >= MIN_OPACITY)
 
 
-def summarize_instances(gaussians: Gaussians, class_table: ClassTable = SCANNET20,
-                        scores: dict[int, float] | None = None) -> list[InstanceInfo]:
+def summarize_instances(
+    gaussians: Gaussians, class_table: ClassTable = SCANNET20, scores: dict[int, float] | None = None
+) -> list[InstanceInfo]:
     """Instances from per-Gaussian labels: class (majority vote), Gaussian count, centroid, axis-aligned box.
 
     The box uses the 2nd-98th percentile of the means per axis, so a few stray Gaussians do not inflate it.
@@ -182,8 +214,7 @@ def summarize_instances(gaussians: Gaussians, class_table: ClassTable = SCANNET2
     if gaussians.instance_label is None:
         return []
     ins = gaussians.instance_label.cpu().numpy()
-    sem = (gaussians.semantic_label.cpu().numpy() if gaussians.semantic_label is not None
-           else np.zeros_like(ins))
+    sem = gaussians.semantic_label.cpu().numpy() if gaussians.semantic_label is not None else np.zeros_like(ins)
     means = gaussians.means.detach().cpu().numpy().astype(np.float64)
     out = []
     for iid in np.unique(ins):
@@ -199,9 +230,17 @@ def summarize_instances(gaussians: Gaussians, class_table: ClassTable = SCANNET2
             name, thing = info.name, info.is_thing
         pts = means[sel]
         lo, hi = np.percentile(pts, 2, axis=0), np.percentile(pts, 98, axis=0)
-        out.append(InstanceInfo(
-            int(iid), cid, name, thing, float((scores or {}).get(int(iid), 1.0)), int(sel.sum()),
-            [round(float(x), 6) for x in pts.mean(0)], [round(float(x), 6) for x in lo],
-            [round(float(x), 6) for x in hi],
-        ))
+        out.append(
+            InstanceInfo(
+                int(iid),
+                cid,
+                name,
+                thing,
+                float((scores or {}).get(int(iid), 1.0)),
+                int(sel.sum()),
+                [round(float(x), 6) for x in pts.mean(0)],
+                [round(float(x), 6) for x in lo],
+                [round(float(x), 6) for x in hi],
+            )
+        )
     return out

@@ -6,6 +6,7 @@ Conventions used everywhere in siu3r:
 - intrinsics are *normalised*: row 0 divided by the image width, row 1 by the height (pixelSplat convention);
 - predicted Gaussians live in the camera frame of input view 1.
 """
+
 from __future__ import annotations
 
 import math
@@ -22,7 +23,7 @@ def _as_float_tensor(x, shape_tail: tuple[int, ...], name: str) -> torch.Tensor:
     t = torch.as_tensor(x)
     if not torch.is_floating_point(t):
         t = t.to(torch.float32)
-    if tuple(t.shape[-len(shape_tail):]) != shape_tail:
+    if tuple(t.shape[-len(shape_tail) :]) != shape_tail:
         raise ValueError(f"{name} must have shape [..., {', '.join(map(str, shape_tail))}], got {tuple(t.shape)}")
     return t
 
@@ -59,7 +60,10 @@ class Cameras:
     # ----------------------------------------------------------------- construction
     @classmethod
     def from_pixel_intrinsics(
-        cls, extrinsics: torch.Tensor, K: torch.Tensor, widths: Sequence[int] | torch.Tensor | int,
+        cls,
+        extrinsics: torch.Tensor,
+        K: torch.Tensor,
+        widths: Sequence[int] | torch.Tensor | int,
         heights: Sequence[int] | torch.Tensor | int,
     ) -> "Cameras":
         """Build from pixel-unit K [V,3,3] (or [3,3])."""
@@ -85,8 +89,12 @@ class Cameras:
             a = 2 * math.pi * k / n
             eye = np.array([math.cos(a), math.sin(a) * 0.5, 0.0]) * radius_frac * depth
             poses.append(look_at(eye, target))
-        return Cameras(torch.tensor(np.stack(poses)).float(), self.intrinsics[:1].expand(n, 3, 3).clone(),
-                       self.widths[:1].expand(n).clone(), self.heights[:1].expand(n).clone())
+        return Cameras(
+            torch.tensor(np.stack(poses)).float(),
+            self.intrinsics[:1].expand(n, 3, 3).clone(),
+            self.widths[:1].expand(n).clone(),
+            self.heights[:1].expand(n).clone(),
+        )
 
     # ----------------------------------------------------------------- views
     def __len__(self) -> int:
@@ -99,8 +107,10 @@ class Cameras:
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "Cameras":
         return Cameras(
-            self.extrinsics.to(device=device, dtype=dtype), self.intrinsics.to(device=device, dtype=dtype),
-            self.widths.clone(), self.heights.clone(),
+            self.extrinsics.to(device=device, dtype=dtype),
+            self.intrinsics.to(device=device, dtype=dtype),
+            self.widths.clone(),
+            self.heights.clone(),
         )
 
     @property
@@ -136,8 +146,10 @@ class Cameras:
         """
         v = len(self)
         return Cameras(
-            self.extrinsics.clone(), self.intrinsics.clone(),
-            torch.full((v,), int(new_width), dtype=torch.int64), torch.full((v,), int(new_height), dtype=torch.int64),
+            self.extrinsics.clone(),
+            self.intrinsics.clone(),
+            torch.full((v,), int(new_width), dtype=torch.int64),
+            torch.full((v,), int(new_height), dtype=torch.int64),
         )
 
     def cropped(self, left: int, top: int, width: int, height: int) -> "Cameras":
@@ -152,14 +164,16 @@ class Cameras:
         k = self.pixel_intrinsics()
         views = []
         for i in range(len(self)):
-            views.append({
-                "name": names[i] if names else f"view{i}",
-                "width": int(self.widths[i]),
-                "height": int(self.heights[i]),
-                "intrinsics_normalized": self.intrinsics[i].tolist(),
-                "K_pixels": k[i].tolist(),
-                "camera_to_world": self.extrinsics[i].tolist(),
-            })
+            views.append(
+                {
+                    "name": names[i] if names else f"view{i}",
+                    "width": int(self.widths[i]),
+                    "height": int(self.heights[i]),
+                    "intrinsics_normalized": self.intrinsics[i].tolist(),
+                    "K_pixels": k[i].tolist(),
+                    "camera_to_world": self.extrinsics[i].tolist(),
+                }
+            )
         return {"convention": "opencv, camera_to_world, intrinsics normalised by width/height", "views": views}
 
     @classmethod
@@ -168,7 +182,8 @@ class Cameras:
         return cls(
             torch.tensor([v["camera_to_world"] for v in views], dtype=torch.float32),
             torch.tensor([v["intrinsics_normalized"] for v in views], dtype=torch.float32),
-            torch.tensor([v["width"] for v in views]), torch.tensor([v["height"] for v in views]),
+            torch.tensor([v["width"] for v in views]),
+            torch.tensor([v["height"] for v in views]),
         )
 
 
@@ -214,36 +229,86 @@ def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
     """Quaternions wxyz [..., 4] (normalised here) to rotation matrices [..., 3, 3]."""
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], -1).reshape(q.shape[:-1] + (3, 3))
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        -1,
+    ).reshape(q.shape[:-1] + (3, 3))
 
 
 def rotmat_to_quat(r: torch.Tensor) -> torch.Tensor:
     """Rotation matrices [..., 3, 3] to unit quaternions wxyz [..., 4] with w >= 0."""
     m = r.to(torch.float64)
     trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    cand = torch.stack([
-        1 + trace, 1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
-        1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], 1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2],
-    ], -1)
+    cand = torch.stack(
+        [
+            1 + trace,
+            1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
+            1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2],
+            1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2],
+        ],
+        -1,
+    )
     best = cand.argmax(-1)
     qs = []
     # four numerically stable branches (Shepperd's method), then pick per element
     s0 = torch.sqrt(cand[..., 0].clamp_min(1e-12)) * 2
-    qs.append(torch.stack([s0 / 4, (m[..., 2, 1] - m[..., 1, 2]) / s0, (m[..., 0, 2] - m[..., 2, 0]) / s0,
-                           (m[..., 1, 0] - m[..., 0, 1]) / s0], -1))
+    qs.append(
+        torch.stack(
+            [
+                s0 / 4,
+                (m[..., 2, 1] - m[..., 1, 2]) / s0,
+                (m[..., 0, 2] - m[..., 2, 0]) / s0,
+                (m[..., 1, 0] - m[..., 0, 1]) / s0,
+            ],
+            -1,
+        )
+    )
     s1 = torch.sqrt(cand[..., 1].clamp_min(1e-12)) * 2
-    qs.append(torch.stack([(m[..., 2, 1] - m[..., 1, 2]) / s1, s1 / 4, (m[..., 0, 1] + m[..., 1, 0]) / s1,
-                           (m[..., 0, 2] + m[..., 2, 0]) / s1], -1))
+    qs.append(
+        torch.stack(
+            [
+                (m[..., 2, 1] - m[..., 1, 2]) / s1,
+                s1 / 4,
+                (m[..., 0, 1] + m[..., 1, 0]) / s1,
+                (m[..., 0, 2] + m[..., 2, 0]) / s1,
+            ],
+            -1,
+        )
+    )
     s2 = torch.sqrt(cand[..., 2].clamp_min(1e-12)) * 2
-    qs.append(torch.stack([(m[..., 0, 2] - m[..., 2, 0]) / s2, (m[..., 0, 1] + m[..., 1, 0]) / s2, s2 / 4,
-                           (m[..., 1, 2] + m[..., 2, 1]) / s2], -1))
+    qs.append(
+        torch.stack(
+            [
+                (m[..., 0, 2] - m[..., 2, 0]) / s2,
+                (m[..., 0, 1] + m[..., 1, 0]) / s2,
+                s2 / 4,
+                (m[..., 1, 2] + m[..., 2, 1]) / s2,
+            ],
+            -1,
+        )
+    )
     s3 = torch.sqrt(cand[..., 3].clamp_min(1e-12)) * 2
-    qs.append(torch.stack([(m[..., 1, 0] - m[..., 0, 1]) / s3, (m[..., 0, 2] + m[..., 2, 0]) / s3,
-                           (m[..., 1, 2] + m[..., 2, 1]) / s3, s3 / 4], -1))
+    qs.append(
+        torch.stack(
+            [
+                (m[..., 1, 0] - m[..., 0, 1]) / s3,
+                (m[..., 0, 2] + m[..., 2, 0]) / s3,
+                (m[..., 1, 2] + m[..., 2, 1]) / s3,
+                s3 / 4,
+            ],
+            -1,
+        )
+    )
     q = torch.stack(qs, -2).gather(-2, best[..., None, None].expand(best.shape + (1, 4))).squeeze(-2)
     q = q * torch.where(q[..., :1] < 0, -1.0, 1.0)
     return (q / q.norm(dim=-1, keepdim=True)).to(r.dtype)
@@ -253,12 +318,15 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Hamilton product of wxyz quaternions [..., 4]."""
     aw, ax, ay, az = a.unbind(-1)
     bw, bx, by, bz = b.unbind(-1)
-    return torch.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], -1)
+    return torch.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        -1,
+    )
 
 
 @dataclass
@@ -292,7 +360,9 @@ class Gaussians:
     def __post_init__(self) -> None:
         n = self.means.shape[0]
         checks = {
-            "means": (self.means, (n, 3)), "quats": (self.quats, (n, 4)), "scales": (self.scales, (n, 3)),
+            "means": (self.means, (n, 3)),
+            "quats": (self.quats, (n, 4)),
+            "scales": (self.scales, (n, 3)),
             "opacities": (self.opacities, (n,)),
         }
         for name, (t, shape) in checks.items():
@@ -332,8 +402,9 @@ class Gaussians:
         return rs @ rs.transpose(-1, -2)
 
     def _map(self, fn) -> "Gaussians":
-        return Gaussians(**{f.name: (None if getattr(self, f.name) is None else fn(getattr(self, f.name)))
-                            for f in fields(self)})
+        return Gaussians(
+            **{f.name: (None if getattr(self, f.name) is None else fn(getattr(self, f.name))) for f in fields(self)}
+        )
 
     def to(self, device: torch.device | str) -> "Gaussians":
         return self._map(lambda t: t.to(device))
@@ -369,10 +440,12 @@ class Gaussians:
                 continue
             fill = 0 if f.name in ("semantic_label", "instance_label") else -1
             dtype = torch.int32 if f.name in ("semantic_label", "instance_label") else torch.int64
-            out[f.name] = torch.cat([
-                v if v is not None else torch.full((len(g),), fill, dtype=dtype, device=g.device)
-                for v, g in zip(vals, items)
-            ])
+            out[f.name] = torch.cat(
+                [
+                    v if v is not None else torch.full((len(g),), fill, dtype=dtype, device=g.device)
+                    for v, g in zip(vals, items)
+                ]
+            )
         return Gaussians(**out)
 
     def transformed(self, rotation: torch.Tensor, translation: torch.Tensor, rotate_sh: bool = True) -> "Gaussians":
@@ -384,15 +457,20 @@ class Gaussians:
         """
         rotation = torch.as_tensor(rotation, dtype=self.means.dtype, device=self.device)
         translation = torch.as_tensor(translation, dtype=self.means.dtype, device=self.device)
-        if not torch.allclose(rotation @ rotation.T, torch.eye(3, dtype=rotation.dtype, device=rotation.device),
-                              atol=1e-4) or torch.det(rotation) < 0:
+        if (
+            not torch.allclose(
+                rotation @ rotation.T, torch.eye(3, dtype=rotation.dtype, device=rotation.device), atol=1e-4
+            )
+            or torch.det(rotation) < 0
+        ):
             raise ValueError("rotation must be a proper rotation matrix (orthonormal, det +1)")
         is_identity = torch.allclose(rotation, torch.eye(3, dtype=rotation.dtype, device=rotation.device))
         if self.sh_degree > 0 and not is_identity:
             if not rotate_sh:
                 raise ValueError(
                     f"SH degree {self.sh_degree} colours depend on direction; rotating without rotating the SH "
-                    "would change them (truncate to degree 0 first or allow SH rotation)")
+                    "would change them (truncate to degree 0 first or allow SH rotation)"
+                )
             sh = sh_lib.rotate_sh(self.sh, rotation)
         else:
             sh = self.sh.clone()

@@ -1,5 +1,6 @@
 """The installed siu3r's version, read once where it is asked for (``siu3r.__version__``, ``siu3r --version``,
 ``scene.json``'s provenance): importlib.metadata costs ~35 ms, so nothing reads it at import time."""
+
 from __future__ import annotations
 
 

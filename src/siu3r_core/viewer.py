@@ -9,6 +9,7 @@ Splat precision: viser sends covariances as float16, which flushes the variances
 subnormals. The Gaussians are therefore sent in a scaled frame (centres * k, covariances * k^2, k ~ 1 / median
 scale) under a node of scale 1/k, so the browser renders exactly the PLY's covariances in the bundle's frame.
 """
+
 from __future__ import annotations
 
 import math
@@ -96,13 +97,14 @@ def load_viewer_data(bundle: str | Path) -> ViewerData:
     k = 1.0 / max(med, 1e-12)
     k = min(k, 100.0 / max(big, 1e-12))
     return ViewerData(
-        bundle=bundle, scene=scene,
-        centers=g.means.double().numpy(), covariances=cov,
-        rgb=np.clip(g.colors_dc.double().numpy(), 0.0, 1.0), opacities=g.opacities.double().numpy(),
-        semantic=(g.semantic_label.numpy().astype(np.int64) if g.semantic_label is not None
-                  else np.zeros(n, np.int64)),
-        instance=(g.instance_label.numpy().astype(np.int64) if g.instance_label is not None
-                  else np.zeros(n, np.int64)),
+        bundle=bundle,
+        scene=scene,
+        centers=g.means.double().numpy(),
+        covariances=cov,
+        rgb=np.clip(g.colors_dc.double().numpy(), 0.0, 1.0),
+        opacities=g.opacities.double().numpy(),
+        semantic=(g.semantic_label.numpy().astype(np.int64) if g.semantic_label is not None else np.zeros(n, np.int64)),
+        instance=(g.instance_label.numpy().astype(np.int64) if g.instance_label is not None else np.zeros(n, np.int64)),
         cov_scale=float(k),
     )
 
@@ -112,11 +114,14 @@ def _covariances(g) -> np.ndarray:
     q = g.quats.double().numpy()
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     w, x, y, z = q.T
-    r = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)
+    r = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        1,
+    )
     rs = r * g.scales.double().numpy()[:, None, :]
     return rs @ rs.transpose(0, 2, 1)
 
@@ -135,8 +140,9 @@ class ViewState:
 
 def visible_mask(data: ViewerData, state: ViewState) -> np.ndarray:
     """[N] bool: Gaussians shown under the current show/hide and isolate choices."""
-    keep = ~np.isin(data.semantic, sorted(state.hidden_classes)) & ~np.isin(data.instance,
-                                                                          sorted(state.hidden_instances))
+    keep = ~np.isin(data.semantic, sorted(state.hidden_classes)) & ~np.isin(
+        data.instance, sorted(state.hidden_instances)
+    )
     if state.isolate is not None:
         kind, ident = state.isolate
         keep &= (data.semantic == ident) if kind == "class" else (data.instance == ident)
@@ -177,8 +183,11 @@ def legend_entries(data: ViewerData, state: ViewState) -> list[tuple[str, tuple[
     if state.mode == "semantic":
         rows = []
         for cid, count in sorted(data.class_counts().items()):
-            col = (UNLABELED_RGB if cid <= 0
-                   else tuple(int(c) for c in semantic_colors(np.array([cid]), data.scene.class_table)[0]))
+            col = (
+                UNLABELED_RGB
+                if cid <= 0
+                else tuple(int(c) for c in semantic_colors(np.array([cid]), data.scene.class_table)[0])
+            )
             rows.append((f"{data.class_name(cid)} ({count})", col))
         return rows
     if state.mode == "instance":
@@ -193,8 +202,9 @@ def legend_entries(data: ViewerData, state: ViewState) -> list[tuple[str, tuple[
             rows.append((f"#{iid} {name} ({int((data.instance == iid).sum())})", col))
         return rows
     if state.query_ids:
-        names = ", ".join(f"#{i} {(data.instance_info(i).class_name if data.instance_info(i) else '?')}"
-                          for i in state.query_ids)
+        names = ", ".join(
+            f"#{i} {(data.instance_info(i).class_name if data.instance_info(i) else '?')}" for i in state.query_ids
+        )
         return [(f'"{state.query_text}": {names}', MATCH_RGB), ("the rest", (110, 110, 110))]
     return [("no query run yet" if not state.query_text else f'"{state.query_text}": no match', (110, 110, 110))]
 
@@ -209,7 +219,8 @@ def legend_html(entries: list[tuple[str, tuple[int, int, int]]], mode: str) -> s
         f"<div style='display:flex;align-items:center;gap:6px;font-size:0.85em'>"
         f"<span style='display:inline-block;width:12px;height:12px;border-radius:2px;"
         f"background:rgb({r},{g},{b})'></span>{html.escape(label)}</div>"
-        for label, (r, g, b) in entries)
+        for label, (r, g, b) in entries
+    )
     return f"<div>{rows}</div>"
 
 
@@ -223,15 +234,18 @@ def instance_report(data: ViewerData, instance_id: int) -> dict:
     inst = data.instance_info(instance_id)
     count = int((data.instance == instance_id).sum())
     return {
-        "id": int(instance_id), "class": inst.class_name if inst else "unknown",
-        "type": ("thing" if inst.is_thing else "stuff") if inst else "unknown", "gaussians": count,
+        "id": int(instance_id),
+        "class": inst.class_name if inst else "unknown",
+        "type": ("thing" if inst.is_thing else "stuff") if inst else "unknown",
+        "gaussians": count,
         "edit": edit_command(data.bundle, instance_id, "extract"),
         "remove": edit_command(data.bundle, instance_id, "remove"),
     }
 
 
-def framing_pose(data: ViewerData, instance_id: int, forward: np.ndarray, fov_y: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def framing_pose(
+    data: ViewerData, instance_id: int, forward: np.ndarray, fov_y: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Camera (position, look_at) that shows a whole instance, keeping the viewing direction ``forward`` [3].
 
     The instance's Gaussians' 2nd-98th percentile box gives its centre and radius; the distance fits that sphere
@@ -291,8 +305,14 @@ class SceneViewer:
     ``log`` receives one line per user action that prints something (instance clicked, query run).
     """
 
-    def __init__(self, data: ViewerData, host: str = "127.0.0.1", port: int = 8080,
-                 log: Callable[[str], None] | None = None, encoder=None):
+    def __init__(
+        self,
+        data: ViewerData,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        log: Callable[[str], None] | None = None,
+        encoder=None,
+    ):
         self.data = data
         self.host = host
         self.port = port
@@ -340,9 +360,13 @@ class SceneViewer:
         s.initial_camera.fov = float(fov)
         k = d.cov_scale
         self._splats = s.scene.add_gaussian_splats(
-            "/scene/gaussians", centers=(d.centers * k).astype(np.float32),
-            covariances=(d.covariances * k * k).astype(np.float32), rgbs=d.rgb.astype(np.float32),
-            opacities=d.opacities[:, None].astype(np.float32), scale=1.0 / k)
+            "/scene/gaussians",
+            centers=(d.centers * k).astype(np.float32),
+            covariances=(d.covariances * k * k).astype(np.float32),
+            rgbs=d.rgb.astype(np.float32),
+            opacities=d.opacities[:, None].astype(np.float32),
+            scale=1.0 / k,
+        )
         cams = d.scene.cameras
         kpx = cams.pixel_intrinsics().double().numpy()
         extent = float(np.linalg.norm(np.percentile(d.centers, 95, 0) - np.percentile(d.centers, 5, 0)))
@@ -355,9 +379,16 @@ class SceneViewer:
             view = views.get(names[i]) if i < len(names) else None
             img = None if view is None else np.clip(np.round(view.rgb * 255), 0, 255).astype(np.uint8)
             fr = s.scene.add_camera_frustum(
-                f"/cameras/{names[i] if i < len(names) else i}", fov=2.0 * math.atan(0.5 * h / kpx[i, 1, 1]),
-                aspect=w / h, scale=max(0.03 * extent, 1e-3), thickness=max(0.002 * extent, 1e-4),
-                color=(40, 90, 200), image=img, wxyz=vtf.SO3.from_matrix(c2w[:3, :3]).wxyz, position=c2w[:3, 3])
+                f"/cameras/{names[i] if i < len(names) else i}",
+                fov=2.0 * math.atan(0.5 * h / kpx[i, 1, 1]),
+                aspect=w / h,
+                scale=max(0.03 * extent, 1e-3),
+                thickness=max(0.002 * extent, 1e-4),
+                color=(40, 90, 200),
+                image=img,
+                wxyz=vtf.SO3.from_matrix(c2w[:3, :3]).wxyz,
+                position=c2w[:3, 3],
+            )
             fr.on_click(self._go_to_camera(i))
             self._frustums.append(fr)
 
@@ -370,6 +401,7 @@ class SceneViewer:
                 with client.atomic():
                     client.camera.position = pos
                     client.camera.look_at = pos + fwd * max(depth, 0.1)
+
         return cb
 
     def refresh(self) -> None:
@@ -381,8 +413,11 @@ class SceneViewer:
             k = d.cov_scale
             if mask.any():
                 self._splats.set_gaussians(
-                    (d.centers[mask] * k).astype(np.float32), (d.covariances[mask] * k * k).astype(np.float32),
-                    colors[mask].astype(np.float32), d.opacities[mask, None].astype(np.float32))
+                    (d.centers[mask] * k).astype(np.float32),
+                    (d.covariances[mask] * k * k).astype(np.float32),
+                    colors[mask].astype(np.float32),
+                    d.opacities[mask, None].astype(np.float32),
+                )
                 self._splats.visible = True
             else:
                 self._splats.visible = False
@@ -420,6 +455,7 @@ class SceneViewer:
                 def _(_e) -> None:
                     if rec.value != "(choose)":
                         self.query(rec.value)
+
             text = gui.add_text("Sentence", initial_value="")
             run = gui.add_button("Run query")
             self._gui["query_result"] = gui.add_markdown("")
@@ -444,14 +480,20 @@ class SceneViewer:
                 cb.on_update(self._toggle("instance", iid, cb))
 
         with gui.add_folder("Isolate"):
-            options = ["(everything)"] + [f"class {d.class_name(c)}" for c in sorted(d.class_counts()) if c > 0] + \
-                      [f"#{i} {(d.instance_info(i).class_name if d.instance_info(i) else '?')}"
-                       for i in sorted(int(i) for i in np.unique(d.instance) if i > 0)]
+            options = (
+                ["(everything)"]
+                + [f"class {d.class_name(c)}" for c in sorted(d.class_counts()) if c > 0]
+                + [
+                    f"#{i} {(d.instance_info(i).class_name if d.instance_info(i) else '?')}"
+                    for i in sorted(int(i) for i in np.unique(d.instance) if i > 0)
+                ]
+            )
             iso = gui.add_dropdown("Show only", options, initial_value="(everything)")
 
             @iso.on_update
             def _(_e) -> None:
                 self.set_isolate(_parse_isolate(d, iso.value))
+
         self.refresh()
 
     def _toggle(self, kind: str, ident: int, checkbox):
@@ -460,11 +502,13 @@ class SceneViewer:
                 hidden = self.state.hidden_classes if kind == "class" else self.state.hidden_instances
                 (hidden.discard if checkbox.value else hidden.add)(ident)
             self.refresh()
+
         return cb
 
     def _clicked(self, iid: int):
         def cb(_e) -> None:
             self.select_instance(iid)
+
         return cb
 
     # -- actions (also used by the CLI and tests)
@@ -492,11 +536,14 @@ class SceneViewer:
             with client.atomic():
                 cam.position = pos
                 cam.look_at = look
-        line = (f"instance {rep['id']}: {rep['class']} ({rep['type']}), {rep['gaussians']} Gaussians; "
-                f"edit: {rep['edit']}")
+        line = (
+            f"instance {rep['id']}: {rep['class']} ({rep['type']}), {rep['gaussians']} Gaussians; edit: {rep['edit']}"
+        )
         if "selected" in self._gui:
-            self._gui["selected"].content = (f"**#{rep['id']} {rep['class']}** ({rep['type']}), "
-                                             f"{rep['gaussians']} Gaussians  \n`{rep['edit']}`  \n`{rep['remove']}`")
+            self._gui["selected"].content = (
+                f"**#{rep['id']} {rep['class']}** ({rep['type']}), "
+                f"{rep['gaussians']} Gaussians  \n`{rep['edit']}`  \n`{rep['remove']}`"
+            )
         self.log(line)
         return rep
 
@@ -505,7 +552,7 @@ class SceneViewer:
         res = run_text_query(self.data, text, self.encoder)
         with self._lock:
             self.state.query_text, self.state.query_ids = res.text, res.instance_ids
-        desc = (", ".join(f"#{i}" for i in res.instance_ids) or "nothing")
+        desc = ", ".join(f"#{i}" for i in res.instance_ids) or "nothing"
         if "query_result" in self._gui:
             self._gui["query_result"].content = f'"{res.text}" -> {desc}  \n{res.note}'
         self.log(f'text "{res.text}" -> {desc} ({res.note})')
@@ -517,7 +564,7 @@ class SceneViewer:
 
 def _parse_isolate(data: ViewerData, value: str) -> tuple[str, int] | None:
     if value.startswith("class "):
-        name = value[len("class "):]
+        name = value[len("class ") :]
         info = data.scene.class_table.by_name(name)
         return ("class", info.id) if info else None
     if value.startswith("#"):

@@ -11,6 +11,7 @@ Public API::
     report = load_pretrained(model, path)                      # DUSt3R / MASt3R / COCO-seg into a built model
     report = convert_checkpoint(src, dst)                      # any full format -> native .safetensors
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -28,9 +29,22 @@ from .official import map_official_state_dict
 from .safe_unpickle import Placeholder, safe_torch_load
 
 __all__ = [
-    "FORMATS", "LoadReport", "OPTIONAL_PREFIXES", "Placeholder", "RawCheckpoint", "alias_groups",
-    "apply_state_dict", "check_checkpoint_file", "convert_checkpoint", "detect_format", "load_model", "load_pretrained",
-    "read_checkpoint", "read_metadata", "safe_torch_load", "save_native",
+    "FORMATS",
+    "LoadReport",
+    "OPTIONAL_PREFIXES",
+    "Placeholder",
+    "RawCheckpoint",
+    "alias_groups",
+    "apply_state_dict",
+    "check_checkpoint_file",
+    "convert_checkpoint",
+    "detect_format",
+    "load_model",
+    "load_pretrained",
+    "read_checkpoint",
+    "read_metadata",
+    "safe_torch_load",
+    "save_native",
 ]
 
 PARTIAL_FORMATS = ("dust3r", "mast3r", "coco-seg")
@@ -71,8 +85,11 @@ def load_model(path: str | Path, device: str | torch.device = "cpu", config=None
     device = torch.device(device)
     raw = read_checkpoint(path, device)
     if raw.format in PARTIAL_FORMATS:
-        raise CheckpointError(path, f"{raw.format} checkpoint holds only part of the network; build a model and "
-                                    "use load_pretrained() to initialise it for training")
+        raise CheckpointError(
+            path,
+            f"{raw.format} checkpoint holds only part of the network; build a model and "
+            "use load_pretrained() to initialise it for training",
+        )
     classes: ClassTable = SCANNET20
     if raw.format == "native":
         classes = raw.extra["classes"]
@@ -119,8 +136,14 @@ def load_pretrained(model: torch.nn.Module, path: str | Path) -> LoadReport:
     return apply_state_dict(model, sd, raw.format, path=path, allow_missing=True, ignored=ignored)
 
 
-def convert_checkpoint(src: str | Path, dst: str | Path, config=None, overwrite: bool = False,
-                       half: bool = False, source_name: str | None = None) -> LoadReport:
+def convert_checkpoint(
+    src: str | Path,
+    dst: str | Path,
+    config=None,
+    overwrite: bool = False,
+    half: bool = False,
+    source_name: str | None = None,
+) -> LoadReport:
     """Convert any full SIU3R checkpoint to the native format (safetensors + JSON metadata), atomically.
 
     ``half`` stores floating-point tensors as float16 (half the size; loads back into float32 models).

@@ -1,4 +1,5 @@
 """Putting a (key-mapped) state dict into an SIU3R model: tied keys, shape checks, missing / unexpected keys."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -69,9 +70,16 @@ def _fill_aliases(sd: dict[str, torch.Tensor], groups: list[list[str]], path: st
             sd[n] = ref
 
 
-def apply_state_dict(model: nn.Module, sd: Mapping[str, torch.Tensor], fmt: str, *, path: str | Path | None = None,
-                     allow_missing: bool = False, assign: bool = False,
-                     ignored: list[str] | None = None) -> LoadReport:
+def apply_state_dict(
+    model: nn.Module,
+    sd: Mapping[str, torch.Tensor],
+    fmt: str,
+    *,
+    path: str | Path | None = None,
+    allow_missing: bool = False,
+    assign: bool = False,
+    ignored: list[str] | None = None,
+) -> LoadReport:
     """Load ``sd`` (already in our key names) into ``model``.
 
     Args:
@@ -89,12 +97,17 @@ def apply_state_dict(model: nn.Module, sd: Mapping[str, torch.Tensor], fmt: str,
     sd = dict(sd)
     _fill_aliases(sd, alias_groups(model), path)
     target = model.state_dict(keep_vars=True)
-    mismatched = [f"{k} (checkpoint {list(sd[k].shape)}, model {list(t.shape)})"
-                  for k, t in target.items() if k in sd and tuple(sd[k].shape) != tuple(t.shape)]
+    mismatched = [
+        f"{k} (checkpoint {list(sd[k].shape)}, model {list(t.shape)})"
+        for k, t in target.items()
+        if k in sd and tuple(sd[k].shape) != tuple(t.shape)
+    ]
     if mismatched:
         more = f" and {len(mismatched) - 5} more" if len(mismatched) > 5 else ""
-        raise CheckpointError(path, "shape mismatch for " + "; ".join(mismatched[:5]) + more
-                              + " (wrong model config for this checkpoint?)")
+        raise CheckpointError(
+            path,
+            "shape mismatch for " + "; ".join(mismatched[:5]) + more + " (wrong model config for this checkpoint?)",
+        )
     report = LoadReport(format=fmt, ignored=list(ignored or []))
     report.unexpected = [k for k in sd if k not in target]
     for k in target:
@@ -106,8 +119,9 @@ def apply_state_dict(model: nn.Module, sd: Mapping[str, torch.Tensor], fmt: str,
             report.missing.append(k)
     if report.missing and not allow_missing:
         more = f" and {len(report.missing) - 8} more" if len(report.missing) > 8 else ""
-        raise CheckpointError(path, f"checkpoint lacks {len(report.missing)} model keys: "
-                              + ", ".join(report.missing[:8]) + more)
+        raise CheckpointError(
+            path, f"checkpoint lacks {len(report.missing)} model keys: " + ", ".join(report.missing[:8]) + more
+        )
     sub = {}
     for k in report.loaded:
         t = sd[k]

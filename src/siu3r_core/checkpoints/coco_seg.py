@@ -5,6 +5,7 @@ The file is a Lightning checkpoint whose ``state_dict`` keys start with ``model.
 The learned queries (``queries_embedder`` / ``queries_features``) are copied into the first rows of the model's
 own query tables (the remaining rows keep their fresh values; extra pretrained rows are cut).
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -18,13 +19,15 @@ _QUERIES = ("queries_embedder", "queries_features")
 def looks_like_coco_seg(sd: Mapping[str, torch.Tensor]) -> bool:
     keys = list(sd)
     has_seg = any(k.startswith(("model.adapter.", "model.mask2former.")) for k in keys)
-    has_geo = any(k.startswith(("model.downstream_head", "model.gaussian_param_head", "model.backbone.dec_blocks"))
-                  for k in keys)
+    has_geo = any(
+        k.startswith(("model.downstream_head", "model.gaussian_param_head", "model.backbone.dec_blocks")) for k in keys
+    )
     return has_seg and not has_geo
 
 
-def map_coco_seg_state_dict(sd: Mapping[str, torch.Tensor], model_sd: Mapping[str, torch.Tensor]
-                            ) -> tuple[dict[str, torch.Tensor], list[str]]:
+def map_coco_seg_state_dict(
+    sd: Mapping[str, torch.Tensor], model_sd: Mapping[str, torch.Tensor]
+) -> tuple[dict[str, torch.Tensor], list[str]]:
     """COCO seg ``ckpt["state_dict"]`` -> (our partial state dict, ignored keys).
 
     Args:
@@ -37,7 +40,7 @@ def map_coco_seg_state_dict(sd: Mapping[str, torch.Tensor], model_sd: Mapping[st
         if any(d in key for d in _DROP) or not key.startswith("model."):
             ignored.append(key)
             continue
-        new = key[len("model."):]
+        new = key[len("model.") :]
         if any(q in key for q in _QUERIES) and new in model_sd:
             table = model_sd[new].detach().clone()
             n = min(table.shape[0], value.shape[0])

@@ -1,4 +1,5 @@
 """Checkpoint format detection by content (never by file name)."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -50,8 +51,11 @@ def classify_object(obj: Any, path: str | Path | None = None) -> tuple[str, Mapp
                 return ("mast3r" if is_mast3r(obj) else "dust3r"), obj
             if any(k.startswith(("backbone.", "adapter.", "mask2former.")) for k in obj):
                 return "siu3r-state-dict", obj
-    raise CheckpointError(path, "unrecognised checkpoint content (expected an SIU3R Lightning checkpoint, a "
-                                "DUSt3R/MASt3R .pth, a COCO segmentation .ckpt or a native .safetensors file)")
+    raise CheckpointError(
+        path,
+        "unrecognised checkpoint content (expected an SIU3R Lightning checkpoint, a "
+        "DUSt3R/MASt3R .pth, a COCO segmentation .ckpt or a native .safetensors file)",
+    )
 
 
 def check_checkpoint_file(path: str | Path) -> None:

@@ -10,6 +10,7 @@ Metadata keys (all strings, as safetensors requires):
 Tied tensors (the DPT ``layer_rn`` aliases) are stored once under their first name; loading restores the ties.
 Loading memory-maps the file, so the weights are read lazily and not copied a second time.
 """
+
 from __future__ import annotations
 
 import json
@@ -75,8 +76,9 @@ def check_safetensors_complete(path: str | Path) -> None:
             raise CheckpointError(path, f"malformed safetensors header entry {key!r}") from None
     size = Path(path).stat().st_size
     if size != 8 + n + end:
-        raise CheckpointError(path, f"truncated or padded safetensors file ({size} bytes, the header describes "
-                                    f"{8 + n + end})")
+        raise CheckpointError(
+            path, f"truncated or padded safetensors file ({size} bytes, the header describes {8 + n + end})"
+        )
 
 
 def canonical_header(path: str | Path) -> None:
@@ -92,8 +94,9 @@ def canonical_header(path: str | Path) -> None:
         fh.write(new + b" " * (n - len(new)))  # the format pads its header with spaces
 
 
-def save_native(model: nn.Module, path: str | Path, classes: ClassTable = SCANNET20,
-                provenance: dict | None = None, exclude=()) -> Path:
+def save_native(
+    model: nn.Module, path: str | Path, classes: ClassTable = SCANNET20, provenance: dict | None = None, exclude=()
+) -> Path:
     """Write ``model`` (an :class:`~siu3r_core.model.SIU3R`) atomically to ``path`` in the native format.
 
     ``exclude``: state-dict keys left out (optional parts the source did not have; they load as missing)."""
@@ -120,8 +123,9 @@ def save_native(model: nn.Module, path: str | Path, classes: ClassTable = SCANNE
     return path
 
 
-def read_native(path: str | Path, device: str | torch.device = "cpu"
-                ) -> tuple[dict[str, torch.Tensor], dict, ClassTable, dict]:
+def read_native(
+    path: str | Path, device: str | torch.device = "cpu"
+) -> tuple[dict[str, torch.Tensor], dict, ClassTable, dict]:
     """Native file -> (state dict, config dict, class table, provenance); tensors memory-mapped on CPU."""
     meta = read_metadata(path)
     if meta.get("format") != FORMAT_NAME:
@@ -170,8 +174,12 @@ def save_init(state_dict, source_format: str, path: str | Path, provenance: dict
             t = t.clone(memory_format=torch.contiguous_format)
         seen.add(ptr)
         tensors[k] = t
-    meta = {"format": INIT_FORMAT_NAME, "format_version": FORMAT_VERSION, "source_format": source_format,
-            "provenance": json.dumps(provenance or {})}
+    meta = {
+        "format": INIT_FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "source_format": source_format,
+        "provenance": json.dumps(provenance or {}),
+    }
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
         canonical_header(tmp)

@@ -5,6 +5,7 @@ The Lightning file holds ``{"state_dict": {"model.<our key>": tensor, ...}, "hyp
 ``Pipeline`` members (e.g. ``lpips.*``) and the unused ``backbone.mask_token`` of the multi-view model are
 dropped and reported as ignored.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -17,12 +18,16 @@ UNUSED_KEYS = frozenset({"backbone.mask_token"})
 
 
 def is_tensor_mapping(obj: object) -> bool:
-    return isinstance(obj, Mapping) and len(obj) > 0 and all(
-        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in obj.items())
+    return (
+        isinstance(obj, Mapping)
+        and len(obj) > 0
+        and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in obj.items())
+    )
 
 
-def map_official_state_dict(sd: Mapping[str, torch.Tensor], prefixed: bool = True
-                            ) -> tuple[dict[str, torch.Tensor], list[str]]:
+def map_official_state_dict(
+    sd: Mapping[str, torch.Tensor], prefixed: bool = True
+) -> tuple[dict[str, torch.Tensor], list[str]]:
     """Authors' state dict -> (our state dict, ignored keys).
 
     Args:
@@ -36,7 +41,7 @@ def map_official_state_dict(sd: Mapping[str, torch.Tensor], prefixed: bool = Tru
             if not key.startswith(LIGHTNING_PREFIX):
                 ignored.append(key)
                 continue
-            key = key[len(LIGHTNING_PREFIX):]
+            key = key[len(LIGHTNING_PREFIX) :]
         if key in UNUSED_KEYS:
             ignored.append(key)
             continue

@@ -10,6 +10,7 @@ that records its arguments and does nothing. The tensors themselves are rebuilt 
 ``torch.load`` hands any zip that looks like a TorchScript archive to ``torch.jit.load``, which runs the archive's
 code (a scripted ``__setstate__`` can write files). :func:`refuse_torchscript` inspects the zip first and refuses it.
 """
+
 from __future__ import annotations
 
 import collections
@@ -40,10 +41,38 @@ _ALLOWED: dict[tuple[str, str], Any] = {
 
 # dtypes a checkpoint may name as ``torch.<name>``: a fixed list, so find_class never looks up arbitrary attributes
 # of ``torch`` (which would import heavy submodules on demand)
-_DTYPE_NAMES = ("float16", "half", "bfloat16", "float32", "float", "float64", "double", "complex32", "chalf",
-                "complex64", "cfloat", "complex128", "cdouble", "uint8", "int8", "int16", "short", "int32", "int",
-                "int64", "long", "bool", "uint16", "uint32", "uint64", "float8_e4m3fn", "float8_e5m2")
-_ALLOWED.update({("torch", n): getattr(torch, n) for n in _DTYPE_NAMES if isinstance(getattr(torch, n, None), torch.dtype)})
+_DTYPE_NAMES = (
+    "float16",
+    "half",
+    "bfloat16",
+    "float32",
+    "float",
+    "float64",
+    "double",
+    "complex32",
+    "chalf",
+    "complex64",
+    "cfloat",
+    "complex128",
+    "cdouble",
+    "uint8",
+    "int8",
+    "int16",
+    "short",
+    "int32",
+    "int",
+    "int64",
+    "long",
+    "bool",
+    "uint16",
+    "uint32",
+    "uint64",
+    "float8_e4m3fn",
+    "float8_e5m2",
+)
+_ALLOWED.update(
+    {("torch", n): getattr(torch, n) for n in _DTYPE_NAMES if isinstance(getattr(torch, n, None), torch.dtype)}
+)
 
 
 class Placeholder:
@@ -87,8 +116,9 @@ def placeholder_type(module: str, name: str) -> type:
     """The (cached) inert placeholder class standing for ``module.name``."""
     key = (module, name)
     if key not in _PLACEHOLDER_TYPES:
-        _PLACEHOLDER_TYPES[key] = type(f"Placeholder[{module}.{name}]", (Placeholder,),
-                                       {"module": module, "qualname": name})
+        _PLACEHOLDER_TYPES[key] = type(
+            f"Placeholder[{module}.{name}]", (Placeholder,), {"module": module, "qualname": name}
+        )
     return _PLACEHOLDER_TYPES[key]
 
 
@@ -149,8 +179,9 @@ def safe_torch_load(path: str | Path, map_location: str | torch.device = "cpu", 
         refuse_torchscript(path)
     try:
         use_mmap = mmap and is_zip
-        return torch.load(path, map_location=map_location, pickle_module=_SafePickleModule,
-                          weights_only=False, mmap=use_mmap)
+        return torch.load(
+            path, map_location=map_location, pickle_module=_SafePickleModule, weights_only=False, mmap=use_mmap
+        )
     except CheckpointError:
         raise
     except Exception as exc:  # noqa: BLE001 - any reader failure is a bad file for the user
@@ -182,10 +213,18 @@ def refuse_torchscript(path: str | Path) -> None:
     for name in names:
         parts = name.replace("\\", "/").split("/")
         rel = "/".join(parts[1:]) if len(parts) > 1 else name
-        if (rel in _TORCHSCRIPT_FILES or name in _TORCHSCRIPT_FILES or parts[-1] in ("constants.pkl", "bytecode.pkl")
-                or any(p in _TORCHSCRIPT_DIRS for p in parts[1:-1]) or (len(parts) > 1 and parts[0] in _TORCHSCRIPT_DIRS)):
-            raise CheckpointError(path, "is a TorchScript archive (it contains code); refusing to load it. "
-                                        "Use a torch.save state dict, a Lightning .ckpt or a .safetensors file")
+        if (
+            rel in _TORCHSCRIPT_FILES
+            or name in _TORCHSCRIPT_FILES
+            or parts[-1] in ("constants.pkl", "bytecode.pkl")
+            or any(p in _TORCHSCRIPT_DIRS for p in parts[1:-1])
+            or (len(parts) > 1 and parts[0] in _TORCHSCRIPT_DIRS)
+        ):
+            raise CheckpointError(
+                path,
+                "is a TorchScript archive (it contains code); refusing to load it. "
+                "Use a torch.save state dict, a Lightning .ckpt or a .safetensors file",
+            )
 
 
 def _is_zip(path: Path) -> bool:

@@ -4,6 +4,7 @@ Modules: ``layout`` (processed layout I/O), ``scannet_raw`` (.sens, label zips, 
 ``prepare_scannet`` (raw -> processed), ``scanrefer`` (referral files), ``pairs`` (IoU, pair sampling),
 ``synthetic`` (procedural rooms), ``dataset`` (torch Dataset + collate). See docs/DATA.md.
 """
+
 from .dataset import ProcessedScanNet, collate
 from .pairs import PairRules, pairwise_iou
 

@@ -15,6 +15,7 @@ Item (a dict; Vc context views, Vt target views, M segments, T referral texts):
 Training draws (reference §5.3): context 1 at random, context 2 10..100 positions later with 0.3 < IoU < 0.8,
 2 extra targets strictly between; validation reads ``val_pair.json``.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -67,8 +68,11 @@ def video_mask_targets(semantic: np.ndarray, instance: np.ndarray) -> tuple[np.n
     v, h, w = semantic.shape
     if not rows:
         return np.zeros(0, np.int64), np.zeros((0, v, h, w), bool), np.zeros(0, np.int64)
-    return (np.array([r[1] - 1 for r in rows], np.int64), np.stack([r[2] for r in rows]),
-            np.array([r[0] for r in rows], np.int64))
+    return (
+        np.array([r[1] - 1 for r in rows], np.int64),
+        np.stack([r[2] for r in rows]),
+        np.array([r[0] for r in rows], np.int64),
+    )
 
 
 class ProcessedScanNet(Dataset):
@@ -83,9 +87,16 @@ class ProcessedScanNet(Dataset):
         max_retries: bounded retries (other scenes / pairs) when a draw fails or a frame is unreadable.
     """
 
-    def __init__(self, root: str | Path, split: str = "train", rules: PairRules | None = None,
-                 refer: bool = False, seed: int | None = 0, max_retries: int = 10,
-                 pairs_file: str = layout.VAL_PAIR_FILE):
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "train",
+        rules: PairRules | None = None,
+        refer: bool = False,
+        seed: int | None = 0,
+        max_retries: int = 10,
+        pairs_file: str = layout.VAL_PAIR_FILE,
+    ):
         if split not in ("train", "val", "test"):
             raise BadInputError(None, f"split must be train, val or test, got {split!r}")
         self.root = Path(root)
@@ -109,8 +120,12 @@ class ProcessedScanNet(Dataset):
                 if isinstance(p, dict) and {"scene_name", "context_views_id", "context_objects"} <= set(p):
                     # val_refer_pair.json: contexts only, one referred object per entry
                     refer = True
-                    p = {"scan": p["scene_name"], "context_ids": p["context_views_id"],
-                         "target_ids": sorted(p["context_views_id"]), "refer_object": int(p["context_objects"])}
+                    p = {
+                        "scan": p["scene_name"],
+                        "context_ids": p["context_views_id"],
+                        "target_ids": sorted(p["context_views_id"]),
+                        "refer_object": int(p["context_objects"]),
+                    }
                 if not isinstance(p, dict) or not {"scan", "context_ids", "target_ids"} <= set(p):
                     raise BadInputError(self.root / pairs_file, f"entry {n} lacks scan/context_ids/target_ids")
                 if p["scan"] in names:
@@ -171,15 +186,20 @@ class ProcessedScanNet(Dataset):
                 last = exc
                 warnings.warn(f"skipping sample ({name} {ctx}): {exc}", RuntimeWarning, stacklevel=2)
                 sd = self._scene(name)
-                hit = [f for f in set(ctx) | set(tgt) if exc.path in {
-                    str(q) for q in (sd.color_path(f), sd.depth_path(f), sd.extrinsic_path(f), sd.panoptic_path(f))}]
+                hit = [
+                    f
+                    for f in set(ctx) | set(tgt)
+                    if exc.path
+                    in {str(q) for q in (sd.color_path(f), sd.depth_path(f), sd.extrinsic_path(f), sd.panoptic_path(f))}
+                ]
                 for f in hit:
                     self._bad.setdefault(name, set()).add(f)
                 if not hit:
                     offset += 1
-        raise BadInputError(getattr(last, "path", None),
-                            f"no usable sample after {self.max_retries + 1} attempts (last error: "
-                            f"{getattr(last, 'reason', last)})")
+        raise BadInputError(
+            getattr(last, "path", None),
+            f"no usable sample after {self.max_retries + 1} attempts (last error: {getattr(last, 'reason', last)})",
+        )
 
     # ------------------------------------------------------------------ loading
     def _views(self, sd: layout.SceneDir, ids: list[int], k_pix: np.ndarray) -> dict[str, np.ndarray]:
@@ -189,8 +209,9 @@ class ProcessedScanNet(Dataset):
             dep = sd.depth(f)
             sem, ins = sd.panoptic(f)
             if dep.shape != rgb.shape[:2] or sem.shape != rgb.shape[:2]:
-                raise BadInputError(sd.depth_path(f), f"size {dep.shape} / panoptic {sem.shape} differs from colour "
-                                                      f"{rgb.shape[:2]}")
+                raise BadInputError(
+                    sd.depth_path(f), f"size {dep.shape} / panoptic {sem.shape} differs from colour {rgb.shape[:2]}"
+                )
             imgs.append(rgb)
             deps.append(dep)
             exts.append(sd.extrinsic(f))
@@ -200,11 +221,18 @@ class ProcessedScanNet(Dataset):
         if any(i.shape[:2] != (h, w) for i in imgs):
             raise BadInputError(sd.path, "views of one sample have different sizes")
         k = normalised_intrinsics(torch.from_numpy(k_pix), w, h).numpy()
-        return {"images": np.stack(imgs), "depths": np.stack(deps), "extrinsics": np.stack(exts),
-                "semantic": np.stack(sems), "instance": np.stack(inss), "intrinsics": np.stack([k] * len(ids))}
+        return {
+            "images": np.stack(imgs),
+            "depths": np.stack(deps),
+            "extrinsics": np.stack(exts),
+            "semantic": np.stack(sems),
+            "instance": np.stack(inss),
+            "intrinsics": np.stack([k] * len(ids)),
+        }
 
-    def load_sample(self, name: str, context_ids: list[int], target_ids: list[int],
-                    refer_object: int | None = None) -> dict[str, Any]:
+    def load_sample(
+        self, name: str, context_ids: list[int], target_ids: list[int], refer_object: int | None = None
+    ) -> dict[str, Any]:
         """Build one item for explicit frame ids (see the module docstring for the keys).
 
         ``refer_object`` (an instance id, from ``val_refer_pair.json``) restricts the texts to that object.
@@ -241,15 +269,25 @@ class ProcessedScanNet(Dataset):
                     texts.append(t[int(rng.integers(len(t)))] if self.split == "train" else t[0])
                     rows.append(r)
             if refer_object is not None and not texts:
-                raise BadInputError(self.root / layout.VAL_REFER_PAIR_FILE,
-                                    f"object {refer_object} of {name} has no text or is not in views {context_ids}")
+                raise BadInputError(
+                    self.root / layout.VAL_REFER_PAIR_FILE,
+                    f"object {refer_object} of {name} has no text or is not in views {context_ids}",
+                )
             item["text"] = texts
             item["text_target_index"] = torch.tensor(rows, dtype=torch.long)
         return item
 
 
-_VARIABLE = {"mask_classes", "mask_targets", "mask_ids", "text", "text_target_index", "scene", "context_ids",
-             "target_ids"}
+_VARIABLE = {
+    "mask_classes",
+    "mask_targets",
+    "mask_ids",
+    "text",
+    "text_target_index",
+    "scene",
+    "context_ids",
+    "target_ids",
+}
 
 
 def collate(batch: list[dict[str, Any]]) -> dict[str, Any]:

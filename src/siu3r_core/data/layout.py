@@ -17,6 +17,7 @@ Top level: ``val_pair.json``, ``{train,val}_refer_seg_data.json``, ``val_refer_p
 it); pixels are decoded and encoded by :mod:`siu3r_core.io.images`, every write goes through
 :mod:`siu3r_core.io.atomic`.
 """
+
 from __future__ import annotations
 
 import json
@@ -42,7 +43,12 @@ from ..io.images import (
 
 COLOR_DIR, DEPTH_DIR, EXTR_DIR, PANO_DIR = "color", "depth", "extrinsic", "panoptic"
 INTRINSIC_FILE, IOU_FILE, SCENE_FILE, FRAMES_FILE, DONE_FILE = (
-    "intrinsic.txt", "iou.pt", "scene.json", "frames.json", ".complete")
+    "intrinsic.txt",
+    "iou.pt",
+    "scene.json",
+    "frames.json",
+    ".complete",
+)
 VAL_PAIR_FILE = "val_pair.json"
 VAL_REFER_PAIR_FILE = "val_refer_pair.json"
 
@@ -125,8 +131,14 @@ def read_val_pairs(path: str | Path) -> list[dict]:
         data = json.loads(path.read_text())
         if not isinstance(data, list):
             raise BadInputError(path, f"pairs file must be a JSON list of pairs (got a JSON {type(data).__name__})")
-        return [{"scan": str(e["scan"]), "context_ids": [int(i) for i in e["context_ids"]],
-                 "target_ids": [int(i) for i in e.get("target_ids", [])]} for e in data]
+        return [
+            {
+                "scan": str(e["scan"]),
+                "context_ids": [int(i) for i in e["context_ids"]],
+                "target_ids": [int(i) for i in e.get("target_ids", [])],
+            }
+            for e in data
+        ]
     except FileNotFoundError:
         raise BadInputError(path, "pairs file does not exist") from None
     except (ValueError, KeyError, TypeError) as exc:
@@ -155,8 +167,14 @@ def read_text_referrals(data: str | Path, split: str, limit: int | None = None) 
             info = objects.get(scene, {}).get("objects", {}).get(obj)
             if own is None and (not info or not info.get("text")):
                 continue
-            out.append({"scene": scene, "context_ids": [int(x) for x in p["context_views_id"]], "object": int(obj),
-                        "text": own.strip() if own is not None else info["text"][0]})
+            out.append(
+                {
+                    "scene": scene,
+                    "context_ids": [int(x) for x in p["context_views_id"]],
+                    "object": int(obj),
+                    "text": own.strip() if own is not None else info["text"][0],
+                }
+            )
     except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
         raise BadInputError(pairs_p, f"malformed referral files ({type(exc).__name__}: {exc})") from None
     return out
@@ -261,8 +279,15 @@ class FrameWriter:
     def write_intrinsics(self, k: np.ndarray) -> None:
         write_matrix(self.scene.path / INTRINSIC_FILE, np.asarray(k, dtype=np.float64)[:3, :3])
 
-    def write_frame(self, fid: int, rgb: np.ndarray, depth_m: np.ndarray, c2w: np.ndarray,
-                    semantic: np.ndarray, instance: np.ndarray) -> None:
+    def write_frame(
+        self,
+        fid: int,
+        rgb: np.ndarray,
+        depth_m: np.ndarray,
+        c2w: np.ndarray,
+        semantic: np.ndarray,
+        instance: np.ndarray,
+    ) -> None:
         """rgb [H,W,3] uint8, depth [H,W] metres, c2w [4,4], semantic/instance [H,W] ints."""
         write_color(self.scene.color_path(fid), rgb)
         write_panoptic(self.scene.panoptic_path(fid), semantic, instance)

@@ -5,6 +5,7 @@ lands inside view j, in front of it, on a valid depth with |z_projected - D_j| <
 IoU_{i->j} = #valid / #valid depths of view i, and IoU = (IoU_{i->j} + IoU_{j->i}) / 2.
 Pixel convention: pixel (x, y) covers [x, x+1) x [y, y+1); its centre is (x + 0.5, y + 0.5).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,8 +45,9 @@ def project(points: np.ndarray, k: np.ndarray, c2w: np.ndarray) -> tuple[np.ndar
     return u, v, z
 
 
-def directed_overlap(points: np.ndarray, depth_j: np.ndarray, k_j: np.ndarray, c2w_j: np.ndarray,
-                     tol: float = 0.1) -> np.ndarray:
+def directed_overlap(
+    points: np.ndarray, depth_j: np.ndarray, k_j: np.ndarray, c2w_j: np.ndarray, tol: float = 0.1
+) -> np.ndarray:
     """Bool [M]: which world points land on view j's valid depth within ``tol`` metres."""
     h, w = depth_j.shape
     u, v, z = project(points, k_j, c2w_j)
@@ -59,8 +61,9 @@ def directed_overlap(points: np.ndarray, depth_j: np.ndarray, k_j: np.ndarray, c
     return inside & (dj > 0) & (np.abs(z - dj) < tol)
 
 
-def pairwise_iou(depths: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, stride: int = 4,
-                 tol: float = 0.1) -> np.ndarray:
+def pairwise_iou(
+    depths: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, stride: int = 4, tol: float = 0.1
+) -> np.ndarray:
     """Symmetric overlap matrix of N views.
 
     Args:
@@ -105,8 +108,9 @@ class NoValidPairError(ValueError):
     """No context pair satisfies the rules within the retry budget."""
 
 
-def sample_training_views(iou: np.ndarray, frame_ids: list[int], rng: np.random.Generator,
-                          rules: PairRules = PairRules()) -> tuple[list[int], list[int]]:
+def sample_training_views(
+    iou: np.ndarray, frame_ids: list[int], rng: np.random.Generator, rules: PairRules = PairRules()
+) -> tuple[list[int], list[int]]:
     """Draw (context_ids [2], target_ids [2 + extra]) by the authors' recipe with bounded retries.
 
     ``iou`` is indexed by frame id; positions refer to the sorted ``frame_ids``. Extra targets are drawn
@@ -130,13 +134,23 @@ def sample_training_views(iou: np.ndarray, frame_ids: list[int], rng: np.random.
         ctx = [int(ids[p1]), int(ids[p2])]
         tgt = sorted(ctx + [int(ids[p]) for p in extra])
         return ctx, tgt
-    raise NoValidPairError(f"no context pair with {rules.iou_low} < IoU < {rules.iou_high} found in "
-                           f"{rules.max_tries} tries")
+    raise NoValidPairError(
+        f"no context pair with {rules.iou_low} < IoU < {rules.iou_high} found in {rules.max_tries} tries"
+    )
 
 
-def sample_val_pairs(scene: str, iou: np.ndarray, frame_ids: list[int], rng: np.random.Generator,
-                     num_pairs: int, num_extra_targets: int = 4, min_gap: int = 10, max_gap: int = 100,
-                     iou_low: float = 0.3, iou_high: float = 0.8) -> list[dict]:
+def sample_val_pairs(
+    scene: str,
+    iou: np.ndarray,
+    frame_ids: list[int],
+    rng: np.random.Generator,
+    num_pairs: int,
+    num_extra_targets: int = 4,
+    min_gap: int = 10,
+    max_gap: int = 100,
+    iou_low: float = 0.3,
+    iou_high: float = 0.8,
+) -> list[dict]:
     """Validation pairs for one scene, in ``val_pair.json`` format.
 
     Each entry: {"scan", "context_ids" [2], "target_ids" [2 + extra] (contexts included, sorted)}; pairs have

@@ -9,6 +9,7 @@ colour camera it reduces to resize + crop.
 Frames are renumbered 0..N-1 (``frames.json`` maps them to raw frame indices) so ``iou.pt`` stays compact while
 keeping the authors' "indexed by frame id" convention.
 """
+
 from __future__ import annotations
 
 import shutil
@@ -54,7 +55,7 @@ def resize_crop_color(rgb: np.ndarray, size: int) -> np.ndarray:
     w2, h2, left, top = crop_geometry(w, h, size)
     interp = cv2.INTER_AREA if w2 < w else cv2.INTER_LANCZOS4
     out = cv2.resize(rgb, (w2, h2), interpolation=interp) if (w2, h2) != (w, h) else rgb
-    return np.ascontiguousarray(out[top:top + size, left:left + size])
+    return np.ascontiguousarray(out[top : top + size, left : left + size])
 
 
 def sample_nearest(img: np.ndarray, k_src: np.ndarray, k_dst: np.ndarray, size: int) -> np.ndarray:
@@ -104,8 +105,9 @@ def panoptic_from_labels(semantic: np.ndarray, raw_instance: np.ndarray) -> tupl
     orphan = (ins == 0) & (sem > 2)
     sem[orphan] = 0
     if ins.max(initial=0) >= PANOPTIC_ID_DIVISOR:
-        raise ValueError(f"instance ids >= {PANOPTIC_ID_DIVISOR} cannot be encoded as "
-                         f"{PANOPTIC_ID_DIVISOR}*semantic + instance")
+        raise ValueError(
+            f"instance ids >= {PANOPTIC_ID_DIVISOR} cannot be encoded as {PANOPTIC_ID_DIVISOR}*semantic + instance"
+        )
     return sem, ins
 
 
@@ -118,9 +120,15 @@ def find_label_table(raw_dir: Path, explicit: Path | None) -> Path:
     raise ParameterError("labels", "label table not found (pass {labels})", raw_dir / LABEL_TABLE_NAME)
 
 
-def prepare_scene(raw_scene_dir: str | Path, out_scene_dir: str | Path, label_table: dict[int, int],
-                  size: int = 256, frame_skip: int = 10, iou_stride: int = 4,
-                  warn: Callable[[str], None] | None = None) -> SceneSummary:
+def prepare_scene(
+    raw_scene_dir: str | Path,
+    out_scene_dir: str | Path,
+    label_table: dict[int, int],
+    size: int = 256,
+    frame_skip: int = 10,
+    iou_stride: int = 4,
+    warn: Callable[[str], None] | None = None,
+) -> SceneSummary:
     """Convert one raw scene (``.sens`` or exported folders + label zips) into the processed layout.
 
     Never touches the raw files. Frames with a non-finite pose are skipped (and counted). Resumable: a scene
@@ -134,8 +142,12 @@ def prepare_scene(raw_scene_dir: str | Path, out_scene_dir: str | Path, label_ta
         done = layout.read_json(out_scene_dir / layout.DONE_FILE)
         settings = {"size": size, "frame_skip": frame_skip}
         if {k: done.get(k) for k in settings} != settings:
-            raise ParameterError("out", f"already prepared with {dict((k, done.get(k)) for k in settings)}, not "
-                                        f"{settings}; choose another {{out}}", out_scene_dir)
+            raise ParameterError(
+                "out",
+                f"already prepared with {dict((k, done.get(k)) for k in settings)}, not "
+                f"{settings}; choose another {{out}}",
+                out_scene_dir,
+            )
         summary.skipped_existing = True
         summary.frames_written = int(done.get("frames_written", 0))
         return summary
@@ -157,8 +169,12 @@ def prepare_scene(raw_scene_dir: str | Path, out_scene_dir: str | Path, label_ta
 
             def frames():
                 for fr in reader.frames(every=frame_skip):
-                    yield fr.index, fr.camera_to_world, lambda fr=fr: reader.decode_color(fr), \
-                        lambda fr=fr: reader.decode_depth(fr)
+                    yield (
+                        fr.index,
+                        fr.camera_to_world,
+                        lambda fr=fr: reader.decode_color(fr),
+                        lambda fr=fr: reader.decode_depth(fr),
+                    )
         else:
             exp = ExportedFrames(raw_scene_dir)
             k_color = exp.k_color[:3, :3]
@@ -173,6 +189,7 @@ def prepare_scene(raw_scene_dir: str | Path, out_scene_dir: str | Path, label_ta
                     if i % frame_skip:
                         continue
                     yield i, exp.pose(i), lambda i=i: exp.color(i), lambda i=i: exp.depth(i)
+
         k_out = crop_intrinsics(k_color, cw, chh, size)
         writer.write_intrinsics(k_out)
         for raw_index, pose, get_color, get_depth in frames():
@@ -201,8 +218,9 @@ def prepare_scene(raw_scene_dir: str | Path, out_scene_dir: str | Path, label_ta
             try:
                 sem, inst = panoptic_from_labels(sem, inst)
             except ValueError as exc:
-                raise BadInputError(raw_scene_dir / f"{scene}_2d-instance-filt.zip",
-                                    f"frame {raw_index}: {exc}") from exc
+                raise BadInputError(
+                    raw_scene_dir / f"{scene}_2d-instance-filt.zip", f"frame {raw_index}: {exc}"
+                ) from exc
             fid = len(raw_ids)
             writer.write_frame(fid, resize_crop_color(rgb, size), depth_out, pose, sem, inst)
             # the IoU uses the depth exactly as stored (mm quantised)
@@ -222,8 +240,15 @@ def prepare_scene(raw_scene_dir: str | Path, out_scene_dir: str | Path, label_ta
     return summary
 
 
-def write_val_pairs(out_root: str | Path, split: str = "val", pairs_per_scene: int = 6, seed: int = 0,
-                    num_extra_targets: int = 4, min_gap: int = 10, max_gap: int = 100) -> list[dict]:
+def write_val_pairs(
+    out_root: str | Path,
+    split: str = "val",
+    pairs_per_scene: int = 6,
+    seed: int = 0,
+    num_extra_targets: int = 4,
+    min_gap: int = 10,
+    max_gap: int = 100,
+) -> list[dict]:
     """(Re)build ``val_pair.json`` from every complete scene of ``split``; deterministic per seed."""
     out_root = Path(out_root)
     pairs: list[dict] = []
@@ -232,8 +257,16 @@ def write_val_pairs(out_root: str | Path, split: str = "val", pairs_per_scene: i
         if not (sd.path / layout.IOU_FILE).is_file():
             continue
         rng = np.random.default_rng([seed, _stable_id(name)])
-        pairs += sample_val_pairs(name, sd.iou().numpy(), sd.frame_ids(), rng, pairs_per_scene,
-                                  num_extra_targets=num_extra_targets, min_gap=min_gap, max_gap=max_gap)
+        pairs += sample_val_pairs(
+            name,
+            sd.iou().numpy(),
+            sd.frame_ids(),
+            rng,
+            pairs_per_scene,
+            num_extra_targets=num_extra_targets,
+            min_gap=min_gap,
+            max_gap=max_gap,
+        )
     layout.write_json(out_root / layout.VAL_PAIR_FILE, pairs)
     return pairs
 
@@ -253,8 +286,14 @@ def discover_scenes(raw_dir: Path, split: str, scenes: list[str] | None) -> tupl
         if missing:
             raise BadInputError(scans / missing[0], "scene folder not found")
         return scans, list(scenes)
-    split_file = next((p for p in (raw_dir / f"scannetv2_{split}.txt", raw_dir / "Tasks" / "Benchmark" /
-                                   f"scannetv2_{split}.txt") if p.is_file()), None)
+    split_file = next(
+        (
+            p
+            for p in (raw_dir / f"scannetv2_{split}.txt", raw_dir / "Tasks" / "Benchmark" / f"scannetv2_{split}.txt")
+            if p.is_file()
+        ),
+        None,
+    )
     if split_file is not None:
         names = [ln.strip() for ln in split_file.read_text().splitlines() if ln.strip()]
         return scans, [n for n in names if (scans / n).is_dir()]
@@ -274,8 +313,12 @@ def _prepare_job(args: tuple) -> dict:
         return {"error": exc}
 
 
-def prepare_scannet(raw_dir: str | Path, out: str | Path, options: ScannetPrepareOptions | None = None,
-                    on_scene: Callable[[int, int, dict], None] | None = None) -> dict:
+def prepare_scannet(
+    raw_dir: str | Path,
+    out: str | Path,
+    options: ScannetPrepareOptions | None = None,
+    on_scene: Callable[[int, int, dict], None] | None = None,
+) -> dict:
     """``siu3r prepare scannet`` as one call: the raw scenes of ``raw_dir`` (a ScanNet release or its ``scans/``)
     into ``out/<split>/``, ``options.workers`` scenes at a time, then ``val_pair.json`` for the val split.
 
@@ -314,5 +357,9 @@ def prepare_scannet(raw_dir: str | Path, out: str | Path, options: ScannetPrepar
         for job in jobs:
             done(_prepare_job(job))
     pairs = write_val_pairs(out, "val", options.pairs_per_scene, options.seed) if options.split == "val" else None
-    return {"out": str(out), "split": options.split, "scenes": summaries,
-            "val_pairs": None if pairs is None else len(pairs)}
+    return {
+        "out": str(out),
+        "split": options.split,
+        "scenes": summaries,
+        "val_pairs": None if pairs is None else len(pairs),
+    }

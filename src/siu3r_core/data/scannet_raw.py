@@ -12,6 +12,7 @@ Label images: ``<scene>_2d-label-filt.zip`` holds ``label-filt/<frame>.png`` (ui
 ``scannetv2-labels.combined.tsv``); ``<scene>_2d-instance-filt.zip`` holds ``instance-filt/<frame>.png``
 (object id + 1, 0 = none).
 """
+
 from __future__ import annotations
 
 import csv
@@ -99,8 +100,21 @@ class SensReader:
         (n,) = struct.unpack("<Q", self._read(fh, 8, "header"))
         if cc not in COLOR_COMPRESSION or dc not in DEPTH_COMPRESSION:
             raise BadInputError(self.path, f"corrupt .sens header (compression codes {cc}, {dc})")
-        return SensHeader(name, mats[0], mats[1], mats[2], mats[3], COLOR_COMPRESSION[cc], DEPTH_COMPRESSION[dc],
-                          cw, ch, dw, dh, float(shift), int(n))
+        return SensHeader(
+            name,
+            mats[0],
+            mats[1],
+            mats[2],
+            mats[3],
+            COLOR_COMPRESSION[cc],
+            DEPTH_COMPRESSION[dc],
+            cw,
+            ch,
+            dw,
+            dh,
+            float(shift),
+            int(n),
+        )
 
     def frames(self, every: int = 1) -> Iterator[SensFrame]:
         """Frames 0, every, 2*every, ... (the payloads of the others are seeked over, not read)."""
@@ -144,14 +158,24 @@ class SensReader:
             raise BadInputError(self.path, f"depth compression {h.depth_compression!r} is not supported")
         d = np.frombuffer(raw, dtype="<u2")
         if d.size != h.depth_width * h.depth_height:
-            raise BadInputError(self.path, f"frame {frame.index}: depth has {d.size} values, expected "
-                                           f"{h.depth_width}x{h.depth_height}")
+            raise BadInputError(
+                self.path, f"frame {frame.index}: depth has {d.size} values, expected {h.depth_width}x{h.depth_height}"
+            )
         return d.reshape(h.depth_height, h.depth_width).astype(np.float32) / h.depth_shift
 
 
-def write_sens(path: str | Path, colors: list[np.ndarray], depths_m: list[np.ndarray], poses: list[np.ndarray],
-               k_color: np.ndarray, k_depth: np.ndarray, depth_shift: float = SCANNET_DEPTH_SHIFT, jpeg_quality: int = 95) -> None:
+def write_sens(
+    path: str | Path,
+    colors: list[np.ndarray],
+    depths_m: list[np.ndarray],
+    poses: list[np.ndarray],
+    k_color: np.ndarray,
+    k_depth: np.ndarray,
+    depth_shift: float = SCANNET_DEPTH_SHIFT,
+    jpeg_quality: int = 95,
+) -> None:
     """Write a ``.sens`` file (JPEG colour, zlib uint16 depth). colors: RGB uint8 [H,W,3]; k_*: [3,3] or [4,4]."""
+
     def k4(k):
         m = np.eye(4)
         m[:3, :3] = np.asarray(k, float)[:3, :3]
@@ -234,8 +258,7 @@ class LabelSource:
             elif d.is_dir():
                 self.sources[kind] = (d, None, None)
             else:
-                raise BadInputError(z, "label archive not found (nor an extracted folder "
-                                       f"{d.name}/)")
+                raise BadInputError(z, f"label archive not found (nor an extracted folder {d.name}/)")
 
     def read(self, kind: str, frame: int) -> np.ndarray:
         src, zf, names = self.sources[kind]

@@ -12,6 +12,7 @@ Modules: ``registry`` (names), ``cache`` ($SIU3R_HOME + manifest), ``transfer`` 
 (backoff), ``space`` (free disk space, a full disk), ``lock`` (one download per name), ``errors``,
 ``hub`` (huggingface_hub), ``models`` (checkpoints), ``scannet`` (the dataset), ``resolve`` (names -> files).
 """
+
 from __future__ import annotations
 
 import os
@@ -26,9 +27,25 @@ from .registry import Entry, entries, get, names
 from .resolve import ENV_CHECKPOINT, resolve_checkpoint
 from .space import human_bytes
 
-__all__ = ["Cache", "DiskFullError", "DownloadBusyError", "DownloadError", "ENV_CHECKPOINT", "Entry", "NetworkError",
-           "cache_home", "default_data_dir", "download", "download_all", "entries", "get", "human_bytes", "names",
-           "resolve_checkpoint", "status"]
+__all__ = [
+    "Cache",
+    "DiskFullError",
+    "DownloadBusyError",
+    "DownloadError",
+    "ENV_CHECKPOINT",
+    "Entry",
+    "NetworkError",
+    "cache_home",
+    "default_data_dir",
+    "download",
+    "download_all",
+    "entries",
+    "get",
+    "human_bytes",
+    "names",
+    "resolve_checkpoint",
+    "status",
+]
 
 
 def default_data_dir() -> Path:
@@ -43,9 +60,19 @@ def lookup(name: str) -> Entry:
     return entry
 
 
-def download(name: str, *, dest: Path | None = None, force: bool = False, progress_factory=None, info=None,
-             split: str = "val", scenes: list[str] | None = None, limit: int | None = None,
-             source: str | Path | None = None, wait: bool = True) -> dict[str, Any]:
+def download(
+    name: str,
+    *,
+    dest: Path | None = None,
+    force: bool = False,
+    progress_factory=None,
+    info=None,
+    split: str = "val",
+    scenes: list[str] | None = None,
+    limit: int | None = None,
+    source: str | Path | None = None,
+    wait: bool = True,
+) -> dict[str, Any]:
     """Download ``name`` (or, with ``source``, register that hand-fetched file under it); see
     :func:`models.download_model`, :func:`models.register_file` and :func:`scannet.download_scannet`.
 
@@ -65,8 +92,16 @@ def download(name: str, *, dest: Path | None = None, force: bool = False, progre
         if entry.kind == "dataset":
             from .scannet import download_scannet
 
-            return download_scannet(entry, dest or default_data_dir(), split, scenes, limit, force=force,
-                                    progress_factory=progress_factory, info=info)
+            return download_scannet(
+                entry,
+                dest or default_data_dir(),
+                split,
+                scenes,
+                limit,
+                force=force,
+                progress_factory=progress_factory,
+                info=info,
+            )
         from .models import download_model, register_file
 
         if source is not None:
@@ -74,8 +109,14 @@ def download(name: str, *, dest: Path | None = None, force: bool = False, progre
         return download_model(entry, force=force, dest=dest, note=info, progress_factory=progress_factory)
 
 
-def download_all(names: Sequence[str], options: DownloadOptions | None = None, *, progress_factory=None, info=None,
-                 on_done: Callable[[Entry, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+def download_all(
+    names: Sequence[str],
+    options: DownloadOptions | None = None,
+    *,
+    progress_factory=None,
+    info=None,
+    on_done: Callable[[Entry, dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
     """``siu3r download NAME...`` as one call: each distinct name in turn with ``options`` (see :func:`download`);
     ``info(line)`` first names each one's source and licence; ``on_done(entry, result)`` after each. Options that cannot apply are refused before anything is fetched:
     ``scenes`` / ``limit`` without the dataset among ``names``, ``source`` with more than one name."""
@@ -89,9 +130,18 @@ def download_all(names: Sequence[str], options: DownloadOptions | None = None, *
     for entry in found:
         if info is not None:
             info(f"{entry.name}: {entry.source_url()} ({entry.licence})")
-        res = download(entry.name, dest=options.dest, force=options.force, split=options.split,
-                       scenes=list(options.scenes) or None, limit=options.limit, progress_factory=progress_factory,
-                       info=info, source=options.source, wait=options.wait)
+        res = download(
+            entry.name,
+            dest=options.dest,
+            force=options.force,
+            split=options.split,
+            scenes=list(options.scenes) or None,
+            limit=options.limit,
+            progress_factory=progress_factory,
+            info=info,
+            source=options.source,
+            wait=options.wait,
+        )
         results.append(res)
         if on_done is not None:
             on_done(entry, res)
@@ -104,13 +154,21 @@ def status(entry: Entry, cache: Cache | None = None) -> dict[str, Any]:
     if entry.kind == "bundled":
         from ..bundled import BUNDLED_MODEL
 
-        return {"present": BUNDLED_MODEL.is_file(), "where": str(BUNDLED_MODEL),
-                "size": BUNDLED_MODEL.stat().st_size if BUNDLED_MODEL.is_file() else None}
+        return {
+            "present": BUNDLED_MODEL.is_file(),
+            "where": str(BUNDLED_MODEL),
+            "size": BUNDLED_MODEL.stat().st_size if BUNDLED_MODEL.is_file() else None,
+        }
     rec = cache.record(entry.name)
     if not rec or not Path(rec.get("path", "")).exists():
         return {"present": False, "where": None, "size": entry.size}
-    out = {"present": True, "where": rec["path"], "size": rec.get("size"), "sha256": rec.get("sha256"),
-           "revision": rec.get("revision")}
+    out = {
+        "present": True,
+        "where": rec["path"],
+        "size": rec.get("size"),
+        "sha256": rec.get("sha256"),
+        "revision": rec.get("revision"),
+    }
     if entry.kind == "dataset":
         out["splits"] = {k: len(v.get("scenes", [])) for k, v in (rec.get("splits") or {}).items()}
     return out

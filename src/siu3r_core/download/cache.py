@@ -12,6 +12,7 @@ Layout::
 A record is written only after the file passed its size and hash checks and its conversion; the manifest is
 rewritten atomically under an exclusive lock, so two concurrent downloads never lose each other's entry.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -83,5 +84,7 @@ class Cache:
         with self._locked():
             entries = self.records()
             entries[name] = record
-            write_text_atomic(self.manifest_path,
-                              json.dumps({"version": MANIFEST_VERSION, "entries": entries}, indent=1, sort_keys=True))
+            write_text_atomic(
+                self.manifest_path,
+                json.dumps({"version": MANIFEST_VERSION, "entries": entries}, indent=1, sort_keys=True),
+            )

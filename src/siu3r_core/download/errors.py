@@ -1,4 +1,5 @@
 """What a download can fail with; each maps to CLI exit code 2 with one line."""
+
 from __future__ import annotations
 
 import re
@@ -26,8 +27,10 @@ class NetworkError(DownloadError):
         super().__init__(self.spelled(lambda p: p))
 
     def spelled(self, spell: Callable[[str], str]) -> str:
-        return f"cannot download {self.url}: {self.why}; fetch it by hand and pass " \
-               f"{fill_params(self.manual, self.params, spell)}"
+        return (
+            f"cannot download {self.url}: {self.why}; fetch it by hand and pass "
+            f"{fill_params(self.manual, self.params, spell)}"
+        )
 
     def __reduce__(self):
         return (type(self), (self.url, self.why, self.manual))

@@ -5,6 +5,7 @@ The client resolves the revision to a commit, lists the repo tree (sizes, LFS SH
 the file URLs and auth headers; the bytes then go through :func:`transfer.fetch`, which resumes a killed download
 (the client's own downloader restarts from zero in a new process) and checks the hash the Hub published.
 """
+
 from __future__ import annotations
 
 import posixpath
@@ -32,8 +33,12 @@ class RemoteFile:
 def _transport_errors() -> tuple[type[BaseException], ...]:
     """The HTTP client's connection-level errors (huggingface_hub releases used requests, then httpx, then httpx2)."""
     errors: list[type[BaseException]] = []
-    for module, name in (("httpx2", "TransportError"), ("httpx", "TransportError"),
-                         ("requests", "ConnectionError"), ("requests", "Timeout")):
+    for module, name in (
+        ("httpx2", "TransportError"),
+        ("httpx", "TransportError"),
+        ("requests", "ConnectionError"),
+        ("requests", "Timeout"),
+    ):
         try:
             errors.append(getattr(__import__(module), name))
         except (ImportError, AttributeError):
@@ -77,8 +82,15 @@ def _map_errors(what: str, manual: str):
 class Hub:
     """A dataset (or model) repo on the Hub, pinned to one commit once :meth:`commit` ran."""
 
-    def __init__(self, repo: str, repo_type: str = "dataset", revision: str = "main",
-                 manual: str = "{checkpoint} PATH", target: str | None = None, note=None):
+    def __init__(
+        self,
+        repo: str,
+        repo_type: str = "dataset",
+        revision: str = "main",
+        manual: str = "{checkpoint} PATH",
+        target: str | None = None,
+        note=None,
+    ):
         """``target``: the repo path errors name (a file: its download URL; default the repo's tree page).
         ``note``: callable for one-line notices (a retry after a 5xx / 429 / lost connection)."""
         from huggingface_hub import HfApi, constants, hf_hub_url
@@ -87,8 +99,7 @@ class Hub:
         self.note = note
         self.api = HfApi()
         self.endpoint = constants.ENDPOINT
-        self.shown = (hf_hub_url(repo, target, repo_type=repo_type, revision=revision) if target
-                      else self.page_url())
+        self.shown = hf_hub_url(repo, target, repo_type=repo_type, revision=revision) if target else self.page_url()
         self._commit: str | None = None
 
     def _call(self, fn):
@@ -113,8 +124,13 @@ class Hub:
                 raise Transient(f"{type(exc).__name__}: {exc}") from None
 
         with _map_errors(self.shown, self.manual):
-            return run_with_retries(attempt, RetryPolicy.from_env(), what=self.shown, note=self.note,
-                                    give_up=lambda why: NetworkError(self.shown, why, self.manual))
+            return run_with_retries(
+                attempt,
+                RetryPolicy.from_env(),
+                what=self.shown,
+                note=self.note,
+                give_up=lambda why: NetworkError(self.shown, why, self.manual),
+            )
 
     def page_url(self, path: str = "") -> str:
         kind = "datasets/" if self.repo_type == "dataset" else ""
@@ -125,8 +141,7 @@ class Hub:
         if self._commit is None:
             if is_offline():
                 raise NetworkError(self.shown, "offline mode (HF_HUB_OFFLINE=1)", self.manual)
-            info = self._call(lambda: self.api.repo_info(self.repo, repo_type=self.repo_type,
-                                                         revision=self.revision))
+            info = self._call(lambda: self.api.repo_info(self.repo, repo_type=self.repo_type, revision=self.revision))
             if not info.sha:
                 raise DownloadError(f"{self.page_url()}: the Hub did not report a commit for {self.revision!r}")
             self._commit = info.sha
@@ -139,13 +154,24 @@ class Hub:
 
         commit = self.commit()
         files, folders = [], []
-        listing = self._call(lambda: list(self.api.list_repo_tree(
-            self.repo, path_in_repo=path or None, recursive=recursive, repo_type=self.repo_type, revision=commit)))
+        listing = self._call(
+            lambda: list(
+                self.api.list_repo_tree(
+                    self.repo, path_in_repo=path or None, recursive=recursive, repo_type=self.repo_type, revision=commit
+                )
+            )
+        )
         for e in listing:
             if isinstance(e, RepoFile):
-                files.append(RemoteFile(e.path, int(e.size), e.lfs.sha256 if e.lfs else None, e.blob_id,
-                                        hf_hub_url(self.repo, e.path, repo_type=self.repo_type,
-                                                   revision=commit)))
+                files.append(
+                    RemoteFile(
+                        e.path,
+                        int(e.size),
+                        e.lfs.sha256 if e.lfs else None,
+                        e.blob_id,
+                        hf_hub_url(self.repo, e.path, repo_type=self.repo_type, revision=commit),
+                    )
+                )
             else:
                 folders.append(e.path)
         return files, folders

@@ -4,6 +4,7 @@ The kernel releases the lock when its holder exits, however it exits (Ctrl-C, ``
 process too), so a stale lock file never blocks anyone. A second process waits (after one notice) or, with
 ``wait=False``, stops with exit code 2.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -30,8 +31,10 @@ def name_lock(name: str, cache: Cache | None = None, *, wait: bool = True, note=
             fh.seek(0)
             holder = fh.read().strip() or "?"
             if not wait:
-                raise DownloadBusyError(f"{name}: another siu3r download of it is running (pid {holder}, lock "
-                                        f"{path}); wait for it to finish, or let this run wait for it") from None
+                raise DownloadBusyError(
+                    f"{name}: another siu3r download of it is running (pid {holder}, lock "
+                    f"{path}); wait for it to finish, or let this run wait for it"
+                ) from None
             if note is not None:
                 note(f"{name}: another siu3r download of it is running (pid {holder}); waiting for it to finish")
             fcntl.flock(fh, fcntl.LOCK_EX)

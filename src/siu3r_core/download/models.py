@@ -11,6 +11,7 @@ without fetching a byte twice: the transfer resumes its ``.part``; the verified 
 place and recorded, and only then is it deleted. The conversion is deterministic (the text module the release
 lacks is left out, never filled with random values), so a rerun produces the same file.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -53,12 +54,17 @@ def _locate(entry: Entry, note=None) -> tuple[str, Expected, dict[str, Any], dic
         remote = hub.file(entry.filename)
         expected = remote.expected()
         if entry.sha256 and expected.sha256 and entry.sha256.lower() != expected.sha256.lower():
-            raise DownloadError(f"{remote.url}: the Hub lists SHA-256 {expected.sha256}, but siu3r pins "
-                                f"{entry.sha256}; refused")
+            raise DownloadError(
+                f"{remote.url}: the Hub lists SHA-256 {expected.sha256}, but siu3r pins {entry.sha256}; refused"
+            )
         if entry.sha256:
             expected.sha256 = entry.sha256
-        prov = {"repo": entry.repo, "filename": entry.filename, "revision": hub.commit(),
-                "sha256_source": "pinned" if entry.sha256 else ("hub-lfs" if remote.sha256 else "hub-git-blob")}
+        prov = {
+            "repo": entry.repo,
+            "filename": entry.filename,
+            "revision": hub.commit(),
+            "sha256_source": "pinned" if entry.sha256 else ("hub-lfs" if remote.sha256 else "hub-git-blob"),
+        }
         return remote.url, expected, prov, hub.headers(), hub.auth_header()
     expected = Expected(size=entry.size, sha256=entry.sha256)
     return entry.url, expected, {"sha256_source": "pinned" if entry.sha256 else "computed-at-download"}, {}, None
@@ -77,8 +83,16 @@ def _cleanup(work: Path) -> None:
     shutil.rmtree(work, ignore_errors=True)
 
 
-def download_model(entry: Entry, *, force: bool = False, dest: Path | None = None, progress: Progress | None = None,
-                   cache: Cache | None = None, note=None, progress_factory=None) -> dict[str, Any]:
+def download_model(
+    entry: Entry,
+    *,
+    force: bool = False,
+    dest: Path | None = None,
+    progress: Progress | None = None,
+    cache: Cache | None = None,
+    note=None,
+    progress_factory=None,
+) -> dict[str, Any]:
     """Fetch, verify, convert and record ``entry`` (a ``model`` or ``init``); returns its manifest record.
 
     Args:
@@ -108,20 +122,38 @@ def download_model(entry: Entry, *, force: bool = False, dest: Path | None = Non
     t0 = time.perf_counter()
     got = reuse_verified(raw, expected, url)
     if got is not None:
-        note(f"{entry.name}: reusing the verified {human_bytes(got.size)} file kept by an earlier run "
-             f"({raw}); nothing to fetch")
+        note(
+            f"{entry.name}: reusing the verified {human_bytes(got.size)} file kept by an earlier run "
+            f"({raw}); nothing to fetch"
+        )
     else:
         discard(raw)
+
         def check_space(size: int, have: int) -> None:
             # peak: the rest of the raw file + the converted file (about the raw file's size) side by side
-            check_free([(part, max(0, size - have), "rest of the download"),
-                        (out, size, "converted file (the raw file is deleted after)")], entry.name)
+            check_free(
+                [
+                    (part, max(0, size - have), "rest of the download"),
+                    (out, size, "converted file (the raw file is deleted after)"),
+                ],
+                entry.name,
+            )
 
         if expected.size is not None:  # else once the server states the size, before the first byte
             check_space(expected.size, part.stat().st_size if part.is_file() else 0)
         prog = progress_factory(entry.name, expected.size) if progress_factory else progress
-        got = fetch(url, part, expected, headers=headers, auth=auth, progress=prog, label=entry.name,
-                    manual=entry.manual_route, note=note, on_size=check_space)
+        got = fetch(
+            url,
+            part,
+            expected,
+            headers=headers,
+            auth=auth,
+            progress=prog,
+            label=entry.name,
+            manual=entry.manual_route,
+            note=note,
+            on_size=check_space,
+        )
         with disk_errors(raw, entry.name):
             finish_part(got.path, raw, keep_sidecar=True)
         got = Fetched(raw, got.size, got.sha256, got.etag, got.url, got.resumed_from, got.received)
@@ -131,13 +163,24 @@ def download_model(entry: Entry, *, force: bool = False, dest: Path | None = Non
         fmt, report, conv_sha = _convert_verified(entry, raw, out, raw.name)
     except CheckpointError as exc:
         discard(raw)  # the content is wrong: nothing of it is worth keeping
-        raise DownloadError(f"{url}: downloaded file is not the expected checkpoint ({exc.reason}); refused, "
-                            "nothing was cached") from None
+        raise DownloadError(
+            f"{url}: downloaded file is not the expected checkpoint ({exc.reason}); refused, nothing was cached"
+        ) from None
     record = {
-        "name": entry.name, "kind": entry.kind, "source": url, **prov, "etag": got.etag, "size": got.size,
-        "sha256": got.sha256, "path": str(out.resolve()), "format": fmt, "load_report": report,
-        "converted_size": out.stat().st_size, "converted_sha256": conv_sha,
-        "downloaded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "download_s": round(fetch_s, 3),
+        "name": entry.name,
+        "kind": entry.kind,
+        "source": url,
+        **prov,
+        "etag": got.etag,
+        "size": got.size,
+        "sha256": got.sha256,
+        "path": str(out.resolve()),
+        "format": fmt,
+        "load_report": report,
+        "converted_size": out.stat().st_size,
+        "converted_sha256": conv_sha,
+        "downloaded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "download_s": round(fetch_s, 3),
         "resumed_from": got.resumed_from,
     }
     with disk_errors(cache.manifest_path, entry.name):
@@ -146,8 +189,9 @@ def download_model(entry: Entry, *, force: bool = False, dest: Path | None = Non
     return {**record, "status": "downloaded", "bytes_fetched": got.received}
 
 
-def register_file(entry: Entry, source: str | Path, *, dest: Path | None = None, cache: Cache | None = None,
-                  note=None) -> dict[str, Any]:
+def register_file(
+    entry: Entry, source: str | Path, *, dest: Path | None = None, cache: Cache | None = None, note=None
+) -> dict[str, Any]:
     """``siu3r download NAME --from FILE``: adopt a file fetched by hand under ``entry``'s name.
 
     The file is checked against the size and SHA-256 siu3r knows for it (a pinned hash, else the Hub's listing
@@ -183,8 +227,11 @@ def register_file(entry: Entry, source: str | Path, *, dest: Path | None = None,
         with open(src, "rb") as fh:
             for buf in iter(lambda: fh.read(1 << 20), b""):
                 git.update(buf)
-        problem = None if git.hexdigest() == expected.git_sha1 else f"git blob SHA-1 {git.hexdigest()}, expected " \
-                                                                     f"{expected.git_sha1}"
+        problem = (
+            None
+            if git.hexdigest() == expected.git_sha1
+            else f"git blob SHA-1 {git.hexdigest()}, expected {expected.git_sha1}"
+        )
     if problem:
         raise DownloadError(f"{src}: has {problem} ({how}); not the file of {entry.name}, refused")
     out = _out_path(entry, cache, dest)
@@ -193,10 +240,21 @@ def register_file(entry: Entry, source: str | Path, *, dest: Path | None = None,
         fmt, report, conv_sha = _convert_verified(entry, src, out, src.name)
     except CheckpointError as exc:
         raise DownloadError(f"{src}: not the expected checkpoint for {entry.name} ({exc.reason}); refused") from None
-    record = {"name": entry.name, "kind": entry.kind, "source": str(src.resolve()), "registered_from": str(src),
-              "sha256_source": how or "unverified (no known hash)", "size": size, "sha256": digest,
-              "path": str(out.resolve()), "format": fmt, "load_report": report, "converted_size": out.stat().st_size,
-              "converted_sha256": conv_sha, "downloaded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    record = {
+        "name": entry.name,
+        "kind": entry.kind,
+        "source": str(src.resolve()),
+        "registered_from": str(src),
+        "sha256_source": how or "unverified (no known hash)",
+        "size": size,
+        "sha256": digest,
+        "path": str(out.resolve()),
+        "format": fmt,
+        "load_report": report,
+        "converted_size": out.stat().st_size,
+        "converted_sha256": conv_sha,
+        "downloaded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
     with disk_errors(cache.manifest_path, entry.name):
         cache.put(entry.name, record)
     return {**record, "status": "registered", "verified": bool(how), "bytes_fetched": 0}
@@ -224,8 +282,9 @@ def _convert(entry: Entry, raw: Path, out: Path, source_name: str) -> tuple[str,
     from ..checkpoints.native import save_init
 
     if entry.kind == "model":
-        report = convert_checkpoint(raw, out, _config(entry), overwrite=True,
-                                    source_name=source_name)  # one safe read of the pickle
+        report = convert_checkpoint(
+            raw, out, _config(entry), overwrite=True, source_name=source_name
+        )  # one safe read of the pickle
         if entry.formats and report.format not in entry.formats:
             out.unlink()
             raise CheckpointError(raw, f"holds a {report.format} checkpoint, expected {' or '.join(entry.formats)}")

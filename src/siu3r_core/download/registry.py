@@ -5,6 +5,7 @@ SHA-256 come from the server at download time (the Hub's LFS metadata; Content-L
 entry pins them. ``SIU3R_REGISTRY`` (a JSON file ``{name: {field: value}}``) overrides fields of an entry (a
 mirror URL, a pinned hash, the model config); ``SIU3R_MAST3R_URL`` overrides the MASt3R download URL alone.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -18,12 +19,15 @@ from ..errors import BadInputError
 
 HF_REPO = "insomnia7/SIU3R"
 HF_REPO_TYPE = "dataset"
-MAST3R_URL = ("https://download.europe.naverlabs.com/ComputerVision/MASt3R/"
-              "MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth")
+MAST3R_URL = (
+    "https://download.europe.naverlabs.com/ComputerVision/MASt3R/MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth"
+)
 
-_AUTHORS_TERMS = ("no licence stated by the authors (WU-CVGL/SIU3R has no LICENSE; see the dataset card of "
-                  "huggingface.co/datasets/insomnia7/SIU3R); built on MASt3R (CC BY-NC-SA 4.0) and trained on "
-                  "ScanNet (ScanNet Terms of Use: non-commercial research)")
+_AUTHORS_TERMS = (
+    "no licence stated by the authors (WU-CVGL/SIU3R has no LICENSE; see the dataset card of "
+    "huggingface.co/datasets/insomnia7/SIU3R); built on MASt3R (CC BY-NC-SA 4.0) and trained on "
+    "ScanNet (ScanNet Terms of Use: non-commercial research)"
+)
 
 
 @dataclass(frozen=True)
@@ -64,29 +68,68 @@ class Entry:
         """Human URL of the artefact (the Hub's file page, the plain URL or the bundled path)."""
         if self.source == "hf":
             path = self.filename or self.subdir or ""
-            return f"https://huggingface.co/datasets/{self.repo}/tree/{self.revision}/{path}" if self.subdir \
+            return (
+                f"https://huggingface.co/datasets/{self.repo}/tree/{self.revision}/{path}"
+                if self.subdir
                 else f"https://huggingface.co/datasets/{self.repo}/blob/{self.revision}/{path}"
+            )
         return self.url or ""
 
 
 _BUILTIN: tuple[Entry, ...] = (
-    Entry("tiny", "bundled", "bundled tiny SIU3R trained by siu3r on synthetic rooms (the default model)",
-          "Apache-2.0 (siu3r)", "bundled"),
-    Entry("siu3r-large", "model", "the authors' SIU3R release (2 views, 256x256, ScanNet-20), siu3r_epoch100.ckpt",
-          _AUTHORS_TERMS, "hf", repo=HF_REPO, filename="siu3r_epoch100.ckpt",
-          formats=("siu3r-lightning", "siu3r-state-dict"), config="large", min_size=655_500_000 * 4),
-    Entry("coco-seg-init", "init", "the authors' COCO-panoptic-pretrained ViT-adapter + mask decoder (training "
-          "init)", _AUTHORS_TERMS, "hf", repo=HF_REPO,
-          filename="panoptic_coco_pretrain_vitadapter_maskdecoder_epoch60.ckpt", formats=("coco-seg",),
-          min_size=43_500_000 * 4, manual_route="{init} PATH"),
-    Entry("mast3r-init", "init", "NAVER LABS' MASt3R ViT-L/ViT-B metric checkpoint (backbone + pts3d heads init)",
-          "CC BY-NC-SA 4.0 (non-commercial), plus the licences of MASt3R's training sets (see its "
-          "CHECKPOINTS_NOTICE)", "http", url=MAST3R_URL, formats=("mast3r", "dust3r"), min_size=578_000_000 * 4,
-          manual_route="{init} PATH"),
-    Entry("scannet", "dataset", "the authors' processed ScanNet (256x256 frames, panoptic PNGs, iou.pt) with "
-          "val_pair.json and the referral JSON files", "ScanNet Terms of Use (non-commercial research and "
-          "education; agree to them at scan-net.org first)", "hf", repo=HF_REPO, subdir="scannet",
-          manual_route="{data} DIR"),
+    Entry(
+        "tiny",
+        "bundled",
+        "bundled tiny SIU3R trained by siu3r on synthetic rooms (the default model)",
+        "Apache-2.0 (siu3r)",
+        "bundled",
+    ),
+    Entry(
+        "siu3r-large",
+        "model",
+        "the authors' SIU3R release (2 views, 256x256, ScanNet-20), siu3r_epoch100.ckpt",
+        _AUTHORS_TERMS,
+        "hf",
+        repo=HF_REPO,
+        filename="siu3r_epoch100.ckpt",
+        formats=("siu3r-lightning", "siu3r-state-dict"),
+        config="large",
+        min_size=655_500_000 * 4,
+    ),
+    Entry(
+        "coco-seg-init",
+        "init",
+        "the authors' COCO-panoptic-pretrained ViT-adapter + mask decoder (training init)",
+        _AUTHORS_TERMS,
+        "hf",
+        repo=HF_REPO,
+        filename="panoptic_coco_pretrain_vitadapter_maskdecoder_epoch60.ckpt",
+        formats=("coco-seg",),
+        min_size=43_500_000 * 4,
+        manual_route="{init} PATH",
+    ),
+    Entry(
+        "mast3r-init",
+        "init",
+        "NAVER LABS' MASt3R ViT-L/ViT-B metric checkpoint (backbone + pts3d heads init)",
+        "CC BY-NC-SA 4.0 (non-commercial), plus the licences of MASt3R's training sets (see its CHECKPOINTS_NOTICE)",
+        "http",
+        url=MAST3R_URL,
+        formats=("mast3r", "dust3r"),
+        min_size=578_000_000 * 4,
+        manual_route="{init} PATH",
+    ),
+    Entry(
+        "scannet",
+        "dataset",
+        "the authors' processed ScanNet (256x256 frames, panoptic PNGs, iou.pt) with "
+        "val_pair.json and the referral JSON files",
+        "ScanNet Terms of Use (non-commercial research and education; agree to them at scan-net.org first)",
+        "hf",
+        repo=HF_REPO,
+        subdir="scannet",
+        manual_route="{data} DIR",
+    ),
 )
 
 _OVERRIDABLE = {"repo", "repo_type", "filename", "revision", "url", "config", "sha256", "size", "subdir"}
@@ -105,8 +148,11 @@ def _overrides() -> dict[str, dict]:
         for name, fields in data.items():
             bad = set(fields) - _OVERRIDABLE
             if bad:
-                raise BadInputError(path, f"SIU3R_REGISTRY: {name}: fields {sorted(bad)} cannot be overridden "
-                                          f"(allowed: {sorted(_OVERRIDABLE)})")
+                raise BadInputError(
+                    path,
+                    f"SIU3R_REGISTRY: {name}: fields {sorted(bad)} cannot be overridden "
+                    f"(allowed: {sorted(_OVERRIDABLE)})",
+                )
             out[name] = fields
     if os.environ.get("SIU3R_MAST3R_URL"):
         out.setdefault("mast3r-init", {})["url"] = os.environ["SIU3R_MAST3R_URL"]

@@ -4,6 +4,7 @@ A name's converted file is checked against the size and SHA-256 its manifest rec
 An existing file always wins over a name of the same spelling; anything that is neither a file nor a known name is
 passed through unchanged, so the loaders report the missing file as before.
 """
+
 from __future__ import annotations
 
 import os
@@ -40,13 +41,15 @@ def resolve_checkpoint(value: str | Path | None, *, use_env: bool = True) -> Pat
 
         return default_checkpoint()
     if entry.kind == "dataset":
-        raise ParameterError("data", f"{text} is a dataset, not a checkpoint (use it with {{data}} after "
-                                     f"`siu3r download {text}`)")
+        raise ParameterError(
+            "data", f"{text} is a dataset, not a checkpoint (use it with {{data}} after `siu3r download {text}`)"
+        )
     rec = Cache().record(text)
     if rec and Path(rec.get("path", "")).is_file():
         return _checked(text, rec)
-    raise BadInputError(None, f"{text} is not downloaded: run `siu3r download {text}` first "
-                              f"(or pass a checkpoint file path)")
+    raise BadInputError(
+        None, f"{text} is not downloaded: run `siu3r download {text}` first (or pass a checkpoint file path)"
+    )
 
 
 def _checked(name: str, rec: dict) -> Path:
@@ -72,6 +75,9 @@ def _checked(name: str, rec: dict) -> Path:
             except OSError:  # a read-only SIU3R_HOME: check again next time
                 pass
     if problem:
-        raise BadInputError(path, f"{name}: the converted file changed since it was downloaded ({problem}); run "
-                                  f"`siu3r download {name} --force`")
+        raise BadInputError(
+            path,
+            f"{name}: the converted file changed since it was downloaded ({problem}); run "
+            f"`siu3r download {name} --force`",
+        )
     return path

@@ -6,6 +6,7 @@ gives up and says so). ``SIU3R_DOWNLOAD_RETRIES`` attempts per file (default 6);
 resets the count, so a flaky connection on a long transfer never runs out of attempts while bytes keep coming.
 ``SIU3R_DOWNLOAD_TIMEOUT_S`` (default 30 s) is how long a silent connection is waited for (a stall).
 """
+
 from __future__ import annotations
 
 import email.utils
@@ -57,13 +58,15 @@ class RetryPolicy:
 
     @classmethod
     def from_env(cls) -> "RetryPolicy":
-        return cls(attempts=max(1, int(_env_float("SIU3R_DOWNLOAD_RETRIES", 6))),
-                   base_s=_env_float("SIU3R_DOWNLOAD_BACKOFF_S", 1.0),
-                   timeout_s=_env_float("SIU3R_DOWNLOAD_TIMEOUT_S", 30.0) or 30.0)
+        return cls(
+            attempts=max(1, int(_env_float("SIU3R_DOWNLOAD_RETRIES", 6))),
+            base_s=_env_float("SIU3R_DOWNLOAD_BACKOFF_S", 1.0),
+            timeout_s=_env_float("SIU3R_DOWNLOAD_TIMEOUT_S", 30.0) or 30.0,
+        )
 
     def delay(self, attempt: int, retry_after: float | None) -> float:
         """Seconds before attempt ``attempt + 1`` (``attempt`` counts from 0)."""
-        backoff = min(self.max_s, self.base_s * (2 ** attempt)) * (0.5 + 0.5 * random.random())
+        backoff = min(self.max_s, self.base_s * (2**attempt)) * (0.5 + 0.5 * random.random())
         return max(backoff, retry_after) if retry_after is not None else backoff
 
 

@@ -12,6 +12,7 @@ are announced (and checked against the free space) before the first scene byte. 
 ``<dest>/.siu3r-partial/`` (files there survive a kill and are reused), checked with our own loader, then renamed
 into ``<dest>/<split>/<scene>``; the finished dataset is opened with :class:`ProcessedScanNet` before it is recorded.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -38,8 +39,10 @@ from .transfer import Progress, discard, fetch, finish_part
 
 SCENE_PARTS = ("color/", "depth/", "extrinsic/", "panoptic/")  # instance/, semantic/, iou.png: never read
 SCENE_FILES = ("intrinsic.txt", "iou.pt")
-META_FILES = {"val": ("val_pair.json", "val_refer_pair.json", "val_refer_seg_data.json"),
-              "train": ("train_refer_seg_data.json",)}
+META_FILES = {
+    "val": ("val_pair.json", "val_refer_pair.json", "val_refer_seg_data.json"),
+    "train": ("train_refer_seg_data.json",),
+}
 REQUIRED_META = {"val": ("val_pair.json",), "train": ()}
 ARCHIVE_EXTS = (".tar.gz", ".tgz", ".tar", ".zip")
 PARTIAL_DIR = ".siu3r-partial"
@@ -90,9 +93,17 @@ def _fetch_file(hub: Hub, f: RemoteFile, target: Path, progress: Progress | None
     """Fetch one listed file to ``target`` (reused when already there and matching); returns the bytes received."""
     if _file_ok(target, f):
         return 0
-    got = fetch(f.url, target.with_name(target.name + ".part"), f.expected(), headers=hub.headers(),
-                auth=hub.auth_header(), progress=progress, manual="{data} DIR", note=note,
-                label=posixpath.basename(f.path))
+    got = fetch(
+        f.url,
+        target.with_name(target.name + ".part"),
+        f.expected(),
+        headers=hub.headers(),
+        auth=hub.auth_header(),
+        progress=progress,
+        manual="{data} DIR",
+        note=note,
+        label=posixpath.basename(f.path),
+    )
     finish_part(got.path, target)
     return got.received
 
@@ -122,11 +133,11 @@ def _scene_rel(member: str, split: str, scene: str | None) -> tuple[str, str] | 
     parts = member.split("/")
     if scene is not None:
         if scene in parts[:-1]:
-            parts = parts[parts.index(scene) + 1:]
+            parts = parts[parts.index(scene) + 1 :]
         rel = "/".join(parts)
         return (scene, rel) if _wanted(rel) else None
     if split in parts[:-2]:
-        parts = parts[parts.index(split) + 1:]
+        parts = parts[parts.index(split) + 1 :]
     if len(parts) < 2:
         return None
     rel = "/".join(parts[1:])
@@ -209,8 +220,9 @@ def _order(available: list[str], meta_dir: Path, split: str) -> list[str]:
     return order + [s for s in sorted(available) if s not in order]
 
 
-def _present_offline(entry: Entry, dest: Path, split: str, scenes: list[str] | None, limit: int | None,
-                     cache: Cache) -> dict[str, Any] | None:
+def _present_offline(
+    entry: Entry, dest: Path, split: str, scenes: list[str] | None, limit: int | None, cache: Cache
+) -> dict[str, Any] | None:
     """Without the Hub: the summary of a request that ``dest`` already satisfies (None when it does not, or when
     that cannot be known offline, as for a whole split)."""
     if any(not (dest / name).is_file() for name in REQUIRED_META[split]):
@@ -218,8 +230,9 @@ def _present_offline(entry: Entry, dest: Path, split: str, scenes: list[str] | N
     wanted = list(dict.fromkeys(scenes)) if scenes else None
     if wanted is None and limit:
         rec = cache.record(entry.name) or {}
-        known = (rec.get("splits") or {}).get(split, {}).get("scenes", []) if rec.get("path") == str(
-            dest.resolve()) else []
+        known = (
+            (rec.get("splits") or {}).get(split, {}).get("scenes", []) if rec.get("path") == str(dest.resolve()) else []
+        )
         ordered = _order(list(known), dest, split)
         wanted = ordered[:limit] if len(ordered) >= limit else None
     if not wanted:
@@ -230,14 +243,34 @@ def _present_offline(entry: Entry, dest: Path, split: str, scenes: list[str] | N
             info[scene] = check_scene(dest / split / scene)
         except (BadInputError, OSError):
             return None
-    return {"name": entry.name, "status": "present", "path": str(dest.resolve()), "split": split,
-            "scenes": list(info), "frames": sum(info.values()), "bytes": 0, "total_bytes": 0, "layout": None,
-            "revision": None, "check": _check_dataset(dest, split, list(info)), "seconds": 0.0}
+    return {
+        "name": entry.name,
+        "status": "present",
+        "path": str(dest.resolve()),
+        "split": split,
+        "scenes": list(info),
+        "frames": sum(info.values()),
+        "bytes": 0,
+        "total_bytes": 0,
+        "layout": None,
+        "revision": None,
+        "check": _check_dataset(dest, split, list(info)),
+        "seconds": 0.0,
+    }
 
 
-def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[str] | None = None,
-                     limit: int | None = None, *, force: bool = False, progress_factory=None,
-                     info=None, cache: Cache | None = None) -> dict[str, Any]:
+def download_scannet(
+    entry: Entry,
+    dest: Path,
+    split: str = "val",
+    scenes: list[str] | None = None,
+    limit: int | None = None,
+    *,
+    force: bool = False,
+    progress_factory=None,
+    info=None,
+    cache: Cache | None = None,
+) -> dict[str, Any]:
     """Fetch a split (or some scenes of it) into ``dest``; returns a summary (also recorded in the manifest).
 
     Order: the repo is listed, the pair/referral JSON files are installed into ``dest`` first (so an aborted run
@@ -309,8 +342,10 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
     else:
         split_archive = next((by_path[p] for p in (f"{split_dir}{e}" for e in ARCHIVE_EXTS) if p in by_path), None)
         if split_archive is None:
-            raise DownloadError(f"{hub.page_url(sub)}: neither a {split}/ folder nor a {split} archive "
-                                f"({', '.join(ARCHIVE_EXTS)}) in the repo")
+            raise DownloadError(
+                f"{hub.page_url(sub)}: neither a {split}/ folder nor a {split} archive "
+                f"({', '.join(ARCHIVE_EXTS)}) in the repo"
+            )
         layout = "split archive"
 
     scene_info: dict[str, int] = {}
@@ -320,9 +355,12 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
         if scenes:
             missing = [s for s in scenes if s not in sources]
             if missing:
-                raise ParameterError("scenes", f"{{scenes}} {missing[0]}: not in {split} (the repo has "
-                                               f"{len(available)} {split} scenes, e.g. "
-                                               f"{', '.join(sorted(available)[:3])})")
+                raise ParameterError(
+                    "scenes",
+                    f"{{scenes}} {missing[0]}: not in {split} (the repo has "
+                    f"{len(available)} {split} scenes, e.g. "
+                    f"{', '.join(sorted(available)[:3])})",
+                )
             chosen = list(dict.fromkeys(scenes))
         else:
             chosen = _order(available, dest, split)
@@ -338,19 +376,30 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
             kind, src = sources[scene]
             if kind == "folder":
                 files, _ = hub.list(src, recursive=True)
-                rels = [(f, _safe_member(f.path[len(src) + 1:])) for f in files]
+                rels = [(f, _safe_member(f.path[len(src) + 1 :])) for f in files]
                 plan.append((scene, kind, [(f, rel) for f, rel in rels if rel is not None and _wanted(rel)]))
             else:
                 plan.append((scene, kind, src))
-        staged = sum(f.size for scene, kind, todo in plan if kind == "folder" for f, rel in todo
-                     if _staged_size_ok(staging_root / split / scene / rel, f))
+        staged = sum(
+            f.size
+            for scene, kind, todo in plan
+            if kind == "folder"
+            for f, rel in todo
+            if _staged_size_ok(staging_root / split / scene / rel, f)
+        )
         total = sum(sum(f.size for f, _ in todo) if kind == "folder" else todo.size for _, kind, todo in plan)
         biggest = max([todo.size for _, kind, todo in plan if kind == "archive"] or [0])
-        note(f"{entry.name}: {len(plan)} of {len(chosen)} asked {split} scenes to fetch: {human_bytes(total - staged)}"
-             f" ({total - staged} bytes)" + (f", {human_bytes(staged)} already staged" if staged else ""))
-        check_free([(dest, total - staged, "scene files" if not biggest else "extracted scenes (at least)"),
-                    (cache.download_dir("scannet"), biggest, "largest archive (deleted after extraction)")],
-                   entry.name)
+        note(
+            f"{entry.name}: {len(plan)} of {len(chosen)} asked {split} scenes to fetch: {human_bytes(total - staged)}"
+            f" ({total - staged} bytes)" + (f", {human_bytes(staged)} already staged" if staged else "")
+        )
+        check_free(
+            [
+                (dest, total - staged, "scene files" if not biggest else "extracted scenes (at least)"),
+                (cache.download_dir("scannet"), biggest, "largest archive (deleted after extraction)"),
+            ],
+            entry.name,
+        )
         for scene, kind, src in plan:
             target = dest / split / scene
             staging = staging_root / split / scene
@@ -382,8 +431,13 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
         total = split_archive.size
         note(f"{entry.name}: the {split} archive: {human_bytes(total)} ({total} bytes)")
         archive = cache.download_dir("scannet") / posixpath.basename(split_archive.path)
-        check_free([(archive, 0 if archive.is_file() else total, "split archive (deleted after extraction)"),
-                    (dest, total if not scenes else 0, "extracted scenes (at least)")], entry.name)
+        check_free(
+            [
+                (archive, 0 if archive.is_file() else total, "split archive (deleted after extraction)"),
+                (dest, total if not scenes else 0, "extracted scenes (at least)"),
+            ],
+            entry.name,
+        )
         nbytes += _fetch_archive(hub, split_archive, cache, progress_factory, f"{split} archive", note)
         keep = set(scenes) if scenes else None
         with disk_errors(staging_root, entry.name):
@@ -406,16 +460,34 @@ def download_scannet(entry: Entry, dest: Path, split: str = "val", scenes: list[
     prev = splits.get(split, {}) if rec.get("path") == str(dest.resolve()) else {}
     all_scenes = sorted(set(prev.get("scenes", [])) | set(scene_info))
     splits[split] = {"scenes": all_scenes, "frames": {**prev.get("frames", {}), **scene_info}}
-    record = {"name": entry.name, "kind": "dataset", "source": hub.page_url(sub), "repo": entry.repo,
-              "revision": hub.commit(), "layout": layout, "path": str(dest.resolve()), "splits": splits,
-              "meta_files": {posixpath.basename(f.path): f.sha256 or f.blob_id for f in meta_found},
-              "downloaded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    record = {
+        "name": entry.name,
+        "kind": "dataset",
+        "source": hub.page_url(sub),
+        "repo": entry.repo,
+        "revision": hub.commit(),
+        "layout": layout,
+        "path": str(dest.resolve()),
+        "splits": splits,
+        "meta_files": {posixpath.basename(f.path): f.sha256 or f.blob_id for f in meta_found},
+        "downloaded_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
     with disk_errors(cache.manifest_path, entry.name):
         cache.put(entry.name, record)
-    return {"name": entry.name, "status": "downloaded", "path": str(dest.resolve()), "split": split,
-            "scenes": list(scene_info), "frames": sum(scene_info.values()), "bytes": nbytes,
-            "total_bytes": total + sum(f.size for f in meta_todo), "layout": layout,
-            "revision": hub.commit(), "check": check, "seconds": round(time.perf_counter() - t0, 3)}
+    return {
+        "name": entry.name,
+        "status": "downloaded",
+        "path": str(dest.resolve()),
+        "split": split,
+        "scenes": list(scene_info),
+        "frames": sum(scene_info.values()),
+        "bytes": nbytes,
+        "total_bytes": total + sum(f.size for f in meta_todo),
+        "layout": layout,
+        "revision": hub.commit(),
+        "check": check,
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
 
 
 def _staged_size_ok(path: Path, f: RemoteFile) -> bool:
@@ -433,8 +505,17 @@ def _fetch_archive(hub: Hub, f: RemoteFile, cache: Cache, progress_factory, labe
     part = target.with_name(target.name + ".part")
     prog = progress_factory(label, f.size) if progress_factory else None
     try:
-        got = fetch(f.url, part, f.expected(), headers=hub.headers(), auth=hub.auth_header(),
-                    progress=_Shared(prog), manual="{data} DIR", note=note, label=label)
+        got = fetch(
+            f.url,
+            part,
+            f.expected(),
+            headers=hub.headers(),
+            auth=hub.auth_header(),
+            progress=_Shared(prog),
+            manual="{data} DIR",
+            note=note,
+            label=label,
+        )
     finally:
         if prog is not None:
             prog.finish()

@@ -1,4 +1,5 @@
 """Free disk space before a download, and a full disk reported as a full disk (never as a network error)."""
+
 from __future__ import annotations
 
 import contextlib
@@ -55,9 +56,11 @@ def check_free(needs: list[tuple[Path, int, str]], what: str) -> None:
         free = free_bytes(items[0][0])
         if free < need:
             parts = " + ".join(f"{human_bytes(n)} {label}" for _, n, label in items)
-            raise DiskFullError(f"{what}: not enough free space in {_existing(items[0][0])}: needs "
-                                f"{human_bytes(need)} ({need} bytes: {parts}), {human_bytes(free)} ({free} bytes) "
-                                f"free; free some space, or download to another disk (SIU3R_HOME, or the destination folder)")
+            raise DiskFullError(
+                f"{what}: not enough free space in {_existing(items[0][0])}: needs "
+                f"{human_bytes(need)} ({need} bytes: {parts}), {human_bytes(free)} ({free} bytes) "
+                f"free; free some space, or download to another disk (SIU3R_HOME, or the destination folder)"
+            )
 
 
 def is_disk_full(exc: BaseException) -> bool:
@@ -72,5 +75,7 @@ def disk_errors(path: str | Path, what: str) -> Iterator[None]:
     except OSError as exc:
         if not is_disk_full(exc):
             raise
-        raise DiskFullError(f"{what}: disk full while writing {path} ({human_bytes(free_bytes(path))} free); what "
-                            "was fetched is kept: free some space and run the same command again to resume") from None
+        raise DiskFullError(
+            f"{what}: disk full while writing {path} ({human_bytes(free_bytes(path))} free); what "
+            "was fetched is kept: free some space and run the same command again to resume"
+        ) from None

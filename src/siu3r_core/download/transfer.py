@@ -9,6 +9,7 @@ retried with backoff (:mod:`.retry`), each attempt resuming from the bytes alrea
 have the expected size and hash; otherwise it is deleted and refused, so nothing unverified ever reaches the cache.
 A complete ``.part`` is verified locally, without a request (a server would answer its range with 416).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -30,8 +31,18 @@ from .space import disk_errors
 
 CHUNK = 1 << 20
 
-__all__ = ["DownloadError", "Expected", "Fetched", "NetworkError", "Progress", "discard", "fetch", "finish_part",
-           "is_offline", "reuse_verified"]
+__all__ = [
+    "DownloadError",
+    "Expected",
+    "Fetched",
+    "NetworkError",
+    "Progress",
+    "discard",
+    "fetch",
+    "finish_part",
+    "is_offline",
+    "reuse_verified",
+]
 
 
 class Progress(Protocol):
@@ -84,7 +95,11 @@ class Fetched:
 def is_offline() -> bool:
     """``HF_HUB_OFFLINE`` / ``TRANSFORMERS_OFFLINE`` (as huggingface_hub reads them): no network at all."""
     return os.environ.get("HF_HUB_OFFLINE", os.environ.get("TRANSFORMERS_OFFLINE", "")).strip().upper() in (
-        "1", "ON", "YES", "TRUE")
+        "1",
+        "ON",
+        "YES",
+        "TRUE",
+    )
 
 
 def _sidecar(part: Path) -> Path:
@@ -160,8 +175,9 @@ def _verify(part: Path, total: int, hashes: _Hashes, expected: Expected, url: st
         problem = f"git blob SHA-1 {hashes.git.hexdigest()}, expected {expected.git_sha1.lower()}"
     if problem:
         discard(part)
-        raise DownloadError(f"{url}: downloaded file has {problem} (corrupt or changed on the server); refused, "
-                            "nothing was cached")
+        raise DownloadError(
+            f"{url}: downloaded file has {problem} (corrupt or changed on the server); refused, nothing was cached"
+        )
     return digest
 
 
@@ -176,14 +192,23 @@ def _open(url: str, offset: int, etag: str | None, headers: dict[str, str], auth
     return urllib.request.urlopen(req, timeout=timeout)
 
 
-def _complete(part: Path, total: int, expected: Expected, url: str, side: dict, resumed_from: int,
-              received: int, hashes: _Hashes | None = None) -> Fetched:
+def _complete(
+    part: Path,
+    total: int,
+    expected: Expected,
+    url: str,
+    side: dict,
+    resumed_from: int,
+    received: int,
+    hashes: _Hashes | None = None,
+) -> Fetched:
     """Verify a complete ``part`` (hashing it unless ``hashes`` already saw every byte) and mark it verified."""
     if hashes is None:
         if side.get("verified") == [*_stat_key(part), side.get("sha256")] and side.get("sha256"):
             digest = side["sha256"]  # verified by an earlier run, untouched since
             if (expected.sha256 and digest != expected.sha256.lower()) or (
-                    expected.size is not None and total != expected.size):
+                expected.size is not None and total != expected.size
+            ):
                 discard(part)
                 raise DownloadError(f"{url}: the partial file does not match the listing; refused, nothing cached")
             return Fetched(part, total, digest, side.get("etag"), url, resumed_from, received)
@@ -194,10 +219,20 @@ def _complete(part: Path, total: int, expected: Expected, url: str, side: dict, 
     return Fetched(part, total, digest, side.get("etag"), url, resumed_from, received)
 
 
-def fetch(url: str, part: Path, expected: Expected, *, headers: dict[str, str] | None = None,
-          auth: str | None = None, progress: Progress | None = None, label: str = "",
-          manual: str = "{checkpoint} PATH", note: Callable[[str], None] | None = None,
-          policy: RetryPolicy | None = None, on_size: Callable[[int, int], None] | None = None) -> Fetched:
+def fetch(
+    url: str,
+    part: Path,
+    expected: Expected,
+    *,
+    headers: dict[str, str] | None = None,
+    auth: str | None = None,
+    progress: Progress | None = None,
+    label: str = "",
+    manual: str = "{checkpoint} PATH",
+    note: Callable[[str], None] | None = None,
+    policy: RetryPolicy | None = None,
+    on_size: Callable[[int, int], None] | None = None,
+) -> Fetched:
     """Download ``url`` into ``part`` (resuming what an earlier call left there) and verify it.
 
     ``on_size(total, have)`` is called once the file's size is known from the server and before a byte is written
@@ -228,13 +263,18 @@ def fetch(url: str, part: Path, expected: Expected, *, headers: dict[str, str] |
         raise NetworkError(url, "offline mode (HF_HUB_OFFLINE=1)", manual)
 
     def attempt(progressed: list[bool]) -> Fetched:
-        return _attempt(url, part, expected, side, headers or {}, auth, progress, label, manual, policy, state,
-                        progressed, on_size)
+        return _attempt(
+            url, part, expected, side, headers or {}, auth, progress, label, manual, policy, state, progressed, on_size
+        )
 
     try:
-        return run_with_retries(attempt, policy, what=label or part.name, note=note,
-                                give_up=lambda why: NetworkError(url, why + "; run the same command again to resume",
-                                                                 manual))
+        return run_with_retries(
+            attempt,
+            policy,
+            what=label or part.name,
+            note=note,
+            give_up=lambda why: NetworkError(url, why + "; run the same command again to resume", manual),
+        )
     finally:
         progress.finish()
 
@@ -276,14 +316,16 @@ def _attempt(url, part, expected, side, headers, auth, progress, label, manual, 
         elif have and resp.status == 206:
             start = (resp.headers.get("Content-Range") or "").replace("bytes ", "").split("-")[0]
             if start.strip() != str(have):
-                raise DownloadError(f"cannot download {url}: the server answered range {start!r} to a "
-                                    f"request for bytes {have}-")
+                raise DownloadError(
+                    f"cannot download {url}: the server answered range {start!r} to a request for bytes {have}-"
+                )
         length = resp.headers.get("Content-Length")
         total = offset + int(length) if length is not None and length.isdigit() else None
         if expected.size is not None and total is not None and total != expected.size:
             discard(part)
-            raise DownloadError(f"{url}: the server sends {total} bytes, expected {expected.size}; refused, "
-                                "nothing was cached")
+            raise DownloadError(
+                f"{url}: the server sends {total} bytes, expected {expected.size}; refused, nothing was cached"
+            )
         if on_size is not None and total is not None and expected.size is None:
             on_size(total, offset)
         side["etag"] = resp.headers.get("ETag") or side.get("etag")
@@ -328,7 +370,8 @@ def reuse_verified(raw: Path, expected: Expected, url: str) -> Fetched | None:
         if digest != side.get("sha256") or (hashes.git is not None and hashes.git.hexdigest() != expected.git_sha1):
             return None
     if (expected.sha256 and digest != expected.sha256.lower()) or (
-            expected.size is not None and raw.stat().st_size != expected.size):
+        expected.size is not None and raw.stat().st_size != expected.size
+    ):
         return None
     return Fetched(raw, raw.stat().st_size, digest, side.get("etag"), url, raw.stat().st_size, 0)
 
@@ -347,4 +390,3 @@ def finish_part(part: Path, target: Path, keep_sidecar: bool = False) -> Path:
     with contextlib.suppress(FileNotFoundError):
         _sidecar(part).unlink()
     return target
-

@@ -1,4 +1,5 @@
 """Atomic file and directory writes: a reader never sees a half-written output."""
+
 from __future__ import annotations
 
 import contextlib
@@ -93,8 +94,9 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     clean_stale_temporary_files(target.parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.siu3r-{os.getpid()}-{_HOST_TAG}-", suffix=".tmp",
-                               dir=target.parent)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{target.name}.siu3r-{os.getpid()}-{_HOST_TAG}-", suffix=".tmp", dir=target.parent
+    )
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -147,8 +149,11 @@ def check_output_writable(path: str | Path) -> None:
         import errno
 
         if exc.errno in (errno.ENOENT, errno.EACCES, errno.EPERM, errno.EROFS) and _virtual_fs(parent):
-            raise BadInputError(path, f"cannot write there: {parent} is a virtual file system of the kernel "
-                                      f"({_virtual_fs(parent)}), not storage; choose another output") from None
+            raise BadInputError(
+                path,
+                f"cannot write there: {parent} is a virtual file system of the kernel "
+                f"({_virtual_fs(parent)}), not storage; choose another output",
+            ) from None
         if exc.errno == errno.ENOENT:  # the directory exists but refuses new entries: say so, not "no such file"
             raise BadInputError(path, f"cannot write there: {parent} does not accept new files") from None
         raise BadInputError(path, f"cannot write there ({parent}: {exc.strerror or exc})") from None
@@ -194,7 +199,7 @@ def clean_stale_temporaries(target: str | Path) -> list[Path]:
             pid, host, created = int(info["pid"]), str(info["host"]), float(info["created"])
         except (OSError, ValueError, KeyError, TypeError):
             continue  # no marker of ours: not ours to delete
-        abandoned = (host == socket.gethostname() and pid != os.getpid() and not _pid_alive(pid))
+        abandoned = host == socket.gethostname() and pid != os.getpid() and not _pid_alive(pid)
         if abandoned or time.time() - created > STALE_AFTER_S:
             shutil.rmtree(entry, ignore_errors=True)
             removed.append(entry)
@@ -248,8 +253,12 @@ def replace_directory(new: Path, target: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_directory(target: str | Path, overwrite: bool = False, kind: OutputKind | None = None,
-                     inputs: Iterable[str | Path | None] = ()) -> Iterator[Path]:
+def atomic_directory(
+    target: str | Path,
+    overwrite: bool = False,
+    kind: OutputKind | None = None,
+    inputs: Iterable[str | Path | None] = (),
+) -> Iterator[Path]:
     """Build a directory under a temporary name next to ``target`` and rename it into place at the end.
 
     If ``target`` exists it is refused unless ``overwrite``, and (given ``kind``) unless it is a previous output of
@@ -266,8 +275,9 @@ def atomic_directory(target: str | Path, overwrite: bool = False, kind: OutputKi
     clean_stale_temporaries(target)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
     try:
-        (tmp / TMP_MARKER).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                                                  "created": time.time()}))
+        (tmp / TMP_MARKER).write_text(
+            json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "created": time.time()})
+        )
         yield tmp
         (tmp / TMP_MARKER).unlink()
         os.chmod(tmp, 0o777 & ~_UMASK)  # mkdtemp creates 0700 directories

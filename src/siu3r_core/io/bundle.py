@@ -14,6 +14,7 @@ BUNDLE/
 With ``output_frame`` "original" the maps (not the RGB) are at the original image size and framing.
 The directory is written under a temporary name and renamed into place when complete.
 """
+
 from __future__ import annotations
 
 import json
@@ -141,19 +142,22 @@ def _write_view(v: ViewMaps, vdir: Path, scene: Scene) -> None:
         im.write_png(vdir / f"{v.name}_semantic.png", put(sem.astype(np.uint8)))
         base, dimmed = _overlay_base(v, frame, mapped)
         legend = semantic_legend(shown, table) + ([UNSEEN_LEGEND] if dimmed else [])
-        im.write_png(vdir / f"{v.name}_semantic_overlay.png", with_legend(
-            overlay(base, put(semantic_colors(sem, table)), mask=put(sem > 0)), legend, "classes"))
+        im.write_png(
+            vdir / f"{v.name}_semantic_overlay.png",
+            with_legend(overlay(base, put(semantic_colors(sem, table)), mask=put(sem > 0)), legend, "classes"),
+        )
     if ins is not None:
         mapped = _at_model_size(ins, frame)
         put = frame.labels_to_original if mapped else (lambda a: a)
         shown = frame.sampled_in_model(ins) if mapped else ins
-        shown_sem = None if sem is None or sem.shape != ins.shape else (
-            frame.sampled_in_model(sem) if mapped else sem)
+        shown_sem = None if sem is None or sem.shape != ins.shape else (frame.sampled_in_model(sem) if mapped else sem)
         im.write_png(vdir / f"{v.name}_instance.png", put(ins.astype(np.uint16)))
         base, dimmed = _overlay_base(v, frame, mapped)
         legend = instance_legend(shown, shown_sem, scene.instances, table) + ([UNSEEN_LEGEND] if dimmed else [])
-        im.write_png(vdir / f"{v.name}_instance_overlay.png", with_legend(
-            overlay(base, put(instance_colors(ins)), mask=put(ins > 0)), legend, "instances"))
+        im.write_png(
+            vdir / f"{v.name}_instance_overlay.png",
+            with_legend(overlay(base, put(instance_colors(ins)), mask=put(ins > 0)), legend, "instances"),
+        )
     if sem is not None and ins is not None and sem.shape == ins.shape:
         put = frame.labels_to_original if _at_model_size(sem, frame) else (lambda a: a)
         im.write_png(vdir / f"{v.name}_panoptic.png", put(im.encode_panoptic(sem, ins)))
@@ -174,8 +178,13 @@ def _cameras_json(scene: Scene, names: list[str]) -> dict:
     return data
 
 
-def write_bundle(scene: Scene, out_dir: str | Path, overwrite: bool = False,
-                 extra_files: dict[str, bytes] | None = None, inputs: Sequence[str | Path | None] = ()) -> Path:
+def write_bundle(
+    scene: Scene,
+    out_dir: str | Path,
+    overwrite: bool = False,
+    extra_files: dict[str, bytes] | None = None,
+    inputs: Sequence[str | Path | None] = (),
+) -> Path:
     """Write ``scene`` as a bundle at ``out_dir`` (atomically: temp dir + rename). Returns the path.
 
     ``overwrite`` replaces only a previous bundle, never one of ``inputs`` (the files the scene was made from) nor
@@ -220,8 +229,9 @@ def read_scene_json(bundle: str | Path) -> dict:
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
         raise BadInputError(path, f"not a {FORMAT_NAME} file")
     if int(data.get("format_version", 0)) > FORMAT_VERSION:
-        raise BadInputError(path, f"format version {data['format_version']} is newer than this siu3r "
-                                  f"understands ({FORMAT_VERSION})")
+        raise BadInputError(
+            path, f"format version {data['format_version']} is newer than this siu3r understands ({FORMAT_VERSION})"
+        )
     return data
 
 
@@ -241,8 +251,10 @@ def read_bundle(bundle: str | Path, load_views: bool = True) -> Scene:
     recount = False
     if isinstance(expected, int) and expected != len(gaussians) and not cleaned:
         if not (legacy and len(gaussians) < expected):
-            raise BadInputError(bundle / "scene.ply", f"holds {len(gaussians)} Gaussians but scene.json says "
-                                                      f"{expected} (a damaged bundle)")
+            raise BadInputError(
+                bundle / "scene.ply",
+                f"holds {len(gaussians)} Gaussians but scene.json says {expected} (a damaged bundle)",
+            )
         recount = True
     full = bundle / "scene_full.ply"
     if full.is_file():
@@ -252,8 +264,10 @@ def read_bundle(bundle: str | Path, load_views: bool = True) -> Scene:
         if full_g.sh_degree > gaussians.sh_degree:
             full_g = full_g.filter(renderable_mask(full_g))  # the unfiltered set -> the scene.ply set
             if len(full_g) != len(gaussians):
-                raise BadInputError(full, f"does not match scene.ply ({len(full_g)} renderable Gaussians, "
-                                          f"scene.ply has {len(gaussians)})")
+                raise BadInputError(
+                    full,
+                    f"does not match scene.ply ({len(full_g)} renderable Gaussians, scene.ply has {len(gaussians)})",
+                )
             gaussians = full_g
     cam_path = bundle / "cameras.json"
     if not cam_path.is_file():
@@ -299,12 +313,18 @@ def read_bundle(bundle: str | Path, load_views: bool = True) -> Scene:
         for inst in instances:
             inst.num_gaussians = int(per_id.get(inst.id, 0))
     return Scene(
-        gaussians=gaussians, cameras=cameras, class_table=table,
+        gaussians=gaussians,
+        cameras=cameras,
+        class_table=table,
         instances=instances,
         text_queries=[TextQuery.from_json(d) for d in meta.get("text_queries", [])],
-        views=views, view_names=names, provenance=meta.get("provenance", {}),
-        edit_history=meta.get("edit_history", []), notes=meta.get("notes", []),
-        frames=frames, output_frame=output_frame,
+        views=views,
+        view_names=names,
+        provenance=meta.get("provenance", {}),
+        edit_history=meta.get("edit_history", []),
+        notes=meta.get("notes", []),
+        frames=frames,
+        output_frame=output_frame,
     )
 
 

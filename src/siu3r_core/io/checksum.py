@@ -1,4 +1,5 @@
 """SHA-256 of a file, read in chunks (checkpoints are hundreds of MB): what provenance records and downloads verify."""
+
 from __future__ import annotations
 
 import hashlib

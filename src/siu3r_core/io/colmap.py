@@ -13,6 +13,7 @@ loss) and pycolmap need these tracks; the ERROR column is the reprojection error
 Pixel coordinates: siu3r and COLMAP both put the centre of the top-left pixel at (0.5, 0.5), so principal points are
 written unchanged.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,8 +56,12 @@ def _project(points: np.ndarray, cameras: Cameras, v: int) -> tuple[np.ndarray, 
     return uv, z
 
 
-def point_observations(points: np.ndarray, cameras: Cameras, depths: Sequence[np.ndarray | None] | None = None,
-                       tolerance: float = DEPTH_TOLERANCE) -> Observations:
+def point_observations(
+    points: np.ndarray,
+    cameras: Cameras,
+    depths: Sequence[np.ndarray | None] | None = None,
+    tolerance: float = DEPTH_TOLERANCE,
+) -> Observations:
     """Where each point is seen (see the module docstring). ``points`` [N, 3] in the world frame; ``depths`` one
     [H', W'] depth map (0 = none) or None per view, at any resolution."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
@@ -90,9 +95,14 @@ def point_observations(points: np.ndarray, cameras: Cameras, depths: Sequence[np
     return Observations(point.astype(np.int64), view.astype(np.int64), uvs[view, point])
 
 
-def write_colmap_text(out_dir: str | Path, cameras: Cameras, names: Sequence[str],
-                      points: np.ndarray | None = None, colors: np.ndarray | None = None,
-                      observations: Observations | None = None) -> list[Path]:
+def write_colmap_text(
+    out_dir: str | Path,
+    cameras: Cameras,
+    names: Sequence[str],
+    points: np.ndarray | None = None,
+    colors: np.ndarray | None = None,
+    observations: Observations | None = None,
+) -> list[Path]:
     """Write cameras.txt, images.txt, points3D.txt into ``out_dir``. Returns the files written.
 
     ``observations`` (from ``point_observations``) fill the images' POINTS2D lines and the points' tracks; without
@@ -102,11 +112,17 @@ def write_colmap_text(out_dir: str | Path, cameras: Cameras, names: Sequence[str
     out_dir.mkdir(parents=True, exist_ok=True)
     k = cameras.pixel_intrinsics().double()
     w2c = cameras.world_to_camera().double()
-    cam_lines = ["# Camera list with one line of data per camera:", "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
-                 f"# Number of cameras: {len(cameras)}"]
-    img_lines = ["# Image list with two lines of data per image:",
-                 "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME", "#   POINTS2D[] as (X, Y, POINT3D_ID)",
-                 f"# Number of images: {len(cameras)}"]
+    cam_lines = [
+        "# Camera list with one line of data per camera:",
+        "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
+        f"# Number of cameras: {len(cameras)}",
+    ]
+    img_lines = [
+        "# Image list with two lines of data per image:",
+        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+        f"# Number of images: {len(cameras)}",
+    ]
     obs = observations
     n_points = 0 if points is None else len(points)
     if obs is None:
@@ -116,16 +132,21 @@ def write_colmap_text(out_dir: str | Path, cameras: Cameras, names: Sequence[str
     idx2d = np.arange(len(obs.view)) - starts[obs.view] if len(obs.view) else np.zeros(0, np.int64)
     for i in range(len(cameras)):
         fx, fy, cx, cy = (float(k[i, 0, 0]), float(k[i, 1, 1]), float(k[i, 0, 2]), float(k[i, 1, 2]))
-        cam_lines.append(f"{i + 1} PINHOLE {int(cameras.widths[i])} {int(cameras.heights[i])} "
-                         f"{fx:.10g} {fy:.10g} {cx:.10g} {cy:.10g}")
+        cam_lines.append(
+            f"{i + 1} PINHOLE {int(cameras.widths[i])} {int(cameras.heights[i])} "
+            f"{fx:.10g} {fy:.10g} {cx:.10g} {cy:.10g}"
+        )
         q = rotmat_to_quat(w2c[i, :3, :3])
         t = w2c[i, :3, 3]
-        img_lines.append(f"{i + 1} " + " ".join(f"{float(x):.12g}" for x in [*q.tolist(), *t.tolist()])
-                         + f" {i + 1} {names[i]}")
+        img_lines.append(
+            f"{i + 1} " + " ".join(f"{float(x):.12g}" for x in [*q.tolist(), *t.tolist()]) + f" {i + 1} {names[i]}"
+        )
         mine = obs.view == i
         img_lines.append(" ".join(f"{x:.6f} {y:.6f} {p + 1}" for (x, y), p in zip(obs.xy[mine], obs.point[mine])))
-    pts_lines = ["# 3D point list with one line of data per point:",
-                 "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"]
+    pts_lines = [
+        "# 3D point list with one line of data per point:",
+        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+    ]
     if points is not None:
         cols = np.zeros((n_points, 3), np.uint8) if colors is None else np.asarray(colors)
         if cols.dtype.kind == "f":
@@ -133,7 +154,7 @@ def write_colmap_text(out_dir: str | Path, cameras: Cameras, names: Sequence[str
         order = np.argsort(obs.point, kind="stable")
         bounds = np.searchsorted(obs.point[order], np.arange(n_points + 1))
         for j, (p, c) in enumerate(zip(np.asarray(points, np.float64), cols)):
-            sel = order[bounds[j]:bounds[j + 1]]
+            sel = order[bounds[j] : bounds[j + 1]]
             track = "".join(f" {v + 1} {ix}" for v, ix in zip(obs.view[sel], idx2d[sel]))
             pts_lines.append(f"{j + 1} {p[0]:.7g} {p[1]:.7g} {p[2]:.7g} {c[0]} {c[1]} {c[2]} 0{track}")
     files = [out_dir / "cameras.txt", out_dir / "images.txt", out_dir / "points3D.txt"]
@@ -156,8 +177,9 @@ def read_colmap_text(model_dir: str | Path) -> tuple[Cameras, list[str]]:
             if model == "SIMPLE_PINHOLE":
                 params = [params[0], params[0], params[1], params[2]]
             elif model not in ("PINHOLE",):
-                params = params[:4] if model in ("OPENCV", "FULL_OPENCV") else \
-                    [params[0], params[0], params[1], params[2]]
+                params = (
+                    params[:4] if model in ("OPENCV", "FULL_OPENCV") else [params[0], params[0], params[1], params[2]]
+                )
             cams[cid] = (w, h, params)
         rows = []
         lines = [ln for ln in (model_dir / "images.txt").read_text().splitlines() if not ln.startswith("#")]

@@ -14,6 +14,7 @@ Formats:
 - ids: ``id = R + 256 G + 65536 B`` (``ids_to_rgb`` / ``rgb_to_ids``); panoptic ids are
   ``PANOPTIC_ID_DIVISOR * semantic + instance`` (``encode_panoptic`` / ``decode_panoptic`` / ``split_panoptic``).
 """
+
 from __future__ import annotations
 
 import re
@@ -94,8 +95,17 @@ def not_a_file_reason(path: str | Path) -> str | None:
         return None
     if stat.S_ISDIR(mode):
         return "is a directory, expected an image file"
-    kind = ("a character device" if stat.S_ISCHR(mode) else "a block device" if stat.S_ISBLK(mode) else
-            "a named pipe" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+    kind = (
+        "a character device"
+        if stat.S_ISCHR(mode)
+        else "a block device"
+        if stat.S_ISBLK(mode)
+        else "a named pipe"
+        if stat.S_ISFIFO(mode)
+        else "a socket"
+        if stat.S_ISSOCK(mode)
+        else "not a regular file"
+    )
     return f"is {kind}, not an image file"
 
 
@@ -253,8 +263,7 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, ImageInfo]:
             info.focal_35mm, info.focal_mm = _exif_focal(exif)
             frames = int(getattr(pil, "n_frames", 1) or 1)
             if frames > 1:  # OpenCV decodes the first frame / page only: say so
-                info.warning = (f"{pil.format or 'this'} file holds {frames} frames; only frame 0 (the first) "
-                                   "is used")
+                info.warning = f"{pil.format or 'this'} file holds {frames} frames; only frame 0 (the first) is used"
     except Image.DecompressionBombError as exc:
         raise BadInputError(path, _bomb_message(str(exc), Image.MAX_IMAGE_PIXELS)) from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
@@ -314,12 +323,16 @@ def check_float_pixels(arr: np.ndarray, where: str | Path | None) -> np.ndarray:
     finite = np.isfinite(arr)
     if not finite.all():
         bad = int((~finite).any(axis=-1).sum()) if arr.ndim == 3 else int((~finite).sum())
-        raise BadInputError(where, f"{bad} of {arr.shape[0] * arr.shape[1]} pixels are NaN or infinite; colours "
-                                   "must be finite")
+        raise BadInputError(
+            where, f"{bad} of {arr.shape[0] * arr.shape[1]} pixels are NaN or infinite; colours must be finite"
+        )
     lo, hi = float(arr.min()), float(arr.max())
     if lo < -FLOAT_TOLERANCE or hi > 1.0 + FLOAT_TOLERANCE:
-        raise BadInputError(where, f"float pixels range {lo:g}..{hi:g}, outside 0..1 (an HDR or linear image?); "
-                                   "tone-map it to 0..1 or save it as 8/16-bit first")
+        raise BadInputError(
+            where,
+            f"float pixels range {lo:g}..{hi:g}, outside 0..1 (an HDR or linear image?); "
+            "tone-map it to 0..1 or save it as 8/16-bit first",
+        )
     return np.clip(arr, 0.0, 1.0)  # only rounding noise is clipped
 
 
@@ -344,8 +357,9 @@ def as_image_list(images) -> list[np.ndarray]:
         if a.ndim == 2:
             a = np.repeat(a[:, :, None], 3, axis=2)
         if a.ndim != 3 or a.shape[2] != 3:
-            raise BadInputError(None, f"images[{i}]: expected [H, W, 3] RGB (or [H, W] grey), got shape "
-                                      f"{list(a.shape)}")
+            raise BadInputError(
+                None, f"images[{i}]: expected [H, W, 3] RGB (or [H, W] grey), got shape {list(a.shape)}"
+            )
         if a.dtype == np.uint8:
             f = a.astype(np.float32) / 255.0
         elif a.dtype == np.uint16:
@@ -355,8 +369,10 @@ def as_image_list(images) -> list[np.ndarray]:
         elif a.dtype.kind == "f":
             f = a.astype(np.float32)
             if not np.isfinite(f).all() or f.min() < 0.0 or f.max() > 1.0:
-                raise BadInputError(None, f"images[{i}]: float images must be finite and in [0, 1] (got "
-                                          f"{np.nanmin(f):g}..{np.nanmax(f):g})")
+                raise BadInputError(
+                    None,
+                    f"images[{i}]: float images must be finite and in [0, 1] (got {np.nanmin(f):g}..{np.nanmax(f):g})",
+                )
         else:
             raise BadInputError(None, f"images[{i}]: unsupported pixel type {a.dtype} (uint8, uint16 or float)")
         if min(f.shape[:2]) < 16:
@@ -367,8 +383,11 @@ def as_image_list(images) -> list[np.ndarray]:
 
 def _apply_orientation(arr: np.ndarray, orientation: int) -> np.ndarray:
     ops = {
-        2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
-        5: lambda a: np.transpose(a, (1, 0, 2)), 6: lambda a: np.rot90(a, -1),
+        2: lambda a: a[:, ::-1],
+        3: lambda a: a[::-1, ::-1],
+        4: lambda a: a[::-1],
+        5: lambda a: np.transpose(a, (1, 0, 2)),
+        6: lambda a: np.rot90(a, -1),
         7: lambda a: np.transpose(a, (1, 0, 2))[::-1, ::-1],
         8: lambda a: np.rot90(a, 1),
     }

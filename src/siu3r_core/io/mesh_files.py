@@ -7,6 +7,7 @@
 - OBJ: ``v x y z r g b`` (colours in [0, 1], bundle frame) and one group per instance (``g instance_<id>_<class>``,
   a face takes the label most of its vertices carry); a comment line per group gives its semantic and instance ids.
 """
+
 from __future__ import annotations
 
 import io
@@ -27,29 +28,54 @@ MESH_SUFFIXES = (".ply", ".glb", ".obj")
 OPENCV_TO_GLTF = np.array([1.0, -1.0, -1.0])  # 180 degrees about x: (x, y, z) -> (x, -y, -z), +Y up
 
 
-def write_mesh_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
-                   semantic: np.ndarray, instance: np.ndarray) -> None:
+def write_mesh_ply(
+    path: str | Path,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    colors: np.ndarray,
+    semantic: np.ndarray,
+    instance: np.ndarray,
+) -> None:
     """vertices [V, 3], faces [F, 3], colors [V, 3] uint8, semantic / instance [V] int."""
-    v = np.zeros(len(vertices), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"),
-                                       ("blue", "u1"), ("semantic_label", "i4"), ("instance_label", "i4")])
+    v = np.zeros(
+        len(vertices),
+        dtype=[
+            ("x", "f4"),
+            ("y", "f4"),
+            ("z", "f4"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+            ("semantic_label", "i4"),
+            ("instance_label", "i4"),
+        ],
+    )
     v["x"], v["y"], v["z"] = np.asarray(vertices, np.float32).T
     v["red"], v["green"], v["blue"] = np.asarray(colors, np.uint8).T
     v["semantic_label"], v["instance_label"] = semantic, instance
     f = np.empty(len(faces), dtype=[("vertex_indices", "i4", (3,))])
     f["vertex_indices"] = np.asarray(faces, np.int32)
     with atomic_path(path) as tmp:
-        PlyData([PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")], byte_order="<",
-                comments=[MESH_PLY_COMMENT]).write(str(tmp))
+        PlyData(
+            [PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")],
+            byte_order="<",
+            comments=[MESH_PLY_COMMENT],
+        ).write(str(tmp))
 
 
-def gltf_mesh_bytes(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, semantic: np.ndarray,
-                    instance: np.ndarray) -> bytes:
+def gltf_mesh_bytes(
+    vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, semantic: np.ndarray, instance: np.ndarray
+) -> bytes:
     """A GLB of the mesh in glTF axes with COLOR_0, _SEMANTIC and _INSTANCE."""
     import trimesh
 
     rgba = np.concatenate([np.asarray(colors, np.uint8), np.full((len(colors), 1), 255, np.uint8)], 1)
-    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64) * OPENCV_TO_GLTF, np.asarray(faces, np.int64),
-                           vertex_colors=rgba, process=False)
+    mesh = trimesh.Trimesh(
+        np.asarray(vertices, np.float64) * OPENCV_TO_GLTF,
+        np.asarray(faces, np.int64),
+        vertex_colors=rgba,
+        process=False,
+    )
     # trimesh writes vertex_attributes as glTF attributes under these names; float32 is what every reader takes
     mesh.vertex_attributes["_SEMANTIC"] = np.asarray(semantic, np.float32)
     mesh.vertex_attributes["_INSTANCE"] = np.asarray(instance, np.float32)
@@ -75,8 +101,15 @@ def _group_name(iid: int, sid: int, class_table: ClassTable | None) -> str:
     return f"instance_{iid:03d}_{name.replace(' ', '_')}"
 
 
-def write_mesh_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
-                   semantic: np.ndarray, instance: np.ndarray, class_table: ClassTable | None = None) -> None:
+def write_mesh_obj(
+    path: str | Path,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    colors: np.ndarray,
+    semantic: np.ndarray,
+    instance: np.ndarray,
+    class_table: ClassTable | None = None,
+) -> None:
     buf = io.StringIO()
     buf.write(f"{OBJ_HEADER}: v x y z r g b (OpenCV axes of the bundle), one group per instance\n")
     vals = np.concatenate([np.asarray(vertices, np.float64), np.asarray(colors, np.float64) / 255.0], 1)
@@ -87,7 +120,7 @@ def write_mesh_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray, co
     ids, starts = np.unique(f_ins[order], return_index=True)
     bounds = list(starts) + [len(order)]
     for k, iid in enumerate(ids):
-        sel = order[bounds[k]:bounds[k + 1]]
+        sel = order[bounds[k] : bounds[k + 1]]
         sems, counts = np.unique(f_sem[sel], return_counts=True)
         sid = int(sems[np.argmax(counts)])
         buf.write(f"# group semantic_label {sid} instance_label {int(iid)}\n")
@@ -97,8 +130,9 @@ def write_mesh_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray, co
         tmp.write_text(buf.getvalue())
 
 
-def write_mesh(path: str | Path, vertices, faces, colors, semantic, instance,
-               class_table: ClassTable | None = None) -> None:
+def write_mesh(
+    path: str | Path, vertices, faces, colors, semantic, instance, class_table: ClassTable | None = None
+) -> None:
     """Write by ``path``'s suffix (.ply, .glb or .obj)."""
     suffix = Path(path).suffix.lower()
     if suffix == ".ply":
@@ -108,5 +142,4 @@ def write_mesh(path: str | Path, vertices, faces, colors, semantic, instance,
     elif suffix == ".obj":
         write_mesh_obj(path, vertices, faces, colors, semantic, instance, class_table)
     else:
-        raise BadInputError(path, f"a mesh is written as {', '.join(MESH_SUFFIXES)}; choose one of those "
-                                  f"extensions")
+        raise BadInputError(path, f"a mesh is written as {', '.join(MESH_SUFFIXES)}; choose one of those extensions")

@@ -3,6 +3,7 @@ scene.json, an export by its own files), never an input (or a path holding one o
 user lives in (``/``, ``$HOME``, the current directory or one above it). Every writer that takes ``overwrite``
 asks :func:`check_output` first, before any work, so a refusal costs nothing and destroys nothing.
 """
+
 from __future__ import annotations
 
 import json
@@ -61,8 +62,11 @@ def _is_colmap_export(path: Path) -> bool:
 
 def _is_nerfstudio_export(path: Path) -> bool:
     data = _read_json(path / "transforms.json")
-    return isinstance(data, dict) and "frames" in data and _only(path, {"images", "transforms.json",
-                                                                        "points3D.ply"}, "transforms.json")
+    return (
+        isinstance(data, dict)
+        and "frames" in data
+        and _only(path, {"images", "transforms.json", "points3D.ply"}, "transforms.json")
+    )
 
 
 def _is_instances_export(path: Path) -> bool:
@@ -137,28 +141,43 @@ def _is_native_checkpoint(path: Path) -> bool:
 def _is_train_run(path: Path) -> bool:
     cfg = _read_json(path / "config.json")
     names = _entries(path) or set()
-    return isinstance(cfg, dict) and names <= {"config.json", "checkpoints", "model.safetensors", "log.jsonl",
-                                               "metrics.jsonl", "previews", "train.log"}
+    return isinstance(cfg, dict) and names <= {
+        "config.json",
+        "checkpoints",
+        "model.safetensors",
+        "log.jsonl",
+        "metrics.jsonl",
+        "previews",
+        "train.log",
+    }
 
 
 BUNDLE = OutputKind("scene bundle (a directory whose scene.json is a siu3r scene)", _is_bundle)
 COLMAP_EXPORT = OutputKind("COLMAP export (images/ and sparse/0/ only)", _is_colmap_export)
-NERFSTUDIO_EXPORT = OutputKind("nerfstudio export (transforms.json, points3D.ply, images/ only)",
-                               _is_nerfstudio_export)
+NERFSTUDIO_EXPORT = OutputKind("nerfstudio export (transforms.json, points3D.ply, images/ only)", _is_nerfstudio_export)
 INSTANCES_EXPORT = OutputKind("instances export (index.json and the PLY files it lists only)", _is_instances_export)
 PLY_EXPORT = OutputKind("PLY file (ours say 'comment siu3r' in the header)", _is_our_ply, is_dir=False)
 POINTS_EXPORT = OutputKind("point cloud (.ply or .glb written by siu3r export)", _is_point_export, is_dir=False)
 MESH_EXPORT = OutputKind("mesh (.ply, .glb or .obj written by siu3r export)", _is_mesh_export, is_dir=False)
-INSTANCE_MESHES_EXPORT = OutputKind("instance-meshes export (index.json and the PLY files it lists only)",
-                                    _is_instances_export)
-CHECKPOINT = OutputKind("native checkpoint (.safetensors with siu3r metadata)", _is_native_checkpoint,
-                        is_dir=False)
+INSTANCE_MESHES_EXPORT = OutputKind(
+    "instance-meshes export (index.json and the PLY files it lists only)", _is_instances_export
+)
+CHECKPOINT = OutputKind("native checkpoint (.safetensors with siu3r metadata)", _is_native_checkpoint, is_dir=False)
 TRAIN_RUN = OutputKind("training run (config.json, checkpoints/, model.safetensors)", _is_train_run)
 
-KINDS: dict[str, OutputKind] = {"bundle": BUNDLE, "colmap": COLMAP_EXPORT, "nerfstudio": NERFSTUDIO_EXPORT,
-                                "instances": INSTANCES_EXPORT, "ply": PLY_EXPORT, "ply-dc": PLY_EXPORT,
-                                "points": POINTS_EXPORT, "mesh": MESH_EXPORT, "instance-meshes": INSTANCE_MESHES_EXPORT,
-                                "checkpoint": CHECKPOINT, "train-run": TRAIN_RUN}
+KINDS: dict[str, OutputKind] = {
+    "bundle": BUNDLE,
+    "colmap": COLMAP_EXPORT,
+    "nerfstudio": NERFSTUDIO_EXPORT,
+    "instances": INSTANCES_EXPORT,
+    "ply": PLY_EXPORT,
+    "ply-dc": PLY_EXPORT,
+    "points": POINTS_EXPORT,
+    "mesh": MESH_EXPORT,
+    "instance-meshes": INSTANCE_MESHES_EXPORT,
+    "checkpoint": CHECKPOINT,
+    "train-run": TRAIN_RUN,
+}
 
 
 def _protected() -> list[Path]:
@@ -221,20 +240,27 @@ def recover_interrupted_replace(target: Path, kind: OutputKind | None = None) ->
     if not os.path.lexists(target):
         os.replace(backup, target)
         return
-    ours = (not backup.is_symlink() and backup.is_dir()) if kind is None else \
-        (not backup.is_symlink() and (kind.is_ours(backup) or (backup.is_dir() and not _entries(backup))))
+    ours = (
+        (not backup.is_symlink() and backup.is_dir())
+        if kind is None
+        else (not backup.is_symlink() and (kind.is_ours(backup) or (backup.is_dir() and not _entries(backup))))
+    )
     if ours:
         if backup.is_dir():
             shutil.rmtree(backup, ignore_errors=True)
         else:
             backup.unlink(missing_ok=True)
         return
-    raise BadInputError(backup, f"left by an interrupted replace of {target}, and it is not a previous siu3r "
-                                "output (it may be your data): move it away first")
+    raise BadInputError(
+        backup,
+        f"left by an interrupted replace of {target}, and it is not a previous siu3r "
+        "output (it may be your data): move it away first",
+    )
 
 
-def check_output(target: str | Path, overwrite: bool, kind: OutputKind | str,
-                 inputs: Iterable[str | Path | None] = ()) -> None:
+def check_output(
+    target: str | Path, overwrite: bool, kind: OutputKind | str, inputs: Iterable[str | Path | None] = ()
+) -> None:
     """Everything that must hold before ``target`` is written, checked before any work:
 
     - never ``/``, ``$HOME``, the current directory or one above them;
@@ -252,8 +278,11 @@ def check_output(target: str | Path, overwrite: bool, kind: OutputKind | str,
     kind = KINDS[kind] if isinstance(kind, str) else kind
     target = Path(target)
     if _resolve(target) in _protected():
-        raise BadInputError(target, "is the root, your home or the current directory (or above it); an output "
-                                    "must be a new path or a previous siu3r output: choose another output")
+        raise BadInputError(
+            target,
+            "is the root, your home or the current directory (or above it); an output "
+            "must be a new path or a previous siu3r output: choose another output",
+        )
     check_not_input(target, inputs)
     recover_interrupted_replace(target, kind)
     if not os.path.lexists(target):
@@ -261,11 +290,16 @@ def check_output(target: str | Path, overwrite: bool, kind: OutputKind | str,
     if not overwrite:
         raise ParameterError("overwrite", "already exists (pass {overwrite} to replace it)", target)
     if target.is_symlink():
-        raise BadInputError(target, "is a symbolic link; siu3r replaces only its own outputs, never a link: "
-                                    "choose another output")
+        raise BadInputError(
+            target, "is a symbolic link; siu3r replaces only its own outputs, never a link: choose another output"
+        )
     if target.is_dir() and not _entries(target):
         return
     if not kind.is_ours(target):
         what = "directory" if target.is_dir() else "file"
-        raise ParameterError("overwrite", f"is a {what} that is not a previous siu3r {kind.name}; {{overwrite}} "
-                             "replaces only that: move it away or choose another output", target)
+        raise ParameterError(
+            "overwrite",
+            f"is a {what} that is not a previous siu3r {kind.name}; {{overwrite}} "
+            "replaces only that: move it away or choose another output",
+            target,
+        )

@@ -10,6 +10,7 @@ Stored fields (binary little endian, one ``vertex`` element):
 The reader also accepts the authors' exporter output, which stores opacity as a probability and may carry
 ``seg_query_class_logits_*``: it is detected, converted, and reported through ``PlyReadInfo.warnings``.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,8 +30,22 @@ MIN_OPACITY = 1.0 / 255.0
 OUR_COMMENT = "siu3r 3dgs opacity:logit scale:log rot:wxyz"
 
 _OPACITY_EPS = 1e-6
-REQUIRED = ("x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
-            "rot_0", "rot_1", "rot_2", "rot_3")
+REQUIRED = (
+    "x",
+    "y",
+    "z",
+    "f_dc_0",
+    "f_dc_1",
+    "f_dc_2",
+    "opacity",
+    "scale_0",
+    "scale_1",
+    "scale_2",
+    "rot_0",
+    "rot_1",
+    "rot_2",
+    "rot_3",
+)
 
 
 @dataclass
@@ -91,8 +106,14 @@ def write_ply(
     keep = np.ones(n_total, dtype=bool)
     dropped_nonfinite = 0
     if drop_nonfinite:
-        finite = (np.isfinite(means).all(1) & np.isfinite(scales).all(1) & np.isfinite(quats).all(1)
-                  & np.isfinite(opac) & np.isfinite(sh).all((1, 2)) & (scales > 0).all(1))
+        finite = (
+            np.isfinite(means).all(1)
+            & np.isfinite(scales).all(1)
+            & np.isfinite(quats).all(1)
+            & np.isfinite(opac)
+            & np.isfinite(sh).all((1, 2))
+            & (scales > 0).all(1)
+        )
         dropped_nonfinite = int((~finite).sum())
         keep &= finite
     dropped_transparent = 0
@@ -133,8 +154,9 @@ def write_ply(
         arr["instance_label"] = ins[keep]
 
     with atomic_path(path) as tmp:
-        PlyData([PlyElement.describe(arr, "vertex")], byte_order="<",
-                comments=[OUR_COMMENT, f"sh_degree {degree}"]).write(str(tmp))
+        PlyData(
+            [PlyElement.describe(arr, "vertex")], byte_order="<", comments=[OUR_COMMENT, f"sh_degree {degree}"]
+        ).write(str(tmp))
     return PlyWriteInfo(n, dropped_nonfinite, dropped_transparent, degree)
 
 
@@ -152,8 +174,9 @@ def _read_vertices(path: Path) -> tuple[PlyData, np.ndarray]:
     return ply, np.array(ply["vertex"].data)
 
 
-def read_ply(path: str | Path, *, drop_nonfinite: bool = True,
-             opacity_convention: str = "auto") -> tuple[Gaussians, PlyReadInfo]:
+def read_ply(
+    path: str | Path, *, drop_nonfinite: bool = True, opacity_convention: str = "auto"
+) -> tuple[Gaussians, PlyReadInfo]:
     """Read a 3DGS PLY (ours, the authors', or any standard one) into activated ``Gaussians``.
 
     Args:
@@ -217,7 +240,8 @@ def read_ply(path: str | Path, *, drop_nonfinite: bool = True,
         looks_like_probability = False
     else:
         looks_like_probability = bool(extra) or (
-            finite_op.size >= 16 and finite_op.min() >= 0.0 and finite_op.max() <= 1.0)
+            finite_op.size >= 16 and finite_op.min() >= 0.0 and finite_op.max() <= 1.0
+        )
     if looks_like_probability and opacity_convention == "auto":
         opacities = np.clip(raw_opacity, 0.0, 1.0).astype(np.float32)
         warnings.append("opacity stored as a probability (the authors' exporter); converted (standard is a logit)")
@@ -236,31 +260,56 @@ def read_ply(path: str | Path, *, drop_nonfinite: bool = True,
     if has_labels and ins is None:
         ins = np.zeros(n, np.int32)
 
-    finite = (np.isfinite(means).all(1) & np.isfinite(scales).all(1) & np.isfinite(quats).all(1)
-              & np.isfinite(opacities) & np.isfinite(sh).all((1, 2)))
+    finite = (
+        np.isfinite(means).all(1)
+        & np.isfinite(scales).all(1)
+        & np.isfinite(quats).all(1)
+        & np.isfinite(opacities)
+        & np.isfinite(sh).all((1, 2))
+    )
     bad = int((~finite).sum())
     if bad:
         if not drop_nonfinite:
             raise BadInputError(path, f"{bad} Gaussians have NaN/Inf values")
         warnings.append(f"dropped {bad} Gaussians with NaN/Inf values")
-        means, scales, quats, opacities, sh = means[finite], scales[finite], quats[finite], opacities[finite], sh[finite]
+        means, scales, quats, opacities, sh = (
+            means[finite],
+            scales[finite],
+            quats[finite],
+            opacities[finite],
+            sh[finite],
+        )
         sem = sem[finite] if sem is not None else None
         ins = ins[finite] if ins is not None else None
     g = Gaussians(
-        torch.from_numpy(np.ascontiguousarray(means)), torch.from_numpy(np.ascontiguousarray(quats)),
-        torch.from_numpy(np.ascontiguousarray(scales)), torch.from_numpy(np.ascontiguousarray(opacities)),
+        torch.from_numpy(np.ascontiguousarray(means)),
+        torch.from_numpy(np.ascontiguousarray(quats)),
+        torch.from_numpy(np.ascontiguousarray(scales)),
+        torch.from_numpy(np.ascontiguousarray(opacities)),
         torch.from_numpy(np.ascontiguousarray(sh)),
         semantic_label=None if sem is None else torch.from_numpy(sem),
         instance_label=None if ins is None else torch.from_numpy(ins),
     )
-    info = PlyReadInfo(len(g), degree, "probability" if looks_like_probability else "logit", has_labels,
-                       [p for p in names if p not in REQUIRED and not p.startswith("f_rest_")
-                        and p not in ("nx", "ny", "nz", "semantic_label", "instance_label")], warnings)
+    info = PlyReadInfo(
+        len(g),
+        degree,
+        "probability" if looks_like_probability else "logit",
+        has_labels,
+        [
+            p
+            for p in names
+            if p not in REQUIRED
+            and not p.startswith("f_rest_")
+            and p not in ("nx", "ny", "nz", "semantic_label", "instance_label")
+        ],
+        warnings,
+    )
     return g, info
 
 
-def write_point_cloud_ply(path: str | Path, points: np.ndarray, colors: np.ndarray,
-                          labels: dict[str, np.ndarray] | None = None) -> None:
+def write_point_cloud_ply(
+    path: str | Path, points: np.ndarray, colors: np.ndarray, labels: dict[str, np.ndarray] | None = None
+) -> None:
     """Plain coloured point cloud (x y z red green blue [+ int labels]), readable by any mesh tool."""
     n = len(points)
     props = [("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]

@@ -1,4 +1,5 @@
 """Animations: a stack of frames -> GIF (always) and MP4 (when the optional imageio-ffmpeg is installed)."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -5,6 +5,7 @@ for at full size; the rest are ``grab``-bed), so memory does not grow with the v
 :class:`BadInputError` naming the file: not a video OpenCV can open, no decodable frame, a stream that stops
 well before the length its container declares (a truncated file).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -39,8 +40,14 @@ class VideoInfo:
     rotation: int  # degrees the player rotates the stored frames by (metadata), already applied to our frames
 
     def to_json(self) -> dict:
-        return {"path": self.path, "width": self.width, "height": self.height, "fps": round(self.fps, 6),
-                "declared_frames": self.declared_frames, "rotation_deg": self.rotation}
+        return {
+            "path": self.path,
+            "width": self.width,
+            "height": self.height,
+            "fps": round(self.fps, 6),
+            "declared_frames": self.declared_frames,
+            "rotation_deg": self.rotation,
+        }
 
 
 @dataclass(frozen=True)
@@ -100,8 +107,9 @@ def _timestamp(cap: cv2.VideoCapture, index: int, fps: float) -> float:
     return float(cap.get(cv2.CAP_PROP_POS_MSEC) or 0.0) / 1000.0
 
 
-def iter_frames(path: str | Path, wanted=None, analysis_side: int | None = None,
-                stop_after: int | None = None) -> Iterator[Frame]:
+def iter_frames(
+    path: str | Path, wanted=None, analysis_side: int | None = None, stop_after: int | None = None
+) -> Iterator[Frame]:
     """Stream the frames of a video in order.
 
     Args:
@@ -129,8 +137,11 @@ def iter_frames(path: str | Path, wanted=None, analysis_side: int | None = None,
                     grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
                     scale = analysis_side / max(grey.shape)
                     if scale < 1.0:
-                        grey = cv2.resize(grey, (max(1, round(grey.shape[1] * scale)),
-                                                 max(1, round(grey.shape[0] * scale))), interpolation=cv2.INTER_AREA)
+                        grey = cv2.resize(
+                            grey,
+                            (max(1, round(grey.shape[1] * scale)), max(1, round(grey.shape[0] * scale))),
+                            interpolation=cv2.INTER_AREA,
+                        )
                     yield Frame(n, _timestamp(cap, n, info.fps), grey)
                 else:
                     yield Frame(n, _timestamp(cap, n, info.fps), np.ascontiguousarray(bgr[:, :, ::-1]))
@@ -144,10 +155,16 @@ def iter_frames(path: str | Path, wanted=None, analysis_side: int | None = None,
 
 def check_complete(info: VideoInfo, decoded: int) -> None:
     """Raise when the stream ended well before the frame count its container declares (a truncated file)."""
-    if info.declared_frames and decoded < TRUNCATED_FRACTION * info.declared_frames \
-            and info.declared_frames - decoded >= TRUNCATED_MIN_MISSING:
-        raise BadInputError(info.path, f"truncated or corrupt video: decoding stopped at frame {decoded} of the "
-                                       f"{info.declared_frames} its container declares")
+    if (
+        info.declared_frames
+        and decoded < TRUNCATED_FRACTION * info.declared_frames
+        and info.declared_frames - decoded >= TRUNCATED_MIN_MISSING
+    ):
+        raise BadInputError(
+            info.path,
+            f"truncated or corrupt video: decoding stopped at frame {decoded} of the "
+            f"{info.declared_frames} its container declares",
+        )
 
 
 def read_frames(path: str | Path, indices: Sequence[int]) -> list[Frame]:

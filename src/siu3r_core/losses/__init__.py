@@ -1,5 +1,6 @@
 """Training losses: photometric (+ LPIPS-VGG), Mask2Former mask loss with Hungarian matching, mask-guided depth
 continuity, text referral, and their weighted total (paper Sec. "Training Objective", reference Sec. 6)."""
+
 from .depth_continuity import depth_continuity_loss, paper_continuity, release_continuity
 from .lpips import LPIPSVGG, LPIPSWeights, find_lpips_weights, load_lpips_vgg, lpips_available, lpips_loss
 from .mask import MaskLossConfig, layer_mask_loss, mask_loss

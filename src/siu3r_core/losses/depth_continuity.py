@@ -11,6 +11,7 @@ Segment ids are non-differentiable integers; pixels whose id equals ``ignore_id`
 (The release treats its unassigned id 0 as one more segment and ignores only -1: pass ``ignore_id=-1`` with its
 raw panoptic map to reproduce that.)
 """
+
 from __future__ import annotations
 
 from typing import Literal

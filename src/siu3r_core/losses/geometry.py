@@ -5,6 +5,7 @@ our synthetic rooms (the bundled tiny model) has no such prior, so we also regre
 ground-truth ones (depth unprojected with the GT intrinsics, moved into context view 1's frame with the GT poses),
 DUSt3R-style: a scale-aware L1 on log-depth-normalised points over valid pixels.
 """
+
 from __future__ import annotations
 
 import torch
@@ -20,8 +21,9 @@ def gt_pointmaps(depths: torch.Tensor, intrinsics: torch.Tensor, extrinsics: tor
         [B, V, H, W, 3].
     """
     b, v, h, w = depths.shape
-    ys, xs = torch.meshgrid(torch.arange(h, device=depths.device) + 0.5, torch.arange(w, device=depths.device) + 0.5,
-                            indexing="ij")
+    ys, xs = torch.meshgrid(
+        torch.arange(h, device=depths.device) + 0.5, torch.arange(w, device=depths.device) + 0.5, indexing="ij"
+    )
     k = intrinsics.clone()
     k[..., 0, :] = k[..., 0, :] * w
     k[..., 1, :] = k[..., 1, :] * h
@@ -31,8 +33,9 @@ def gt_pointmaps(depths: torch.Tensor, intrinsics: torch.Tensor, extrinsics: tor
     return torch.einsum("bvij,bvhwj->bvhwi", extrinsics[..., :3, :3], cam) + extrinsics[..., None, None, :3, 3]
 
 
-def pointmap_loss(pred: torch.Tensor, depths: torch.Tensor, intrinsics: torch.Tensor,
-                  extrinsics: torch.Tensor) -> torch.Tensor:
+def pointmap_loss(
+    pred: torch.Tensor, depths: torch.Tensor, intrinsics: torch.Tensor, extrinsics: torch.Tensor
+) -> torch.Tensor:
     """Mean L1 between predicted and GT points over valid pixels, in metres.
 
     Args:

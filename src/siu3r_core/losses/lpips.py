@@ -16,6 +16,7 @@ found in the torch hub cache (``$TORCH_HOME/hub/checkpoints`` or ``~/.cache/torc
 heads file is also picked up from an installed ``lpips`` or ``torchmetrics`` package. Without weights, LPIPS is
 disabled with a one-line warning.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -46,7 +47,25 @@ VGG16_FILENAME = "vgg16-397923af.pth"
 HEADS_FILENAME = "vgg.pth"
 
 # torchvision's vgg16 ``features`` up to relu5_3: ints are 3x3 convs (output channels), "M" 2x2 max-pools.
-_VGG16_LAYOUT: tuple[int | str, ...] = (64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512)
+_VGG16_LAYOUT: tuple[int | str, ...] = (
+    64,
+    64,
+    "M",
+    128,
+    128,
+    "M",
+    256,
+    256,
+    256,
+    "M",
+    512,
+    512,
+    512,
+    "M",
+    512,
+    512,
+    512,
+)
 # indices in ``features`` of the ReLUs LPIPS taps (relu1_2, relu2_2, relu3_3, relu4_3, relu5_3)
 _TAP_INDICES = (3, 8, 15, 22, 29)
 TAP_CHANNELS = (64, 128, 256, 512, 512)
@@ -235,9 +254,7 @@ def _find_heads() -> Path | None:
     return None
 
 
-def find_lpips_weights(
-    vgg_path: str | Path | None = None, heads_path: str | Path | None = None
-) -> LPIPSWeights | None:
+def find_lpips_weights(vgg_path: str | Path | None = None, heads_path: str | Path | None = None) -> LPIPSWeights | None:
     """Locate the VGG16 and head files: explicit paths first, then the hub cache (and installed heads).
 
     Raises:

@@ -10,6 +10,7 @@ where a "row" is one (matched query, view) mask, points are drawn per row by unc
 and ``num_masks`` is the number of ground-truth instances in the batch. L_mask is the sum over layers. These are
 the authors' formulas (their ``VideoMask2FormerLoss``), including normalising per-view rows by the instance count.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -58,13 +59,12 @@ def _class_loss(
 ) -> torch.Tensor:
     """Weighted-mean CE over all B*Q queries; unmatched queries target the no-object class (index K)."""
     batch, num_queries, num_classes_p1 = class_logits.shape
-    target_classes = torch.full((batch, num_queries), num_classes_p1 - 1, dtype=torch.int64,
-                                device=class_logits.device)
+    target_classes = torch.full((batch, num_queries), num_classes_p1 - 1, dtype=torch.int64, device=class_logits.device)
     for b, (src, tgt) in enumerate(indices):
         if src.numel():
-            target_classes[b, src.to(class_logits.device)] = targets[b]["labels"].to(class_logits.device)[
-                tgt.to(class_logits.device)
-            ].long()
+            target_classes[b, src.to(class_logits.device)] = (
+                targets[b]["labels"].to(class_logits.device)[tgt.to(class_logits.device)].long()
+            )
     weight = torch.ones(num_classes_p1, device=class_logits.device, dtype=torch.float32)
     weight[-1] = no_object_weight
     return F.cross_entropy(class_logits.float().transpose(1, 2), target_classes, weight=weight)

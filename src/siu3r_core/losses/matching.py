@@ -11,6 +11,7 @@ target m is::
 
 and ``scipy.optimize.linear_sum_assignment`` picks the min-cost one-to-one assignment.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

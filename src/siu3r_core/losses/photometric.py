@@ -1,4 +1,5 @@
 """Photometric loss on rendered target views (the paper's lambda_1 term): MSE (the release's choice) or L1."""
+
 from __future__ import annotations
 
 from typing import Literal

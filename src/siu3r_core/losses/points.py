@@ -3,6 +3,7 @@
 Coordinates are (x, y) in [0, 1] x [0, 1] over the whole map, so masks of different resolutions (predicted
 h x w, ground truth H x W) are sampled at the same physical locations without resizing either.
 """
+
 from __future__ import annotations
 
 import torch

@@ -3,6 +3,7 @@
 For text t of a sample, the model scores every query (``Attn(f_text, Q) . q_n``, logits [T, Q]); the target is
 the query that the Hungarian matching assigned to the ground-truth instance the text refers to.
 """
+
 from __future__ import annotations
 
 from typing import Literal, Sequence
@@ -13,9 +14,7 @@ import torch.nn.functional as F
 __all__ = ["matched_query_targets", "text_referral_loss"]
 
 
-def matched_query_targets(
-    indices: tuple[torch.Tensor, torch.Tensor], text_targets: torch.Tensor
-) -> torch.Tensor:
+def matched_query_targets(indices: tuple[torch.Tensor, torch.Tensor], text_targets: torch.Tensor) -> torch.Tensor:
     """Query index each text must select.
 
     Args:

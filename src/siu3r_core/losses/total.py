@@ -5,6 +5,7 @@
 with the paper's lambda_1..5 = 1, 0.5, 0.05, 0.05, 1 (the release implements the first four with the same
 weights: MSE 1, LPIPS 0.5 at 128x128, Mask2Former loss 0.05, depth smoothness 0.05; it has no text term).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
@@ -50,7 +51,9 @@ class LossWeights:
         return asdict(self)
 
 
-def total_loss(terms: Mapping[str, torch.Tensor | None], weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
+def total_loss(
+    terms: Mapping[str, torch.Tensor | None], weights: LossWeights = LossWeights()
+) -> dict[str, torch.Tensor]:
     """Weighted sum of the available loss terms.
 
     Args:

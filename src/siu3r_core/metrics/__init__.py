@@ -11,6 +11,7 @@ callers write the reports).
 
 Heavy dependencies (torchmetrics, pycocotools) are imported when a metric is first computed.
 """
+
 from __future__ import annotations
 
 from .accumulate import MultiScorer, SampleRecord, Scorer
@@ -18,6 +19,18 @@ from .protocol import CORRECTED, DEFAULT_PROTOCOL, OFFICIAL, PROTOCOLS, Protocol
 from .sample import ReferralMasks, Sample, ScoredSegment, ViewSet, sample_key
 
 __all__ = [
-    "CORRECTED", "DEFAULT_PROTOCOL", "OFFICIAL", "PROTOCOLS", "MultiScorer", "Protocol", "ReferralMasks", "Sample",
-    "SampleRecord", "Scorer", "ScoredSegment", "ViewSet", "get_protocol", "sample_key",
+    "CORRECTED",
+    "DEFAULT_PROTOCOL",
+    "OFFICIAL",
+    "PROTOCOLS",
+    "MultiScorer",
+    "Protocol",
+    "ReferralMasks",
+    "Sample",
+    "SampleRecord",
+    "Scorer",
+    "ScoredSegment",
+    "ViewSet",
+    "get_protocol",
+    "sample_key",
 ]

@@ -11,6 +11,7 @@ re-add cached records after a restart or on rank 0 after gathering shards, then 
 reports text mIoU_t, and bookkeeping under ``counts`` / ``lpips_status``. "target" means the target
 views including the context views under ``official`` and the novel views only under ``corrected``.
 """
+
 from __future__ import annotations
 
 import math
@@ -91,8 +92,12 @@ class SampleRecord:
         def seg_pq(s: SegRecord | None) -> float | None:
             if s is None:
                 return None
-            stats = pq_lib.PQStats(torch.tensor(s.pq_iou_sum, dtype=torch.double), torch.tensor(s.pq_tp),
-                                   torch.tensor(s.pq_fp), torch.tensor(s.pq_fn))
+            stats = pq_lib.PQStats(
+                torch.tensor(s.pq_iou_sum, dtype=torch.double),
+                torch.tensor(s.pq_tp),
+                torch.tensor(s.pq_fp),
+                torch.tensor(s.pq_fn),
+            )
             return pq_lib.sample_pq(stats)
 
         return {
@@ -163,7 +168,9 @@ def map_instances(
         if pred.segments is None or (infos is None and not strict_segments):
             label, score = int(p_sem[m][0]) - 1, 1.0
         elif infos is None:
-            raise BadInputError(where, f"instance id {pid} has no entry in pred.json (the authors' evaluator fails on this)")
+            raise BadInputError(
+                where, f"instance id {pid} has no entry in pred.json (the authors' evaluator fails on this)"
+            )
         else:
             label, score = int(infos[0].label) - 1, float(np.mean([s.score for s in infos]))
         preds.append({"mask": m.reshape(shape), "label": label, "score": score})
@@ -224,7 +231,12 @@ class Scorer:
         g_rles = coco_map.encode_masks(torch.stack([g["mask"] for g in gts])) if gts else []
         p_rles = coco_map.encode_masks(torch.stack([p["mask"] for p in preds])) if preds else []
         return SegRecord(
-            inter.tolist(), union.tolist(), st.iou_sum.tolist(), st.tp.tolist(), st.fp.tolist(), st.fn.tolist(),
+            inter.tolist(),
+            union.tolist(),
+            st.iou_sum.tolist(),
+            st.tp.tolist(),
+            st.fp.tolist(),
+            st.fn.tolist(),
             [{"rle": _rle_json(r), "label": g["label"]} for r, g in zip(g_rles, gts)],
             [{"rle": _rle_json(r), "label": p["label"], "score": p["score"]} for r, p in zip(p_rles, preds)],
         )
@@ -330,12 +342,21 @@ class Scorer:
             dt = mi.intersection.dtype
             mi.intersection += torch.tensor(r.inter).to(dt)
             mi.union += torch.tensor(r.union).to(dt)
-            pq.stats += pq_lib.PQStats(torch.tensor(r.pq_iou_sum, dtype=torch.double), torch.tensor(r.pq_tp, dtype=torch.int),
-                                       torch.tensor(r.pq_fp, dtype=torch.int), torch.tensor(r.pq_fn, dtype=torch.int))
-            mp.images.append(coco_map.MapImage(
-                [_rle_coco(g["rle"]) for g in r.map_gt], [g["label"] for g in r.map_gt],
-                [_rle_coco(d["rle"]) for d in r.map_pred], [d["label"] for d in r.map_pred],
-                [d["score"] for d in r.map_pred]))
+            pq.stats += pq_lib.PQStats(
+                torch.tensor(r.pq_iou_sum, dtype=torch.double),
+                torch.tensor(r.pq_tp, dtype=torch.int),
+                torch.tensor(r.pq_fp, dtype=torch.int),
+                torch.tensor(r.pq_fn, dtype=torch.int),
+            )
+            mp.images.append(
+                coco_map.MapImage(
+                    [_rle_coco(g["rle"]) for g in r.map_gt],
+                    [g["label"] for g in r.map_gt],
+                    [_rle_coco(d["rle"]) for d in r.map_pred],
+                    [d["label"] for d in r.map_pred],
+                    [d["score"] for d in r.map_pred],
+                )
+            )
         if n == 0:
             for key in ("ious_per_class", "miou", "pqs_per_class", "pq", "map"):
                 out[f"{prefix}_{key}"] = None

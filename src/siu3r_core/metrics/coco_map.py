@@ -12,6 +12,7 @@ Switches (see ``protocol.Protocol``): ``float32_thresholds`` (torchmetrics build
 float32 linspace) and ``skip_images_without_gt`` (torchmetrics drops images with no GT mask, so the
 false positives on them are never counted).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -23,8 +24,18 @@ import torch
 
 MAX_DETS = [1, 10, 100]
 _STAT_KEYS = [
-    "map", "map_50", "map_75", "map_small", "map_medium", "map_large",
-    "mar_1", "mar_10", "mar_100", "mar_small", "mar_medium", "mar_large",
+    "map",
+    "map_50",
+    "map_75",
+    "map_small",
+    "map_medium",
+    "map_large",
+    "mar_1",
+    "mar_10",
+    "mar_100",
+    "mar_small",
+    "mar_medium",
+    "mar_large",
 ]
 
 
@@ -68,7 +79,9 @@ def _thresholds(float32: bool) -> tuple[np.ndarray, np.ndarray]:
 class CocoMapAccumulator:
     """Collects one ``MapImage`` per sample; ``compute()`` runs COCOeval once (plus once per class)."""
 
-    def __init__(self, float32_thresholds: bool = True, skip_images_without_gt: bool = True, class_metrics: bool = True):
+    def __init__(
+        self, float32_thresholds: bool = True, skip_images_without_gt: bool = True, class_metrics: bool = True
+    ):
         self.float32_thresholds = float32_thresholds
         self.skip_images_without_gt = skip_images_without_gt
         self.class_metrics = class_metrics
@@ -86,9 +99,13 @@ class CocoMapAccumulator:
         if len(gt_masks) != len(gt_labels) or not (len(pred_masks) == len(pred_labels) == len(pred_scores)):
             raise ValueError("masks, labels and scores must have the same length")
         self.images.append(
-            MapImage(encode_masks(gt_masks) if len(gt_masks) else [], [int(x) for x in gt_labels],
-                     encode_masks(pred_masks) if len(pred_masks) else [], [int(x) for x in pred_labels],
-                     [float(x) for x in pred_scores])
+            MapImage(
+                encode_masks(gt_masks) if len(gt_masks) else [],
+                [int(x) for x in gt_labels],
+                encode_masks(pred_masks) if len(pred_masks) else [],
+                [int(x) for x in pred_labels],
+                [float(x) for x in pred_scores],
+            )
         )
 
     def _classes(self) -> list[int]:
@@ -107,14 +124,31 @@ class CocoMapAccumulator:
             if im.gt_rles or not self.skip_images_without_gt:
                 gt["images"].append(_image_entry(image_id, im.gt_rles))
             for rle, lab in zip(im.gt_rles, im.gt_labels):
-                gt["annotations"].append({"id": gid, "image_id": image_id, "area": float(mask_utils.area(rle)),
-                                          "category_id": lab, "iscrowd": 0, "segmentation": rle})
+                gt["annotations"].append(
+                    {
+                        "id": gid,
+                        "image_id": image_id,
+                        "area": float(mask_utils.area(rle)),
+                        "category_id": lab,
+                        "iscrowd": 0,
+                        "segmentation": rle,
+                    }
+                )
                 gid += 1
             if im.pred_rles:
                 dt["images"].append(_image_entry(image_id, im.pred_rles))
             for rle, lab, score in zip(im.pred_rles, im.pred_labels, im.pred_scores):
-                dt["annotations"].append({"id": did, "image_id": image_id, "area": float(mask_utils.area(rle)),
-                                          "category_id": lab, "iscrowd": 0, "segmentation": rle, "score": score})
+                dt["annotations"].append(
+                    {
+                        "id": did,
+                        "image_id": image_id,
+                        "area": float(mask_utils.area(rle)),
+                        "category_id": lab,
+                        "iscrowd": 0,
+                        "segmentation": rle,
+                        "score": score,
+                    }
+                )
                 did += 1
         coco_gt, coco_dt = COCO(), COCO()
         coco_gt.dataset, coco_dt.dataset = gt, dt

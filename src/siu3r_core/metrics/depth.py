@@ -3,6 +3,7 @@
 The fit ``g ~ s * d + t`` is solved over pixels with g > 0 (the only mask) with ``torch.linalg.lstsq`` (SVD driver),
 then AbsRel = mean(|s d + t - g| / g) and RMSE = sqrt(mean((s d + t - g)^2)) over the same pixels.
 """
+
 from __future__ import annotations
 
 import math

@@ -3,6 +3,7 @@
 All functions score one image pair at a time, as the authors' evaluator does, so the reported numbers
 are means over images.
 """
+
 from __future__ import annotations
 
 import importlib

@@ -7,6 +7,7 @@ authors' ``MeanIoU``. Two switches reproduce their behaviour:
 - ``float32_state``: their state tensors are float32 (``torch.zeros(num_classes)``), so counts above
   2^24 round; we keep int64 counts unless reproducing them.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -10,6 +10,7 @@ Per-class order is torchmetrics': things sorted, then stuffs sorted (3..20, 1, 2
 Per-sample counts come from a vectorised twin of torchmetrics' update (``PQAccumulator.sample_stats``);
 ``sample_stats_torchmetrics`` runs torchmetrics itself and is what the tests compare it with.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -110,8 +111,12 @@ def _fast_sample_stats(
     half = torch.tensor(0.5, dtype=torch.float32)
     fn_mask = (~t_void) & (~t_matched) & (void_target_area.to(torch.float32) / t_area.to(torch.float32) <= half)
     fp_mask = (~p_void) & (~p_matched) & (pred_void_area.to(torch.float32) / p_area.to(torch.float32) <= half)
-    fn = torch.zeros(c, dtype=torch.int).index_add_(0, lut[t_cat[fn_mask]], torch.ones(int(fn_mask.sum()), dtype=torch.int))
-    fp = torch.zeros(c, dtype=torch.int).index_add_(0, lut[p_cat[fp_mask]], torch.ones(int(fp_mask.sum()), dtype=torch.int))
+    fn = torch.zeros(c, dtype=torch.int).index_add_(
+        0, lut[t_cat[fn_mask]], torch.ones(int(fn_mask.sum()), dtype=torch.int)
+    )
+    fp = torch.zeros(c, dtype=torch.int).index_add_(
+        0, lut[p_cat[fp_mask]], torch.ones(int(fp_mask.sum()), dtype=torch.int)
+    )
     return PQStats(iou_sum, tp, fp, fn)
 
 
@@ -174,7 +179,9 @@ class PQAccumulator:
         m = self._metric
         m.reset()
         m.update(pred, gt)
-        return PQStats(m.iou_sum.clone(), m.true_positives.clone(), m.false_positives.clone(), m.false_negatives.clone())
+        return PQStats(
+            m.iou_sum.clone(), m.true_positives.clone(), m.false_positives.clone(), m.false_negatives.clone()
+        )
 
     def update(
         self, pred_sem: torch.Tensor, pred_inst: torch.Tensor, gt_sem: torch.Tensor, gt_inst: torch.Tensor

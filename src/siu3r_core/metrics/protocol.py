@@ -4,6 +4,7 @@ Each quirk of the authors' evaluator (reference §7 and §11.10) is one document
 report can say exactly which behaviour produced a number. ``OFFICIAL`` reproduces the authors'
 ``results.json`` on the same predictions; ``CORRECTED`` (the default) fixes every quirk.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass

@@ -1,4 +1,5 @@
 """Reports: ``results.json`` document, per-scene CSV and a markdown table laid out like the paper's Table 1."""
+
 from __future__ import annotations
 
 import csv
@@ -10,10 +11,18 @@ from typing import Sequence
 from .protocol import PROTOCOLS
 
 TABLE1_COLUMNS = [
-    ("absrel", "AbsRel↓"), ("rmse", "RMSE↓"), ("psnr", "PSNR↑"), ("ssim", "SSIM↑"), ("lpips", "LPIPS↓"),
-    ("context_miou", "ctx mIoU_s↑"), ("context_map", "ctx mAP↑"), ("context_pq", "ctx PQ↑"),
+    ("absrel", "AbsRel↓"),
+    ("rmse", "RMSE↓"),
+    ("psnr", "PSNR↑"),
+    ("ssim", "SSIM↑"),
+    ("lpips", "LPIPS↓"),
+    ("context_miou", "ctx mIoU_s↑"),
+    ("context_map", "ctx mAP↑"),
+    ("context_pq", "ctx PQ↑"),
     ("context_text_miou", "ctx mIoU_t↑"),
-    ("target_miou", "novel mIoU_s↑"), ("target_map", "novel mAP↑"), ("target_pq", "novel PQ↑"),
+    ("target_miou", "novel mIoU_s↑"),
+    ("target_map", "novel mAP↑"),
+    ("target_pq", "novel PQ↑"),
     ("target_text_miou", "novel mIoU_t↑"),
 ]
 
@@ -25,19 +34,83 @@ PAPER_TABLE1: list[tuple[str, list[str | None]]] = [
     ("NoPoSplat (paper)", ["0.0944", "0.2434", "25.91", "0.8147", "0.1878"] + [None] * 8),
     ("Mask2Former (paper)", [None] * 5 + ["0.5466", "0.2486", "0.6071", None] + [None] * 4),
     ("LSeg (paper)", [None] * 5 + ["0.2601", None, None, "0.2127"] + [None] * 4),
-    ("LSM (paper)", ["0.07468", "0.2190", "21.88", "0.7336", "0.3035", "0.2745", None, None, "0.1925", "0.2707", None, None, "0.1905"]),
-    ("SIU3R w/o R→U (paper)", ["0.07421", "0.2081", "25.96", "0.8220", "0.1841", "0.5512", "0.2529", "0.6123", "0.4572"] + [None] * 4),
-    ("SIU3R w/o U→R (paper)", ["0.09619", "0.2414", "25.51", "0.8168", "0.1951", "0.5893", "0.2636", "0.6569", "0.5125",
-                               "0.5875", "0.2527", "0.6456", "0.5245"]),
-    ("SIU3R (paper)", ["0.07421", "0.2081", "25.96", "0.8220", "0.1841", "0.5922", "0.2817", "0.6612", "0.5273",
-                       "0.5920", "0.2714", "0.6495", "0.5270"]),
+    (
+        "LSM (paper)",
+        [
+            "0.07468",
+            "0.2190",
+            "21.88",
+            "0.7336",
+            "0.3035",
+            "0.2745",
+            None,
+            None,
+            "0.1925",
+            "0.2707",
+            None,
+            None,
+            "0.1905",
+        ],
+    ),
+    (
+        "SIU3R w/o R→U (paper)",
+        ["0.07421", "0.2081", "25.96", "0.8220", "0.1841", "0.5512", "0.2529", "0.6123", "0.4572"] + [None] * 4,
+    ),
+    (
+        "SIU3R w/o U→R (paper)",
+        [
+            "0.09619",
+            "0.2414",
+            "25.51",
+            "0.8168",
+            "0.1951",
+            "0.5893",
+            "0.2636",
+            "0.6569",
+            "0.5125",
+            "0.5875",
+            "0.2527",
+            "0.6456",
+            "0.5245",
+        ],
+    ),
+    (
+        "SIU3R (paper)",
+        [
+            "0.07421",
+            "0.2081",
+            "25.96",
+            "0.8220",
+            "0.1841",
+            "0.5922",
+            "0.2817",
+            "0.6612",
+            "0.5273",
+            "0.5920",
+            "0.2714",
+            "0.6495",
+            "0.5270",
+        ],
+    ),
 ]
 
 
 # Keys of the authors' results.json, in their order
 AUTHORS_KEYS = [
-    "psnr", "ssim", "lpips", "absrel", "rmse", "context_ious_per_class", "context_miou", "target_ious_per_class",
-    "target_miou", "context_pqs_per_class", "context_pq", "target_pqs_per_class", "target_pq", "context_map",
+    "psnr",
+    "ssim",
+    "lpips",
+    "absrel",
+    "rmse",
+    "context_ious_per_class",
+    "context_miou",
+    "target_ious_per_class",
+    "target_miou",
+    "context_pqs_per_class",
+    "context_pq",
+    "target_pqs_per_class",
+    "target_pq",
+    "context_map",
     "target_map",
 ]
 _VIEW_KEYS = {
@@ -80,8 +153,9 @@ def table1_values(results: dict) -> list[float | None]:
     return vals
 
 
-def render_table1(results: dict, run_name: str = "siu3r (this run)", protocol: str = "corrected",
-                  include_paper: bool = True) -> str:
+def render_table1(
+    results: dict, run_name: str = "siu3r (this run)", protocol: str = "corrected", include_paper: bool = True
+) -> str:
     """Markdown table in the paper's Table-1 layout: our run, then the paper's published rows.
 
     ``results``: one protocol's result dict (``Scorer.compute()``). Our unavailable numbers print as
@@ -92,7 +166,11 @@ def render_table1(results: dict, run_name: str = "siu3r (this run)", protocol: s
     lines = [
         f"Protocol: **{protocol}**. Depth: AbsRel/RMSE after least-squares scale and shift. "
         "ctx = context views (2D-only), novel = target views (3D-aware)"
-        + (" including the context views (authors' protocol)." if protocol == "official" else " without the context views."),
+        + (
+            " including the context views (authors' protocol)."
+            if protocol == "official"
+            else " without the context views."
+        ),
         "",
         header,
         sep,
@@ -103,13 +181,16 @@ def render_table1(results: dict, run_name: str = "siu3r (this run)", protocol: s
         for name, vals in PAPER_TABLE1:
             cells = ["-" if v is None else v for v in vals]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
-        lines += ["", "Paper rows: published numbers (authors' evaluator), for reference only; they were not "
-                      "recomputed here."]
+        lines += [
+            "",
+            "Paper rows: published numbers (authors' evaluator), for reference only; they were not recomputed here.",
+        ]
     return "\n".join(lines) + "\n"
 
 
-def results_document(results: dict[str, dict], default: str = "corrected", meta: dict | None = None,
-                     coverage: dict | None = None) -> dict:
+def results_document(
+    results: dict[str, dict], default: str = "corrected", meta: dict | None = None, coverage: dict | None = None
+) -> dict:
     """The ``results.json`` document: one block per protocol (``official`` holds the authors' keys with
     their meanings), the protocol switches, coverage and free-form metadata."""
     doc: dict = {"protocol": default}
@@ -154,6 +235,7 @@ def rows_to_csv(rows: Sequence[dict]) -> str:
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else (f"{r[k]:.6f}" if isinstance(r[k], float) else r[k])) for k in fields})
+        w.writerow(
+            {k: ("" if r.get(k) is None else (f"{r[k]:.6f}" if isinstance(r[k], float) else r[k])) for k in fields}
+        )
     return buf.getvalue()
-

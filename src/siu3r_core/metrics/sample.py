@@ -11,6 +11,7 @@ Conventions:
 - rgb is float in [0, 1], depth in metres (prediction: model units, the LSQ fit absorbs the scale);
   a ground-truth depth of 0 means "no measurement".
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -3,8 +3,18 @@
 ``SIU3R(cfg)(images [B,V,3,H,W], intrinsics [B,V,3,3], text_embeddings=None) -> ModelOutput``; configs ``large``
 (the release) and ``tiny`` (CPU-trainable). Checkpoints: :mod:`siu3r_core.checkpoints`.
 """
+
 from .configs import BackboneConfig, DPTConfig, GaussianConfig, SIU3RConfig, get_config, large, tiny
 from .siu3r import SIU3R, ModelOutput
 
-__all__ = ["BackboneConfig", "DPTConfig", "GaussianConfig", "ModelOutput", "SIU3R", "SIU3RConfig", "get_config",
-           "large", "tiny"]
+__all__ = [
+    "BackboneConfig",
+    "DPTConfig",
+    "GaussianConfig",
+    "ModelOutput",
+    "SIU3R",
+    "SIU3RConfig",
+    "get_config",
+    "large",
+    "tiny",
+]

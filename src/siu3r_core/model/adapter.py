@@ -127,9 +127,7 @@ class InteractionBlock(nn.Module):
     def __init__(self, cfg: AdapterConfig, extra_extractor: bool) -> None:
         super().__init__()
         self.extractor = Extractor(cfg)
-        self.extra_extractors = (
-            nn.Sequential(*[Extractor(cfg) for _ in range(2)]) if extra_extractor else None
-        )
+        self.extra_extractors = nn.Sequential(*[Extractor(cfg) for _ in range(2)]) if extra_extractor else None
 
     def forward(
         self,

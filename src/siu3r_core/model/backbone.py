@@ -15,6 +15,7 @@ Layout (module names equal the authors' state-dict keys under ``backbone.``):
 All tensors are float; attention uses PyTorch's fused scaled-dot-product kernel (same maths as the reference's
 explicit softmax, differences at float32 rounding level).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -198,19 +199,23 @@ class CroCoBackbone(nn.Module):
         self.rope = RoPE2D(cfg.rope_base)
         self.patch_embed = PatchEmbed(cfg.patch_size, 3, cfg.enc_dim)
         self.enc_blocks = nn.ModuleList(
-            [EncoderBlock(cfg.enc_dim, cfg.enc_heads, cfg.mlp_ratio) for _ in range(cfg.enc_depth)])
+            [EncoderBlock(cfg.enc_dim, cfg.enc_heads, cfg.mlp_ratio) for _ in range(cfg.enc_depth)]
+        )
         self.enc_norm = nn.LayerNorm(cfg.enc_dim, eps=_LN_EPS)
         self.decoder_embed = nn.Linear(cfg.enc_dim, cfg.dec_dim)
         self.dec_blocks = nn.ModuleList(
-            [DecoderBlock(cfg.dec_dim, cfg.dec_heads, cfg.mlp_ratio) for _ in range(cfg.dec_depth)])
+            [DecoderBlock(cfg.dec_dim, cfg.dec_heads, cfg.mlp_ratio) for _ in range(cfg.dec_depth)]
+        )
         self.dec_norm = nn.LayerNorm(cfg.dec_dim, eps=_LN_EPS)
         self.dec_blocks2 = nn.ModuleList(
-            [DecoderBlock(cfg.dec_dim, cfg.dec_heads, cfg.mlp_ratio) for _ in range(cfg.dec_depth)])
+            [DecoderBlock(cfg.dec_dim, cfg.dec_heads, cfg.mlp_ratio) for _ in range(cfg.dec_depth)]
+        )
         self.intrinsic_encoder = nn.Linear(9, cfg.enc_dim)
 
     # ------------------------------------------------------------------ encoder
-    def encode(self, images: torch.Tensor, intrinsics: torch.Tensor
-               ) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
+    def encode(
+        self, images: torch.Tensor, intrinsics: torch.Tensor
+    ) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
         """Encode views independently.
 
         Args:
@@ -286,8 +291,9 @@ class CroCoBackbone(nn.Module):
         dec = self.decode(tokens.reshape(b, v, *tokens.shape[1:]), pos)
         return self.assemble(images, tokens, blocks, dec)
 
-    def assemble(self, images: torch.Tensor, tokens: torch.Tensor, blocks: list[torch.Tensor],
-                 dec: list[torch.Tensor]) -> BackboneOutput:
+    def assemble(
+        self, images: torch.Tensor, tokens: torch.Tensor, blocks: list[torch.Tensor], dec: list[torch.Tensor]
+    ) -> BackboneOutput:
         """Views of :meth:`encode` / :meth:`decode` results as a :class:`BackboneOutput` (no copies).
 
         images [B, V, 3, H, W] (for the shapes), tokens [BV, N+1, C_enc], blocks / dec as those methods return.

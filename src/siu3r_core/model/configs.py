@@ -4,6 +4,7 @@ Every stage has its own small frozen dataclass; :class:`SIU3RConfig` groups them
 JSON (the native checkpoint stores it). The adapter / query-decoder / text-referral configs are defined
 next to their modules (``adapter.py``, ``query_decoder.py``, ``text_referral.py``) and imported lazily.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -52,12 +53,14 @@ def _seg_config_classes() -> dict[str, type]:
     from .adapter import AdapterConfig
     from .query_decoder import QueryDecoderConfig
     from .text_referral import TextReferralConfig
+
     return {"adapter": AdapterConfig, "query_decoder": QueryDecoderConfig, "text_referral": TextReferralConfig}
 
 
 def _default(name: str):
     def make():
         return _seg_config_classes()[name]()
+
     return make
 
 

@@ -22,9 +22,7 @@ from torch import Tensor, nn
 __all__ = ["MSDeformAttn", "multi_scale_deformable_attention", "grid_reference_points"]
 
 
-def grid_reference_points(
-    shapes: Sequence[tuple[int, int]], device: torch.device | None = None
-) -> Tensor:
+def grid_reference_points(shapes: Sequence[tuple[int, int]], device: torch.device | None = None) -> Tensor:
     """Pixel-centre reference points of a list of grids, normalised to [0, 1].
 
     Args:
@@ -69,8 +67,10 @@ def multi_scale_deformable_attention(
     weights = attention_weights.transpose(1, 2).reshape(b * n_heads, 1, n_q, n_levels, n_points)
     # inference: sample x weight written level by level into one [B*nH, Dh, Lq, nL, nP] buffer (no stacked copy
     # of the samples); with autograd (out= is not differentiable) the samples are stacked first. Same numbers.
-    direct = not (torch.is_grad_enabled() and (value.requires_grad or attention_weights.requires_grad
-                                               or sampling_locations.requires_grad))
+    direct = not (
+        torch.is_grad_enabled()
+        and (value.requires_grad or attention_weights.requires_grad or sampling_locations.requires_grad)
+    )
     prods, sampled_all = None, []
     for lvl, (h, w) in enumerate(spatial_shapes):
         # [B, h*w, nH, Dh] -> [B*nH, Dh, h, w]

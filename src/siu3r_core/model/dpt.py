@@ -18,6 +18,7 @@ Heads:
   align_corners) and added to ``input_merger`` (conv7x7 + ReLU of the view's RGB), then conv3x3 (no bias) ->
   ReLU -> Dropout(0.1) -> conv1x1 to the raw Gaussian channels. Output [B, C_raw, H, W].
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -30,9 +31,13 @@ from torch import nn
 def _fast_path(x: torch.Tensor) -> bool:
     """Inference under bf16 autocast on a channels-last 4D input (the model's fast mode)."""
     dev = x.device.type
-    return (not torch.is_grad_enabled() and x.dim() == 4 and torch.is_autocast_enabled(dev)
-            and torch.get_autocast_dtype(dev) == torch.bfloat16
-            and x.is_contiguous(memory_format=torch.channels_last))
+    return (
+        not torch.is_grad_enabled()
+        and x.dim() == 4
+        and torch.is_autocast_enabled(dev)
+        and torch.get_autocast_dtype(dev) == torch.bfloat16
+        and x.is_contiguous(memory_format=torch.channels_last)
+    )
 
 
 class _CachedBF16Weight:
@@ -74,10 +79,18 @@ class Conv2d(_CachedBF16Weight, nn.Conv2d):
         return super().forward(x)
 
     def _narrow_pointwise(self, x: torch.Tensor) -> bool:
-        return (self.kernel_size == (1, 1) and self.stride == (1, 1) and self.padding == (0, 0)
-                and self.groups == 1 and self.dilation == (1, 1) and x.dim() == 4 and x.device.type == "cpu"
-                and 2 * self.out_channels <= self.in_channels and x.is_contiguous()
-                and not torch.is_autocast_enabled("cpu"))
+        return (
+            self.kernel_size == (1, 1)
+            and self.stride == (1, 1)
+            and self.padding == (0, 0)
+            and self.groups == 1
+            and self.dilation == (1, 1)
+            and x.dim() == 4
+            and x.device.type == "cpu"
+            and 2 * self.out_channels <= self.in_channels
+            and x.is_contiguous()
+            and not torch.is_autocast_enabled("cpu")
+        )
 
 
 class ConvTranspose2d(_CachedBF16Weight, nn.ConvTranspose2d):
@@ -87,8 +100,16 @@ class ConvTranspose2d(_CachedBF16Weight, nn.ConvTranspose2d):
         if _fast_path(x) and output_size is None:
             w, b = self._fast_weight()
             with torch.autocast(x.device.type, enabled=False):
-                out = F.conv_transpose2d(x.to(torch.bfloat16), w, b, self.stride, self.padding,
-                                         self.output_padding, self.groups, self.dilation)
+                out = F.conv_transpose2d(
+                    x.to(torch.bfloat16),
+                    w,
+                    b,
+                    self.stride,
+                    self.padding,
+                    self.output_padding,
+                    self.groups,
+                    self.dilation,
+                )
             return out.contiguous(memory_format=torch.channels_last)
         return super().forward(x, output_size)
 
@@ -149,12 +170,14 @@ class _Scratch(nn.Module):
 
 def _act_postprocess(dims_in: Sequence[int], layer_dims: Sequence[int]) -> nn.ModuleList:
     d = layer_dims
-    return nn.ModuleList([
-        nn.Sequential(Conv2d(dims_in[0], d[0], 1), ConvTranspose2d(d[0], d[0], 4, stride=4)),
-        nn.Sequential(Conv2d(dims_in[1], d[1], 1), ConvTranspose2d(d[1], d[1], 2, stride=2)),
-        nn.Sequential(Conv2d(dims_in[2], d[2], 1)),
-        nn.Sequential(Conv2d(dims_in[3], d[3], 1), Conv2d(d[3], d[3], 3, stride=2, padding=1)),
-    ])
+    return nn.ModuleList(
+        [
+            nn.Sequential(Conv2d(dims_in[0], d[0], 1), ConvTranspose2d(d[0], d[0], 4, stride=4)),
+            nn.Sequential(Conv2d(dims_in[1], d[1], 1), ConvTranspose2d(d[1], d[1], 2, stride=2)),
+            nn.Sequential(Conv2d(dims_in[2], d[2], 1)),
+            nn.Sequential(Conv2d(dims_in[3], d[3], 1), Conv2d(d[3], d[3], 3, stride=2, padding=1)),
+        ]
+    )
 
 
 class DPTTrunk(nn.Module):
@@ -165,8 +188,12 @@ class DPTTrunk(nn.Module):
         self.hooks = tuple(hooks)
         self.scratch = _Scratch(layer_dims, feature_dim)
 
-    def fuse(self, tokens: Sequence[torch.Tensor], grid: tuple[int, int],
-             memory_format: torch.memory_format = torch.contiguous_format) -> torch.Tensor:
+    def fuse(
+        self,
+        tokens: Sequence[torch.Tensor],
+        grid: tuple[int, int],
+        memory_format: torch.memory_format = torch.contiguous_format,
+    ) -> torch.Tensor:
         """Token list (entries [B, N, C_i], N = rows*cols, read at ``self.hooks``) -> fused map at stride 2.
 
         Returns [B, feature_dim, 8*rows, 8*cols], i.e. [B, F, H/2, W/2] for patch-16 tokens of an H x W image.
@@ -230,18 +257,33 @@ def exp_depth(xyz: torch.Tensor) -> torch.Tensor:
 class PointHead(nn.Module):
     """pts3d DPT head: token list -> points [B, H, W, 3] (view 0's camera frame, OpenCV axes)."""
 
-    def __init__(self, hooks: Sequence[int], dims_in: Sequence[int], layer_dims: Sequence[int] = (96, 192, 384, 768),
-                 feature_dim: int = 256, last_dim: int = 128, out_channels: int = 3):
+    def __init__(
+        self,
+        hooks: Sequence[int],
+        dims_in: Sequence[int],
+        layer_dims: Sequence[int] = (96, 192, 384, 768),
+        feature_dim: int = 256,
+        last_dim: int = 128,
+        out_channels: int = 3,
+    ):
         super().__init__()
         self.dpt = _PointDPT(hooks, dims_in, layer_dims, feature_dim, last_dim, out_channels)
 
-    def raw(self, tokens: Sequence[torch.Tensor], grid: tuple[int, int],
-            memory_format: torch.memory_format = torch.contiguous_format) -> torch.Tensor:
+    def raw(
+        self,
+        tokens: Sequence[torch.Tensor],
+        grid: tuple[int, int],
+        memory_format: torch.memory_format = torch.contiguous_format,
+    ) -> torch.Tensor:
         """Head output before the depth activation, [B, 3, H, W]."""
         return self.dpt.head(self.dpt.fuse(tokens, grid, memory_format))
 
-    def forward(self, tokens: Sequence[torch.Tensor], grid: tuple[int, int],
-                memory_format: torch.memory_format = torch.contiguous_format) -> torch.Tensor:
+    def forward(
+        self,
+        tokens: Sequence[torch.Tensor],
+        grid: tuple[int, int],
+        memory_format: torch.memory_format = torch.contiguous_format,
+    ) -> torch.Tensor:
         """tokens: list of [B, N, C_i] (hooked by index); grid: (rows, cols) -> pts3d [B, H, W, 3]."""
         return exp_depth(self.raw(tokens, grid, memory_format).permute(0, 2, 3, 1).float())
 
@@ -249,13 +291,24 @@ class PointHead(nn.Module):
 class GaussianParamHead(nn.Module):
     """Gaussian-parameter DPT head: token list + RGB image -> raw channels [B, C_raw, H, W]."""
 
-    def __init__(self, hooks: Sequence[int], dims_in: Sequence[int], layer_dims: Sequence[int] = (96, 192, 384, 768),
-                 feature_dim: int = 256, out_channels: int = 83):
+    def __init__(
+        self,
+        hooks: Sequence[int],
+        dims_in: Sequence[int],
+        layer_dims: Sequence[int] = (96, 192, 384, 768),
+        feature_dim: int = 256,
+        out_channels: int = 83,
+    ):
         super().__init__()
         self.dpt = _GaussianDPT(hooks, dims_in, layer_dims, feature_dim, out_channels)
 
-    def forward(self, tokens: Sequence[torch.Tensor], image: torch.Tensor, grid: tuple[int, int],
-                memory_format: torch.memory_format = torch.contiguous_format) -> torch.Tensor:
+    def forward(
+        self,
+        tokens: Sequence[torch.Tensor],
+        image: torch.Tensor,
+        grid: tuple[int, int],
+        memory_format: torch.memory_format = torch.contiguous_format,
+    ) -> torch.Tensor:
         """tokens: list of [B, N, C_i]; image: [B, 3, H, W] in [0, 1] -> raw params [B, C_raw, H, W]."""
         d = self.dpt
         x = _upsample2x(d.fuse(tokens, grid, memory_format))

@@ -9,6 +9,7 @@ Channel split of the raw vector (last axis): opacity 1, scales 3, rotation 4, SH
 * SH: channel-major "(rgb, coeff)" -> [..., 3, (d+1)^2], multiplied per band by ``sh_mask``
   (1 for degree 0, 0.1 * 0.25^l for degree l), a non-persistent buffer.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -22,11 +23,20 @@ def quat_xyzw_to_matrix(q: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Rotation matrices [..., 3, 3] of (x, y, z, w) quaternions [...,4] (scaled by 2/(|q|^2+eps))."""
     i, j, k, r = q.unbind(-1)
     two_s = 2 / ((q * q).sum(-1) + eps)
-    m = torch.stack((
-        1 - two_s * (j * j + k * k), two_s * (i * j - k * r), two_s * (i * k + j * r),
-        two_s * (i * j + k * r), 1 - two_s * (i * i + k * k), two_s * (j * k - i * r),
-        two_s * (i * k - j * r), two_s * (j * k + i * r), 1 - two_s * (i * i + j * j),
-    ), -1)
+    m = torch.stack(
+        (
+            1 - two_s * (j * j + k * k),
+            two_s * (i * j - k * r),
+            two_s * (i * k + j * r),
+            two_s * (i * j + k * r),
+            1 - two_s * (i * i + k * k),
+            two_s * (j * k - i * r),
+            two_s * (i * k - j * r),
+            two_s * (j * k + i * r),
+            1 - two_s * (i * i + j * j),
+        ),
+        -1,
+    )
     return m.reshape(q.shape[:-1] + (3, 3))
 
 

@@ -507,4 +507,3 @@ class UnifiedQueryDecoder(nn.Module):
             mask_features=mask_features,
             multi_scale_features=multi_scale,
         )
-

@@ -9,13 +9,15 @@ The cos / sin tables are computed exactly as the reference implementation does (
 over integer positions 0..max, then gathered), so the result is bit-identical; the tables for a
 position grid are built once and reused by every block of a forward pass.
 """
+
 from __future__ import annotations
 
 import torch
 
 
-def _half_tables(half_dim: int, length: int, base: float, device: torch.device,
-                 dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+def _half_tables(
+    half_dim: int, length: int, base: float, device: torch.device, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor]:
     """cos / sin tables [length, half_dim] for one 1D rotary half."""
     inv_freq = 1.0 / (base ** (torch.arange(0, half_dim, 2, device=device).float() / half_dim))
     t = torch.arange(length, device=device, dtype=inv_freq.dtype)

@@ -9,6 +9,7 @@ the V views as frames) -> optional ``text_referral``.
 
 View 0 uses the "1" heads, views 1..V-1 the "2" heads. All Gaussians live in view 0's camera frame (OpenCV).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -87,8 +88,13 @@ class ModelOutput:
         device = self.means.device
         idx = torch.arange(n, device=device)
         return Gaussians(
-            means=self.means[b], quats=self.quats[b], scales=self.scales[b], opacities=self.opacities[b],
-            sh=self.sh[b], source_view=idx // (h * w), source_pixel=idx % (h * w),
+            means=self.means[b],
+            quats=self.quats[b],
+            scales=self.scales[b],
+            opacities=self.opacities[b],
+            sh=self.sh[b],
+            source_view=idx // (h * w),
+            source_pixel=idx % (h * w),
         )
 
 
@@ -116,8 +122,9 @@ class SIU3R(nn.Module):
         raw = cfg.gaussian.raw_channels
         self.gaussian_param_head1 = GaussianParamHead(hooks, dims_in, dp.layer_dims, dp.feature_dim, raw)
         self.gaussian_param_head2 = GaussianParamHead(hooks, dims_in, dp.layer_dims, dp.feature_dim, raw)
-        self.gaussian_adapter = GaussianAdapter(cfg.gaussian.sh_degree, cfg.gaussian.scale_factor,
-                                                cfg.gaussian.scale_max)
+        self.gaussian_adapter = GaussianAdapter(
+            cfg.gaussian.sh_degree, cfg.gaussian.scale_factor, cfg.gaussian.scale_max
+        )
         self.text_referral = self._make_text_referral() if cfg.with_text_referral else None
         # the encoder is frozen in the release's training recipe
         for m in (self.backbone.patch_embed, self.backbone.enc_blocks, self.backbone.enc_norm):
@@ -125,6 +132,7 @@ class SIU3R(nn.Module):
 
     def _make_text_referral(self) -> nn.Module:
         from .text_referral import TextReferral
+
         return TextReferral(self.cfg.text_referral)
 
     @torch.no_grad()
@@ -149,8 +157,9 @@ class SIU3R(nn.Module):
         return rebuilt
 
     # ------------------------------------------------------------------ stages
-    def run_heads(self, bb: BackboneOutput, images: torch.Tensor,
-                  memory_format: torch.memory_format = torch.contiguous_format) -> tuple[torch.Tensor, torch.Tensor]:
+    def run_heads(
+        self, bb: BackboneOutput, images: torch.Tensor, memory_format: torch.memory_format = torch.contiguous_format
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """pts3d [B, V, H, W, 3] and raw Gaussian channels [B, V, C_raw, H, W] from the backbone tokens."""
         b, v = images.shape[:2]
         mf = memory_format
@@ -171,8 +180,14 @@ class SIU3R(nn.Module):
         levels = self.adapter(images.flatten(0, 1), [f.flatten(0, 1) for f in bb.enc_blocks])
         return [lvl.unflatten(0, (b, v)) for lvl in levels]
 
-    def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, text_embeddings: torch.Tensor | None = None,
-                return_intermediates: bool = False, fast: bool = False) -> ModelOutput:
+    def forward(
+        self,
+        images: torch.Tensor,
+        intrinsics: torch.Tensor,
+        text_embeddings: torch.Tensor | None = None,
+        return_intermediates: bool = False,
+        fast: bool = False,
+    ) -> ModelOutput:
         """Predict Gaussians and unified queries.
 
         Args:
@@ -187,8 +202,9 @@ class SIU3R(nn.Module):
         """
         stages = frozenset(self.fast_stages) if fast else None
         if stages is not None and not stages <= set(FAST_STAGE_NAMES):
-            raise ValueError(f"unknown fast stages {sorted(stages - set(FAST_STAGE_NAMES))}; "
-                             f"choose from {FAST_STAGE_NAMES}")
+            raise ValueError(
+                f"unknown fast stages {sorted(stages - set(FAST_STAGE_NAMES))}; choose from {FAST_STAGE_NAMES}"
+            )
         return self._forward(images, intrinsics, text_embeddings, return_intermediates, stages)
 
     @staticmethod
@@ -206,8 +222,14 @@ class SIU3R(nn.Module):
             return x.float()
         return x
 
-    def _forward(self, images: torch.Tensor, intrinsics: torch.Tensor, text_embeddings: torch.Tensor | None,
-                 return_intermediates: bool, stages: frozenset | None) -> ModelOutput:
+    def _forward(
+        self,
+        images: torch.Tensor,
+        intrinsics: torch.Tensor,
+        text_embeddings: torch.Tensor | None,
+        return_intermediates: bool,
+        stages: frozenset | None,
+    ) -> ModelOutput:
         if images.dim() != 5 or images.shape[2] != 3:
             raise ValueError(f"images must be [B, V, 3, H, W], got {tuple(images.shape)}")
         b, v, _, h, w = images.shape
@@ -225,16 +247,15 @@ class SIU3R(nn.Module):
         del tokens, blocks, dec
         with self._stage(dev, stages, "adapter"):
             levels = self.run_adapter(
-                BackboneOutput([self._input(t, stages, "adapter") for t in bb.enc_blocks], [], bb.grid), images)
+                BackboneOutput([self._input(t, stages, "adapter") for t in bb.enc_blocks], [], bb.grid), images
+            )
         with self._stage(dev, stages, "query_decoder"):
             seg = self.mask2former([self._input(t, stages, "query_decoder") for t in levels])
         heads_bf16 = stages is not None and "heads" in stages
         with self._stage(dev, stages, "heads"):
             # bf16 heads: NHWC convolutions (bf16 convs are several times faster in that layout on CPU)
-            head_in = BackboneOutput(bb.enc_blocks, [self._input(t, stages, "heads") for t in bb.dec_tokens],
-                                     bb.grid)
-            pts3d, raw = self.run_heads(head_in, images,
-                                        torch.channels_last if heads_bf16 else torch.contiguous_format)
+            head_in = BackboneOutput(bb.enc_blocks, [self._input(t, stages, "heads") for t in bb.dec_tokens], bb.grid)
+            pts3d, raw = self.run_heads(head_in, images, torch.channels_last if heads_bf16 else torch.contiguous_format)
         inter = {"backbone": bb, "adapter": levels} if return_intermediates else {}
         del bb, levels, head_in
         if stages is not None:  # fast mode: back to float32 for the activations and the outputs

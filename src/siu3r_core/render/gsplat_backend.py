@@ -4,6 +4,7 @@ Differences from the torch / numba backends, all inside gsplat's CUDA kernels: a
 (not 0.99), and every pixel of a tile the Gaussian's radius box touches is evaluated (no exact 3-sigma ellipse
 test), so images agree to about 1e-2, not to float precision.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -17,11 +18,24 @@ def gsplat_available() -> bool:
     return importlib.util.find_spec("gsplat") is not None
 
 
-def rasterize_gsplat(means: Tensor, quats: Tensor | None, scales: Tensor | None, covars: Tensor | None,
-                     opacities: Tensor, colors: Tensor | None, viewmats: Tensor, Ks: Tensor, width: int,
-                     height: int, features: Tensor | None, background: Tensor | None,
-                     feature_background: Tensor | None, near: float, far: float,
-                     eps2d: float) -> tuple[Tensor | None, Tensor, Tensor, Tensor | None]:
+def rasterize_gsplat(
+    means: Tensor,
+    quats: Tensor | None,
+    scales: Tensor | None,
+    covars: Tensor | None,
+    opacities: Tensor,
+    colors: Tensor | None,
+    viewmats: Tensor,
+    Ks: Tensor,
+    width: int,
+    height: int,
+    features: Tensor | None,
+    background: Tensor | None,
+    feature_background: Tensor | None,
+    near: float,
+    far: float,
+    eps2d: float,
+) -> tuple[Tensor | None, Tensor, Tensor, Tensor | None]:
     """One ``gsplat.rasterization`` call with colours and features stacked as channels, mode "RGB+D".
 
     Args:
@@ -50,13 +64,28 @@ def rasterize_gsplat(means: Tensor, quats: Tensor | None, scales: Tensor | None,
     if covars is not None:
         quats = scales = None
     out, alphas, _meta = gsplat.rasterization(
-        means, quats, scales, opacities, stacked, viewmats, Ks, width, height, near_plane=near, far_plane=far,
-        eps2d=eps2d, sh_degree=None, backgrounds=backgrounds, render_mode="RGB+D", covars=covars,
-        rasterize_mode="classic")
+        means,
+        quats,
+        scales,
+        opacities,
+        stacked,
+        viewmats,
+        Ks,
+        width,
+        height,
+        near_plane=near,
+        far_plane=far,
+        eps2d=eps2d,
+        sh_degree=None,
+        backgrounds=backgrounds,
+        render_mode="RGB+D",
+        covars=covars,
+        rasterize_mode="classic",
+    )
     pos = 0
     rgb = feats = None
     if colors is not None:
         rgb, pos = out[..., 0:3], 3
     if features is not None:
-        feats = out[..., pos:pos + features.shape[1]]
+        feats = out[..., pos : pos + features.shape[1]]
     return rgb, out[..., -1], alphas[..., 0], feats

@@ -7,6 +7,7 @@ and a view is projected, sorted and composited once. ``lifting`` builds the lift
 views before/after, refill holes) and meshing all render through here, and ``view_maps`` turns a render into the
 scene's per-view maps.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -68,9 +69,16 @@ class LabelledViews:
     extra: Tensor | None = None
 
 
-def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannels | None = None, *,
-                    extra: Tensor | None = None, rgb: bool = True, backend: str = "auto",
-                    max_feature_bytes: int = MAX_FEATURE_BYTES) -> LabelledViews:
+def render_labelled(
+    gaussians: Gaussians,
+    cameras: Cameras,
+    labels: LabelChannels | None = None,
+    *,
+    extra: Tensor | None = None,
+    rgb: bool = True,
+    backend: str = "auto",
+    max_feature_bytes: int = MAX_FEATURE_BYTES,
+) -> LabelledViews:
     """Render ``gaussians`` into ``cameras`` (one image size), with labels decoded from ``labels`` when given
     and ``extra`` [N, E] per-Gaussian channels (e.g. a text query's lifted mask) blended alongside.
 
@@ -92,7 +100,7 @@ def render_labelled(gaussians: Gaussians, cameras: Cameras, labels: LabelChannel
     parts: dict[str, list[Tensor]] = {k: [] for k in ("rgb", "depth", "alpha", "semantic", "instance", "extra")}
     with torch.no_grad():
         for s in range(0, n_cams, step):
-            out = render(g, cams[s:s + step], features=feats, render_rgb=rgb, backend=backend)
+            out = render(g, cams[s : s + step], features=feats, render_rgb=rgb, backend=backend)
             if rgb:
                 parts["rgb"].append(out.rgb.cpu().contiguous())  # the torch path's rgb is a view of a wide buffer
             parts["depth"].append(out.depth.cpu())
@@ -147,15 +155,17 @@ def id_channels(semantic: Tensor, instance: Tensor, min_alpha: float = 0.5) -> L
     return LabelChannels(onehot, decode)
 
 
-def render_labels(semantic: Tensor, instance: Tensor, gaussians: Gaussians, cameras: Cameras,
-                  min_alpha: float = 0.5) -> ViewSegmentation:
+def render_labels(
+    semantic: Tensor, instance: Tensor, gaussians: Gaussians, cameras: Cameras, min_alpha: float = 0.5
+) -> ViewSegmentation:
     """Labels alone of per-Gaussian integer labels rendered into views (see :func:`id_channels`)."""
     views = render_labelled(gaussians, cameras, id_channels(semantic, instance, min_alpha), rgb=False)
     return ViewSegmentation(views.semantic, views.instance)
 
 
-def view_maps(views: LabelledViews, names: Sequence[str], labels: bool = True,
-              seen: Sequence[np.ndarray] | None = None) -> list[ViewMaps]:
+def view_maps(
+    views: LabelledViews, names: Sequence[str], labels: bool = True, seen: Sequence[np.ndarray] | None = None
+) -> list[ViewMaps]:
     """One ``ViewMaps`` per rendered camera: colour, depth and (``labels`` and rendered) labels as numpy arrays.
 
     Args:
@@ -178,5 +188,7 @@ def render_scene_views(scene: Scene) -> list[ViewMaps]:
     labelled, labels of every view (one rasterizer pass per view), named as its views."""
     g, cams = scene.gaussians, scene.cameras
     labelled = g.instance_label is not None and g.semantic_label is not None and len(g)
-    return view_maps(render_labelled(g, cams, id_channels(g.semantic_label, g.instance_label) if labelled else None),
-                     scene.view_names)
+    return view_maps(
+        render_labelled(g, cams, id_channels(g.semantic_label, g.instance_label) if labelled else None),
+        scene.view_names,
+    )

@@ -14,6 +14,7 @@ directory when the package itself is read-only). Geometry, transmittance and
 colour/depth sums use float64 internally whatever the input dtype; the wide feature group accumulates in its own
 dtype so the inner channel loop vectorises.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -30,6 +31,7 @@ from .tiles import TileBins
 try:  # numba is a hard dependency, but keep the package importable without it
     import numba
     from numba import njit, prange
+
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only on broken installs
     HAVE_NUMBA = False
@@ -78,6 +80,7 @@ if HAVE_NUMBA and CACHE_DIR is not None and CACHE_DIR != _HERE:
 if HAVE_NUMBA:
     _jit_par = njit(cache=_CACHE, parallel=True, fastmath=False, nogil=True)
 else:  # pragma: no cover
+
     def _jit_par(f):
         return f
 
@@ -86,8 +89,26 @@ else:  # pragma: no cover
 
 
 @_jit_par
-def _forward_kernel(means2d, conics, opac, chans, bg, feats, feat_index, feat_bg, starts, ids, width, height,
-                    tile_size, tiles_x, out, feat_out, trans, last):
+def _forward_kernel(
+    means2d,
+    conics,
+    opac,
+    chans,
+    bg,
+    feats,
+    feat_index,
+    feat_bg,
+    starts,
+    ids,
+    width,
+    height,
+    tile_size,
+    tiles_x,
+    out,
+    feat_out,
+    trans,
+    last,
+):
     """Fill out [H, W, C], feat_out [H, W, D], trans [H, W] and last [H, W] (one past the last contributor).
 
     ``chans`` [M, C] is indexed by projected Gaussian, ``feats`` [N, D] through ``feat_index`` [M] (so the
@@ -188,8 +209,26 @@ def _dot(a, b):
 
 
 @_jit_par
-def _backward_kernel(means2d, conics, opac, table, rows, bg, starts, ids, width, height, tile_size, tiles_x,
-                     trans, last, g_out, g_trans, g_geo, g_chan):
+def _backward_kernel(
+    means2d,
+    conics,
+    opac,
+    table,
+    rows,
+    bg,
+    starts,
+    ids,
+    width,
+    height,
+    tile_size,
+    tiles_x,
+    trans,
+    last,
+    g_out,
+    g_trans,
+    g_geo,
+    g_chan,
+):
     """Per list-entry gradients: adds to g_geo [I, 6] (mean x, mean y, conic a, b, c, opacity), sets g_chan [I, C].
 
     One chunk of C channels: ``table`` [R, C], whose row for projected Gaussian g is ``rows[g]``; ``bg`` [C] and
@@ -324,27 +363,83 @@ class _NumbaComposite(torch.autograd.Function):
     """Differentiable w.r.t. means2d, conics, opacities, channels, features and both backgrounds."""
 
     @staticmethod
-    def forward(ctx, means2d, conics, opacities, channels, background, features, feature_index,
-                feature_background, starts, ids, width, height, tile_size, tiles_x):
+    def forward(
+        ctx,
+        means2d,
+        conics,
+        opacities,
+        channels,
+        background,
+        features,
+        feature_index,
+        feature_background,
+        starts,
+        ids,
+        width,
+        height,
+        tile_size,
+        tiles_x,
+    ):
         dt = _np_dtype(channels.dtype)
         out = np.empty((height, width, channels.shape[1]), dtype=dt)
         feat_out = np.empty((height, width, features.shape[1]), dtype=_np_dtype(features.dtype))
         trans = np.empty((height, width), dtype=dt)
         last = np.empty((height, width), dtype=np.int64)
         with _same_threads_as_torch():
-            _forward_kernel(_np(means2d), _np(conics), _np(opacities), _np(channels), _np(background),
-                            _np(features), _np(feature_index), _np(feature_background), _np(starts), _np(ids),
-                            width, height, tile_size, tiles_x, out, feat_out, trans, last)
+            _forward_kernel(
+                _np(means2d),
+                _np(conics),
+                _np(opacities),
+                _np(channels),
+                _np(background),
+                _np(features),
+                _np(feature_index),
+                _np(feature_background),
+                _np(starts),
+                _np(ids),
+                width,
+                height,
+                tile_size,
+                tiles_x,
+                out,
+                feat_out,
+                trans,
+                last,
+            )
         trans_t, last_t = torch.from_numpy(trans), torch.from_numpy(last)
-        ctx.save_for_backward(means2d, conics, opacities, channels, background, features, feature_index,
-                              feature_background, starts, ids, trans_t, last_t)
+        ctx.save_for_backward(
+            means2d,
+            conics,
+            opacities,
+            channels,
+            background,
+            features,
+            feature_index,
+            feature_background,
+            starts,
+            ids,
+            trans_t,
+            last_t,
+        )
         ctx.geometry = (width, height, tile_size, tiles_x)
         return torch.from_numpy(out), torch.from_numpy(feat_out), trans_t
 
     @staticmethod
     def backward(ctx, g_out, g_feat, g_trans):
-        (means2d, conics, opacities, channels, background, features, feature_index, feature_background,
-         starts, ids, trans, last) = ctx.saved_tensors
+        (
+            means2d,
+            conics,
+            opacities,
+            channels,
+            background,
+            features,
+            feature_index,
+            feature_background,
+            starts,
+            ids,
+            trans,
+            last,
+        ) = ctx.saved_tensors
         width, height, tile_size, tiles_x = ctx.geometry
         n, n_main = channels.shape
         n_feat = features.shape[1]
@@ -370,8 +465,17 @@ class _NumbaComposite(torch.autograd.Function):
             for c0 in range(0, n_feat, chunk):
                 c1 = min(c0 + chunk, n_feat)
                 # column chunks are copied contiguous lazily (the kernel's rows must be C-contiguous)
-                work.append((None, feature_index, c0, c1 - c0, feature_background[c0:c1].to(dtype),
-                             g_feat[..., c0:c1].to(dtype), "feat"))
+                work.append(
+                    (
+                        None,
+                        feature_index,
+                        c0,
+                        c1 - c0,
+                        feature_background[c0:c1].to(dtype),
+                        g_feat[..., c0:c1].to(dtype),
+                        "feat",
+                    )
+                )
         work = [item for item in work if item[3] > 0] or work[:1]  # keep one pass for the g_trans term
         g_geo = np.zeros((n_isect, 6), dtype=np.float64)
         d_main = torch.zeros(n, n_main, dtype=dtype) if ctx.needs_input_grad[3] else None
@@ -382,33 +486,73 @@ class _NumbaComposite(torch.autograd.Function):
         args = (_np(means2d), _np(conics), _np(opacities))
         for j, (table, rows, c0, width_c, bg, grad, group) in enumerate(work):
             if table is None:
-                table = features[:, c0:c0 + width_c].to(dtype).contiguous()
+                table = features[:, c0 : c0 + width_c].to(dtype).contiguous()
             g_chan = np.zeros((n_isect, width_c), dtype=_np_dtype(dtype))  # per entry: <= 256 pixel terms
             if n_isect > 0:
                 with _same_threads_as_torch():
-                    _backward_kernel(*args, _np(table), _np(rows), _np(bg), _np(starts), _np(ids), width, height,
-                                     tile_size, tiles_x, _np(trans), _np(last), _np(grad),
-                                     _np(g_trans if j == 0 else zero_t), g_geo, g_chan)
+                    _backward_kernel(
+                        *args,
+                        _np(table),
+                        _np(rows),
+                        _np(bg),
+                        _np(starts),
+                        _np(ids),
+                        width,
+                        height,
+                        tile_size,
+                        tiles_x,
+                        _np(trans),
+                        _np(last),
+                        _np(grad),
+                        _np(g_trans if j == 0 else zero_t),
+                        g_geo,
+                        g_chan,
+                    )
             if group == "main" and d_main is not None and width_c:
-                d_main[:, act_main] = torch.zeros(n, width_c, dtype=dtype).index_add_(
-                    0, ids, torch.from_numpy(g_chan))
+                d_main[:, act_main] = torch.zeros(n, width_c, dtype=dtype).index_add_(0, ids, torch.from_numpy(g_chan))
             if group == "feat" and d_feat is not None:
-                d_feat[:, c0:c0 + width_c] = torch.zeros(features.shape[0], width_c, dtype=dtype).index_add_(
-                    0, feature_index[ids], torch.from_numpy(g_chan)).to(d_feat.dtype)
+                d_feat[:, c0 : c0 + width_c] = (
+                    torch.zeros(features.shape[0], width_c, dtype=dtype)
+                    .index_add_(0, feature_index[ids], torch.from_numpy(g_chan))
+                    .to(d_feat.dtype)
+                )
         geo = torch.zeros(n, 6, dtype=torch.float64).index_add_(0, ids, torch.from_numpy(g_geo)).to(dtype)
         d_bg = d_fbg = None
         if ctx.needs_input_grad[4]:
             d_bg = (trans[..., None] * g_out).sum((0, 1))
         if ctx.needs_input_grad[7]:
             d_fbg = (trans[..., None].to(g_feat.dtype) * g_feat).sum((0, 1))
-        return (geo[:, :2], geo[:, 2:5], geo[:, 5], d_main, d_bg, d_feat, None, d_fbg,
-                None, None, None, None, None, None)
+        return (
+            geo[:, :2],
+            geo[:, 2:5],
+            geo[:, 5],
+            d_main,
+            d_bg,
+            d_feat,
+            None,
+            d_fbg,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+        )
 
 
-def composite_numba(means2d: Tensor, conics: Tensor, opacities: Tensor, channels: Tensor, background: Tensor,
-                    bins: TileBins, width: int, height: int, features: Tensor | None = None,
-                    feature_index: Tensor | None = None,
-                    feature_background: Tensor | None = None) -> tuple[Tensor, Tensor | None, Tensor]:
+def composite_numba(
+    means2d: Tensor,
+    conics: Tensor,
+    opacities: Tensor,
+    channels: Tensor,
+    background: Tensor,
+    bins: TileBins,
+    width: int,
+    height: int,
+    features: Tensor | None = None,
+    feature_index: Tensor | None = None,
+    feature_background: Tensor | None = None,
+) -> tuple[Tensor, Tensor | None, Tensor]:
     """Like ``torch_backend.composite_torch`` (CPU tensors, float32 or float64), with an extra wide channel group.
 
     Args:
@@ -428,7 +572,19 @@ def composite_numba(means2d: Tensor, conics: Tensor, opacities: Tensor, channels
         feature_index = torch.zeros(len(channels), dtype=torch.int64)
         feature_background = channels.new_zeros(0)
     out, feat_out, trans = _NumbaComposite.apply(
-        means2d.to(dtype), conics.to(dtype), opacities.to(dtype), channels, background.to(dtype), features,
-        feature_index.to(torch.int64), feature_background.to(features.dtype), bins.starts.cpu(), bins.ids.cpu(),
-        int(width), int(height), int(bins.tile_size), int(bins.tiles_x))
+        means2d.to(dtype),
+        conics.to(dtype),
+        opacities.to(dtype),
+        channels,
+        background.to(dtype),
+        features,
+        feature_index.to(torch.int64),
+        feature_background.to(features.dtype),
+        bins.starts.cpu(),
+        bins.ids.cpu(),
+        int(width),
+        int(height),
+        int(bins.tile_size),
+        int(bins.tiles_x),
+    )
     return out, (feat_out if has_feat else None), trans

@@ -10,6 +10,7 @@ Conventions (shared by every backend):
 - a Gaussian reaches a pixel only inside its 3-sigma ellipse (0.5 d^T Sigma'^-1 d <= 4.5); ``extents`` are the
   half sides of the axis-aligned box around that ellipse (3 sqrt(Sigma'_xx), 3 sqrt(Sigma'_yy)).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -58,8 +59,19 @@ def covariances_from_quat_scale(quats: Tensor, scales: Tensor) -> Tensor:
     return m @ m.transpose(-1, -2)
 
 
-def project(means: Tensor, viewmat: Tensor, K: Tensor, width: int, height: int, *, covars: Tensor | None = None,
-            factors: Tensor | None = None, eps2d: float = 0.3, near: float = 0.01, far: float = 1e10) -> Projected:
+def project(
+    means: Tensor,
+    viewmat: Tensor,
+    K: Tensor,
+    width: int,
+    height: int,
+    *,
+    covars: Tensor | None = None,
+    factors: Tensor | None = None,
+    eps2d: float = 0.3,
+    near: float = 0.01,
+    far: float = 1e10,
+) -> Projected:
     """Project N world-space Gaussians into one camera and keep those that can touch the image.
 
     Args:
@@ -113,13 +125,21 @@ def project(means: Tensor, viewmat: Tensor, K: Tensor, width: int, height: int, 
     means2d = torch.stack([(fx * x + K[0, 1] * y) * inv_z + cx, fy * y * inv_z + cy], -1)
     with torch.no_grad():
         m2 = means2d.detach()
-        on_screen = (keep & (det > 0) & (m2[:, 0] + ext[:, 0] > 0) & (m2[:, 0] - ext[:, 0] < width)
-                     & (m2[:, 1] + ext[:, 1] > 0) & (m2[:, 1] - ext[:, 1] < height) & torch.isfinite(m2).all(-1))
+        on_screen = (
+            keep
+            & (det > 0)
+            & (m2[:, 0] + ext[:, 0] > 0)
+            & (m2[:, 0] - ext[:, 0] < width)
+            & (m2[:, 1] + ext[:, 1] > 0)
+            & (m2[:, 1] - ext[:, 1] < height)
+            & torch.isfinite(m2).all(-1)
+        )
         sel = torch.nonzero(on_screen).squeeze(1)
     # select before dividing so culled entries never produce inf / nan gradients
     det_s = det.index_select(0, sel)
-    conics = torch.stack([c11.index_select(0, sel) / det_s, -c01.index_select(0, sel) / det_s,
-                          c00.index_select(0, sel) / det_s], -1)
+    conics = torch.stack(
+        [c11.index_select(0, sel) / det_s, -c01.index_select(0, sel) / det_s, c00.index_select(0, sel) / det_s], -1
+    )
     return Projected(sel, means2d.index_select(0, sel), conics, z.index_select(0, sel), ext.index_select(0, sel))
 
 

@@ -16,6 +16,7 @@ Semantics (classic 3DGS / gsplat, "classic" mode):
 Backends: "numba" (CPU kernels with a hand-written backward), "torch" (plain PyTorch, any device),
 "gsplat" (CUDA, optional). "auto" picks gsplat for CUDA inputs when installed, numba on CPU, torch otherwise.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -97,11 +98,28 @@ def _view_colors(colors: Tensor, means: Tensor, viewmat: Tensor, sh_degree: int 
     return torch.clamp((colors[:, :k].transpose(1, 2) @ basis[:, :, None])[..., 0] + 0.5, min=0.0)
 
 
-def rasterize(means: Tensor, quats: Tensor | None, scales: Tensor | None, opacities: Tensor, colors: Tensor | None,
-              viewmats: Tensor, Ks: Tensor, width: int, height: int, *, covars: Tensor | None = None,
-              features: Tensor | None = None, sh_degree: int | None = None, background: Tensor | None = None,
-              feature_background: Tensor | None = None, near: float = 0.01, far: float = 1e10,
-              eps2d: float = 0.3, backend: str = "auto", render_rgb: bool = True) -> RenderOutput:
+def rasterize(
+    means: Tensor,
+    quats: Tensor | None,
+    scales: Tensor | None,
+    opacities: Tensor,
+    colors: Tensor | None,
+    viewmats: Tensor,
+    Ks: Tensor,
+    width: int,
+    height: int,
+    *,
+    covars: Tensor | None = None,
+    features: Tensor | None = None,
+    sh_degree: int | None = None,
+    background: Tensor | None = None,
+    feature_background: Tensor | None = None,
+    near: float = 0.01,
+    far: float = 1e10,
+    eps2d: float = 0.3,
+    backend: str = "auto",
+    render_rgb: bool = True,
+) -> RenderOutput:
     """Render N Gaussians into C pinhole cameras (differentiable; see the module docstring for the semantics).
 
     Args:
@@ -152,29 +170,60 @@ def rasterize(means: Tensor, quats: Tensor | None, scales: Tensor | None, opacit
     width, height = int(width), int(height)
     dtype, device = means.dtype, means.device
     chosen = _choose_backend(backend, device, dtype)
-    bg = (torch.zeros(3, dtype=dtype, device=device) if background is None
-          else torch.as_tensor(background, dtype=dtype, device=device).reshape(3))
+    bg = (
+        torch.zeros(3, dtype=dtype, device=device)
+        if background is None
+        else torch.as_tensor(background, dtype=dtype, device=device).reshape(3)
+    )
     fbg = None
     if features is not None:
         features = features.to(dtype)  # no copy when it already matches
         d = features.shape[1]
-        fbg = (torch.zeros(d, dtype=dtype, device=device) if feature_background is None
-               else torch.as_tensor(feature_background, dtype=dtype, device=device).reshape(d))
+        fbg = (
+            torch.zeros(d, dtype=dtype, device=device)
+            if feature_background is None
+            else torch.as_tensor(feature_background, dtype=dtype, device=device).reshape(d)
+        )
 
     if chosen == "gsplat":
         cam_colors = None
         if render_rgb:
             cam_colors = torch.stack([_view_colors(colors, means, v, sh_degree) for v in viewmats])
         rgb, depth_acc, alpha, feats = rasterize_gsplat(
-            means, quats, scales, covars, opacities, cam_colors, viewmats, Ks, width, height, features,
-            bg, fbg, near, far, eps2d)
+            means,
+            quats,
+            scales,
+            covars,
+            opacities,
+            cam_colors,
+            viewmats,
+            Ks,
+            width,
+            height,
+            features,
+            bg,
+            fbg,
+            near,
+            far,
+            eps2d,
+        )
         return _finish(rgb, depth_acc, alpha, feats, chosen)
 
     factors = covariance_factors(quats, scales) if covars is None else None
     rgbs, depth_accs, alphas, feats = [], [], [], []
     for cam in range(viewmats.shape[0]):
-        proj = project(means, viewmats[cam], Ks[cam], width, height, covars=covars, factors=factors, eps2d=eps2d,
-                       near=near, far=far)
+        proj = project(
+            means,
+            viewmats[cam],
+            Ks[cam],
+            width,
+            height,
+            covars=covars,
+            factors=factors,
+            eps2d=eps2d,
+            near=near,
+            far=far,
+        )
         idx = proj.index
         chans, bgs = [], []
         if render_rgb:
@@ -189,17 +238,35 @@ def rasterize(means: Tensor, quats: Tensor | None, scales: Tensor | None, opacit
             from .numba_backend import composite_numba
 
             # the wide feature table goes in ungathered (read through idx inside the kernel)
-            out, feat, trans = composite_numba(proj.means2d, proj.conics, opacities.index_select(0, idx),
-                                               torch.cat(chans, 1), torch.cat(bgs), bins, width, height,
-                                               features=features, feature_index=idx, feature_background=fbg)
+            out, feat, trans = composite_numba(
+                proj.means2d,
+                proj.conics,
+                opacities.index_select(0, idx),
+                torch.cat(chans, 1),
+                torch.cat(bgs),
+                bins,
+                width,
+                height,
+                features=features,
+                feature_index=idx,
+                feature_background=fbg,
+            )
         else:
             if features is not None:
                 chans.append(features.index_select(0, idx))
                 bgs.append(fbg)
             # off the CPU this path is the training fallback: trade a recompute for bounded memory
-            out, trans = composite_torch(proj.means2d, proj.conics, opacities.index_select(0, idx),
-                                         torch.cat(chans, 1), torch.cat(bgs), bins, width, height,
-                                         checkpoint=device.type != "cpu")
+            out, trans = composite_torch(
+                proj.means2d,
+                proj.conics,
+                opacities.index_select(0, idx),
+                torch.cat(chans, 1),
+                torch.cat(bgs),
+                bins,
+                width,
+                height,
+                checkpoint=device.type != "cpu",
+            )
             n_main = 4 if render_rgb else 1
             out, feat = out[..., :n_main], out[..., n_main:]
         pos = 0
@@ -210,8 +277,13 @@ def rasterize(means: Tensor, quats: Tensor | None, scales: Tensor | None, opacit
         alphas.append(1.0 - trans)
         if features is not None:
             feats.append(feat)
-    return _finish(_stack(rgbs) if render_rgb else None, _stack(depth_accs), _stack(alphas),
-                   _stack(feats) if features is not None else None, chosen)
+    return _finish(
+        _stack(rgbs) if render_rgb else None,
+        _stack(depth_accs),
+        _stack(alphas),
+        _stack(feats) if features is not None else None,
+        chosen,
+    )
 
 
 def _stack(images: list[Tensor]) -> Tensor:
@@ -235,6 +307,16 @@ def render(gaussians: Gaussians, cameras: Cameras, features: Tensor | None = Non
         raise BadInputError(None, "render: all cameras must have the same image size")
     dtype = gaussians.means.dtype
     cams = cameras.to(device=gaussians.device, dtype=dtype)
-    return rasterize(gaussians.means, gaussians.quats, gaussians.scales, gaussians.opacities, gaussians.sh,
-                     cams.world_to_camera(), cams.pixel_intrinsics(), int(widths[0]), int(heights[0]),
-                     features=features, **kwargs)
+    return rasterize(
+        gaussians.means,
+        gaussians.quats,
+        gaussians.scales,
+        gaussians.opacities,
+        gaussians.sh,
+        cams.world_to_camera(),
+        cams.pixel_intrinsics(),
+        int(widths[0]),
+        int(heights[0]),
+        features=features,
+        **kwargs,
+    )

@@ -1,4 +1,5 @@
 """Binning of projected Gaussians into square screen tiles (plain PyTorch, any device, no gradient)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -43,8 +44,9 @@ def pixel_boxes(means2d: Tensor, extents: Tensor, width: int, height: int) -> Te
 
 
 @torch.no_grad()
-def bin_gaussians(means2d: Tensor, extents: Tensor, order: Tensor, width: int, height: int,
-                  tile_size: int = 16) -> TileBins:
+def bin_gaussians(
+    means2d: Tensor, extents: Tensor, order: Tensor, width: int, height: int, tile_size: int = 16
+) -> TileBins:
     """Assign every Gaussian to the tiles its 3-sigma box overlaps.
 
     Args:
@@ -69,8 +71,13 @@ def bin_gaussians(means2d: Tensor, extents: Tensor, order: Tensor, width: int, h
     counts = torch.where(empty, torch.zeros_like(nx), nx * ny)
     total = int(counts.sum())
     if total == 0:
-        return TileBins(tile_size, tiles_x, tiles_y, torch.zeros(n_tiles + 1, dtype=torch.int64, device=device),
-                        torch.zeros(0, dtype=torch.int64, device=device))
+        return TileBins(
+            tile_size,
+            tiles_x,
+            tiles_y,
+            torch.zeros(n_tiles + 1, dtype=torch.int64, device=device),
+            torch.zeros(0, dtype=torch.int64, device=device),
+        )
     rank = torch.repeat_interleave(torch.arange(len(counts), device=device), counts)
     first = torch.cumsum(counts, 0) - counts
     local = torch.arange(total, device=device) - first[rank]

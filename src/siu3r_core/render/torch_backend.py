@@ -6,6 +6,7 @@ processed in chunks of at most ``max_pairs`` (pixel, Gaussian) pairs so the forw
 and with ``checkpoint=True`` (what ``rasterize`` uses off the CPU) each chunk is recomputed in the backward
 instead of keeping its intermediates.
 """
+
 from __future__ import annotations
 
 import torch
@@ -41,8 +42,17 @@ def blend_weights(sigma: Tensor, opacity: Tensor, valid: Tensor) -> tuple[Tensor
     return weights, t_final
 
 
-def _composite_chunk(means2d: Tensor, conics: Tensor, opacities: Tensor, channels: Tensor, background: Tensor,
-                     g: Tensor, valid: Tensor, px: Tensor, py: Tensor) -> tuple[Tensor, Tensor]:
+def _composite_chunk(
+    means2d: Tensor,
+    conics: Tensor,
+    opacities: Tensor,
+    channels: Tensor,
+    background: Tensor,
+    g: Tensor,
+    valid: Tensor,
+    px: Tensor,
+    py: Tensor,
+) -> tuple[Tensor, Tensor]:
     """One chunk of T tiles: g [T, K] Gaussian ids (valid [T, K]), pixel centres px, py [T, P].
 
     Returns:
@@ -57,9 +67,18 @@ def _composite_chunk(means2d: Tensor, conics: Tensor, opacities: Tensor, channel
     return torch.einsum("tpk,tkc->tpc", w, channels[g]) + t_final[..., None] * background, t_final
 
 
-def composite_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, channels: Tensor, background: Tensor,
-                    bins: TileBins, width: int, height: int, max_pairs: int = 1 << 22,
-                    checkpoint: bool = False) -> tuple[Tensor, Tensor]:
+def composite_torch(
+    means2d: Tensor,
+    conics: Tensor,
+    opacities: Tensor,
+    channels: Tensor,
+    background: Tensor,
+    bins: TileBins,
+    width: int,
+    height: int,
+    max_pairs: int = 1 << 22,
+    checkpoint: bool = False,
+) -> tuple[Tensor, Tensor]:
     """Alpha-composite C channels of M projected Gaussians.
 
     Args:
@@ -83,8 +102,11 @@ def composite_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, channels
     counts = (bins.starts[1:] - bins.starts[:-1]).cpu()
     local = torch.arange(n_pix, device=device)
     tile_ids = torch.arange(bins.num_tiles, device=device)
-    use_ckpt = checkpoint and torch.is_grad_enabled() and any(
-        t.requires_grad for t in (means2d, conics, opacities, channels, background))
+    use_ckpt = (
+        checkpoint
+        and torch.is_grad_enabled()
+        and any(t.requires_grad for t in (means2d, conics, opacities, channels, background))
+    )
     outs, trans = [], []
     t0 = 0
     while t0 < bins.num_tiles:
@@ -103,7 +125,7 @@ def composite_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, channels
             continue
         k = torch.arange(k_max, device=device)
         pos = bins.starts[t0:t1, None] + k[None]
-        valid = k[None] < (bins.starts[t0 + 1:t1 + 1] - bins.starts[t0:t1])[:, None]  # [T, K]
+        valid = k[None] < (bins.starts[t0 + 1 : t1 + 1] - bins.starts[t0:t1])[:, None]  # [T, K]
         g = bins.ids[torch.where(valid, pos, torch.zeros_like(pos)).clamp_max(max(len(bins.ids) - 1, 0))]
         args = (means2d, conics, opacities, channels, background, g, valid, px, py)
         if use_ckpt:

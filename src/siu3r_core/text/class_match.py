@@ -4,6 +4,7 @@ the sentence against "a <class name>" for every class, cosine similarity, a floo
 Used by the class-name fallback of ``text.selection``, by ``text.referral`` for targets and anchors, and by
 ``edit --text``.
 """
+
 from __future__ import annotations
 
 import re
@@ -48,5 +49,11 @@ def match_class(text: str, encoder, class_table: ClassTable, present: set[int]) 
             note += f"; the best-matching class '{names[order[0]]}' has no instance in this scene"
         return cid, sim, note
     best = order[0]
-    return None, float(sims[best]), (f"no match: no instance of this scene is a class the sentence names (closest "
-                                     f"class '{names[best]}', similarity {float(sims[best]):.2f})")
+    return (
+        None,
+        float(sims[best]),
+        (
+            f"no match: no instance of this scene is a class the sentence names (closest "
+            f"class '{names[best]}', similarity {float(sims[best]):.2f})"
+        ),
+    )

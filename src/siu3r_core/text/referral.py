@@ -19,6 +19,7 @@ the target, the encoder's best class for an anchor) and the relations are evalua
 
 Distances are in the scene's units (metres for a metric model); thresholds scale with the median object size.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,15 +38,40 @@ SUPPORT_FRACTION = 0.25  # "on": bottom within this share of the median object s
 FLOOR_MIN_GAUSSIANS = 50
 MAX_FLOOR_TILT_DEG = 40.0  # a floor normal farther than this from camera 0's up is not trusted
 ORDINAL_NAMES = {1: "", 2: "second ", 3: "third ", 4: "fourth ", 5: "fifth ", 6: "sixth ", -1: "last "}
-SELECTOR_TEXT = {"leftmost": "left-most", "rightmost": "right-most", "middle": "middle",
-                 "camera_nearest": "closest to camera", "camera_farthest": "farthest from camera",
-                 "biggest": "biggest", "smallest": "smallest", "tallest": "tallest", "shortest": "shortest",
-                 "highest": "highest", "lowest": "lowest"}
-ORDINAL_TEXT = {"leftmost": "from the left", "rightmost": "from the right", "camera_nearest": "from the camera",
-                "camera_farthest": "from the back"}
-RELATION_TEXT = {"near": "next to", "closest": "closest to", "far": "far from", "farthest": "farthest from",
-                 "left_of": "left of", "right_of": "right of", "in_front_of": "in front of", "behind": "behind",
-                 "on": "on", "under": "under", "below": "below", "above": "above", "between": "between"}
+SELECTOR_TEXT = {
+    "leftmost": "left-most",
+    "rightmost": "right-most",
+    "middle": "middle",
+    "camera_nearest": "closest to camera",
+    "camera_farthest": "farthest from camera",
+    "biggest": "biggest",
+    "smallest": "smallest",
+    "tallest": "tallest",
+    "shortest": "shortest",
+    "highest": "highest",
+    "lowest": "lowest",
+}
+ORDINAL_TEXT = {
+    "leftmost": "from the left",
+    "rightmost": "from the right",
+    "camera_nearest": "from the camera",
+    "camera_farthest": "from the back",
+}
+RELATION_TEXT = {
+    "near": "next to",
+    "closest": "closest to",
+    "far": "far from",
+    "farthest": "farthest from",
+    "left_of": "left of",
+    "right_of": "right of",
+    "in_front_of": "in front of",
+    "behind": "behind",
+    "on": "on",
+    "under": "under",
+    "below": "below",
+    "above": "above",
+    "between": "between",
+}
 
 
 @dataclass
@@ -158,8 +184,15 @@ def estimate_up(floor_points: np.ndarray | None, cameras: np.ndarray) -> tuple[n
     return n / np.linalg.norm(n), "the floor's plane normal"
 
 
-def scene_geometry(means: np.ndarray, instance: np.ndarray, semantic: np.ndarray, class_table: ClassTable,
-                   cameras: np.ndarray, scores: dict[int, float] | None = None, view: int = 0) -> SceneGeometry:
+def scene_geometry(
+    means: np.ndarray,
+    instance: np.ndarray,
+    semantic: np.ndarray,
+    class_table: ClassTable,
+    cameras: np.ndarray,
+    scores: dict[int, float] | None = None,
+    view: int = 0,
+) -> SceneGeometry:
     """Instances of per-Gaussian labels in the gravity-aligned frame of camera ``view``.
 
     Args:
@@ -186,9 +219,18 @@ def scene_geometry(means: np.ndarray, instance: np.ndarray, semantic: np.ndarray
         cid = int(cls[np.argmax(counts)])
         info = class_table.by_id(cid) if 0 < cid <= class_table.num_classes else None
         g = pts @ basis.T
-        objects.append(Object3D(int(iid), cid, info.name if info else "unlabeled", info.is_thing if info else True,
-                                float((scores or {}).get(int(iid), 1.0)), pts.mean(0),
-                                np.percentile(g, 2, axis=0), np.percentile(g, 98, axis=0)))
+        objects.append(
+            Object3D(
+                int(iid),
+                cid,
+                info.name if info else "unlabeled",
+                info.is_thing if info else True,
+                float((scores or {}).get(int(iid), 1.0)),
+                pts.mean(0),
+                np.percentile(g, 2, axis=0),
+                np.percentile(g, 98, axis=0),
+            )
+        )
     return SceneGeometry(objects, basis, cameras, source)
 
 
@@ -289,7 +331,7 @@ def _between(c: Object3D, a: Object3D, b: Object3D) -> _Eval:
     length = float(np.linalg.norm(seg))
     if length < 1e-9:
         return _Eval(False, -math.inf, "")
-    t = float((p - q) @ seg) / length ** 2
+    t = float((p - q) @ seg) / length**2
     off = float(np.linalg.norm(p - (q + t * seg)))
     ok = 0.0 < t < 1.0 and off <= 0.5 * length
     return _Eval(ok, -off, f"{a.class_name} #{a.id} and {b.class_name} #{b.id} ({off:.2f} m off the line)")
@@ -298,11 +340,16 @@ def _between(c: Object3D, a: Object3D, b: Object3D) -> _Eval:
 def _selector_key(kind: str, view: _View):
     """Sort key putting the selector's best instance first."""
     return {
-        "leftmost": lambda o: view.bearing(o), "rightmost": lambda o: -view.bearing(o),
-        "camera_nearest": lambda o: view.distance(o), "camera_farthest": lambda o: -view.distance(o),
-        "biggest": lambda o: -o.volume, "smallest": lambda o: o.volume,
-        "tallest": lambda o: -o.height, "shortest": lambda o: o.height,
-        "highest": lambda o: -_center(o)[1], "lowest": lambda o: _center(o)[1],
+        "leftmost": lambda o: view.bearing(o),
+        "rightmost": lambda o: -view.bearing(o),
+        "camera_nearest": lambda o: view.distance(o),
+        "camera_farthest": lambda o: -view.distance(o),
+        "biggest": lambda o: -o.volume,
+        "smallest": lambda o: o.volume,
+        "tallest": lambda o: -o.height,
+        "shortest": lambda o: o.height,
+        "highest": lambda o: -_center(o)[1],
+        "lowest": lambda o: _center(o)[1],
     }[kind]
 
 
@@ -310,7 +357,7 @@ def _select(sel: Selector, objs: list[Object3D], n: int, view: _View, noun: str)
     """The ``n`` instances a selector picks (rank r: the r-th in its order)."""
     if sel.kind == "middle":
         bearings = sorted(view.bearing(o) for o in objs)
-        mid = bearings[len(bearings) // 2] if len(bearings) % 2 else sum(bearings[len(bearings) // 2 - 1:][:2]) / 2
+        mid = bearings[len(bearings) // 2] if len(bearings) % 2 else sum(bearings[len(bearings) // 2 - 1 :][:2]) / 2
         ordered = sorted(objs, key=lambda o: abs(view.bearing(o) - mid))
     else:
         ordered = sorted(objs, key=_selector_key(sel.kind, view))
@@ -319,7 +366,7 @@ def _select(sel: Selector, objs: list[Object3D], n: int, view: _View, noun: str)
         what = SELECTOR_TEXT[sel.kind]
     else:
         k = sel.rank - 1 if sel.rank > 0 else len(ordered) - 1
-        picked = ordered[k:k + n]
+        picked = ordered[k : k + n]
         what = f"{ORDINAL_NAMES.get(sel.rank, f'{sel.rank}th ')}{ORDINAL_TEXT.get(sel.kind, SELECTOR_TEXT[sel.kind])}"
     extra = ""
     if sel.kind == "camera_nearest" and sel.rank == 1:
@@ -339,7 +386,7 @@ def anchor_class(phrase: str, encoder, class_table: ClassTable, present: set[int
     best, sim = order[0] + 1, float(sims[order[0]])
     name = class_table.by_id(best).name
     if sim < MIN_CLASS_SIMILARITY:
-        return None, f'"{phrase}" names no known class (closest \'{name}\', similarity {sim:.2f})'
+        return None, f"\"{phrase}\" names no known class (closest '{name}', similarity {sim:.2f})"
     if best not in present:
         return None, f'no {name} in this scene (the anchor "{phrase}")'
     return best, ""
@@ -349,9 +396,14 @@ def _no_match(text: str, parsed: ParsedReferral, cid: int | None, reason: str) -
     return Referral(text, parsed, [], cid, "", f'text "{text}": no match: {reason}', reason)
 
 
-def resolve_referral(text: str, geo: SceneGeometry, encoder, class_table: ClassTable,
-                     module_scores: dict[int, float] | None = None, parsed: ParsedReferral | None = None
-                     ) -> Referral | None:
+def resolve_referral(
+    text: str,
+    geo: SceneGeometry,
+    encoder,
+    class_table: ClassTable,
+    module_scores: dict[int, float] | None = None,
+    parsed: ParsedReferral | None = None,
+) -> Referral | None:
     """The instance(s) a relational sentence refers to, or None for a plain sentence (no relation, selector or
     count: the caller's class-name / text-module path answers it as before).
 
@@ -367,8 +419,12 @@ def resolve_referral(text: str, geo: SceneGeometry, encoder, class_table: ClassT
     objs = geo.objects
     present = {o.class_id for o in objs}
     if parsed.view is not None and not 0 <= parsed.view < len(geo.cameras):
-        return _no_match(text, parsed, None, f"the sentence speaks from view {parsed.view}; the scene has views "
-                                             f"0-{len(geo.cameras) - 1}")
+        return _no_match(
+            text,
+            parsed,
+            None,
+            f"the sentence speaks from view {parsed.view}; the scene has views 0-{len(geo.cameras) - 1}",
+        )
     view = _View(geo, parsed.view or 0)
     # the target: the class the head phrase names; "the one next to the bed" is any thing
     by_module = False
@@ -404,8 +460,9 @@ def resolve_referral(text: str, geo: SceneGeometry, encoder, class_table: ClassT
         kept = _apply_relation(rel, cands, anchor_sets, view, geo.scale, decided, values if k == 0 else None)
         if not kept:
             # with earlier relations: a contradiction if this one alone holds for some instance of the class
-            alone = k > 0 and _apply_relation(rel, everyone, anchor_sets, view, geo.scale,
-                                              {o.id: [] for o in everyone}, None)
+            alone = k > 0 and _apply_relation(
+                rel, everyone, anchor_sets, view, geo.scale, {o.id: [] for o in everyone}, None
+            )
             reasons.append(_why_not(rel, everyone if k > 0 else cands, noun, plural, bool(alone)))
             break
         cands = kept
@@ -419,8 +476,13 @@ def resolve_referral(text: str, geo: SceneGeometry, encoder, class_table: ClassT
     sel_notes = []
     for sel in parsed.selectors:
         if sel.rank != 1 and abs(sel.rank) > len(cands):
-            return _no_match(text, parsed, cid, f'"{sel.phrase}": this scene has {len(cands)} {plural}'
-                                                + (" that satisfy the relations" if parsed.relations else ""))
+            return _no_match(
+                text,
+                parsed,
+                cid,
+                f'"{sel.phrase}": this scene has {len(cands)} {plural}'
+                + (" that satisfy the relations" if parsed.relations else ""),
+            )
         # relations that leave no choice: the selector must agree with them among all the class's instances
         settled = bool(parsed.relations) and len(cands) <= n
         pool = everyone if settled else cands
@@ -430,17 +492,32 @@ def resolve_referral(text: str, geo: SceneGeometry, encoder, class_table: ClassT
             mine = sorted(o.id for o in cands)
             if not set(mine) <= set(ids):
                 rel = " and ".join(r.phrase for r in parsed.relations)
-                return _no_match(text, parsed, cid, f"contradicting relations: the {noun} {rel} is {_ids(mine)}, "
-                                                    f"the {how} is {_ids(ids)}")
+                return _no_match(
+                    text,
+                    parsed,
+                    cid,
+                    f"contradicting relations: the {noun} {rel} is {_ids(mine)}, the {how} is {_ids(ids)}",
+                )
             ids = mine
         if chosen is not None and ids != chosen:
-            return _no_match(text, parsed, cid, f"contradicting relations: the {sel_notes[0]} is "
-                                                f"{_ids(chosen)}, the {how} is {_ids(ids)}")
+            return _no_match(
+                text,
+                parsed,
+                cid,
+                f"contradicting relations: the {sel_notes[0]} is {_ids(chosen)}, the {how} is {_ids(ids)}",
+            )
         chosen = ids
         sel_notes.append(how)
     if chosen is None:
-        ranked = sorted(cands, key=lambda o: (-(module_scores or {}).get(o.id, 0.0) if module_scores else 0.0,
-                                              -values.get(o.id, 0.0), -o.score, o.id))
+        ranked = sorted(
+            cands,
+            key=lambda o: (
+                -(module_scores or {}).get(o.id, 0.0) if module_scores else 0.0,
+                -values.get(o.id, 0.0),
+                -o.score,
+                o.id,
+            ),
+        )
         used_module = bool(module_scores) and len(cands) > n
         chosen = sorted(o.id for o in ranked[:n])
     parts = [f"class {noun} from the text module ({cnote.removeprefix('no match: ')})"] if by_module else []
@@ -453,20 +530,30 @@ def resolve_referral(text: str, geo: SceneGeometry, encoder, class_table: ClassT
         parts.append(f"text module chose among {len(cands)} {plural} ({module_scores.get(chosen[0], 0.0):.2f})")
     relation = "; ".join(parts)
     names = {o.id: o.class_name for o in objs}
-    label = (f"instance {chosen[0]}: {names[chosen[0]]}" if len(chosen) == 1 else
-             f"instances {', '.join(str(i) for i in chosen)}: {', '.join(names[i] for i in chosen)}")
+    label = (
+        f"instance {chosen[0]}: {names[chosen[0]]}"
+        if len(chosen) == 1
+        else f"instances {', '.join(str(i) for i in chosen)}: {', '.join(names[i] for i in chosen)}"
+    )
     note = f'text "{text}" -> {label}, {relation}' if relation else f'text "{text}" -> {label}'
-    return Referral(text, parsed, chosen, cid, relation, note, used_module=used_module,
-                    candidates=[o.id for o in cands])
+    return Referral(
+        text, parsed, chosen, cid, relation, note, used_module=used_module, candidates=[o.id for o in cands]
+    )
 
 
 def _ids(ids: list[int]) -> str:
     return ", ".join(f"#{i}" for i in ids)
 
 
-def _apply_relation(rel: Relation, cands: list[Object3D], anchor_sets: list[list[Object3D]], view: _View,
-                    scale: float, decided: dict[int, list[str]], values: dict[int, float] | None
-                    ) -> list[Object3D]:
+def _apply_relation(
+    rel: Relation,
+    cands: list[Object3D],
+    anchor_sets: list[list[Object3D]],
+    view: _View,
+    scale: float,
+    decided: dict[int, list[str]],
+    values: dict[int, float] | None,
+) -> list[Object3D]:
     """The candidates that satisfy ``rel`` (for "next to" / "far from": the best one when none is within the
     threshold; "closest to" / "farthest from": the best ones only); each keeps the decisive anchor's note."""
     best: dict[int, _Eval] = {}
@@ -474,10 +561,14 @@ def _apply_relation(rel: Relation, cands: list[Object3D], anchor_sets: list[list
         if rel.kind == "between":
             pool = [o for s in anchor_sets for o in s if o.id != c.id]
             if len(anchor_sets) >= 2:
-                pairs = [(a, b) for a in anchor_sets[0] for b in anchor_sets[1] if a.id != c.id and b.id != c.id
-                         and a.id != b.id]
+                pairs = [
+                    (a, b)
+                    for a in anchor_sets[0]
+                    for b in anchor_sets[1]
+                    if a.id != c.id and b.id != c.id and a.id != b.id
+                ]
             else:
-                pairs = [(a, b) for i, a in enumerate(pool) for b in pool[i + 1:]]
+                pairs = [(a, b) for i, a in enumerate(pool) for b in pool[i + 1 :]]
             evals = [_between(c, a, b) for a, b in pairs]
         else:
             evals = [_evaluate(rel.kind, c, a, view, scale) for a in anchor_sets[0] if a.id != c.id]
@@ -514,10 +605,15 @@ def geometry_of_scene(scene, view: int = 0) -> SceneGeometry:
     """``scene_geometry`` of a ``Scene`` (its scene.ply Gaussians, labels and cameras)."""
     g = scene.kept_gaussians
     scores = {i.id: i.score for i in scene.instances}
-    return scene_geometry(g.means.detach().cpu().numpy(), g.instance_label.cpu().numpy(),
-                          g.semantic_label.cpu().numpy() if g.semantic_label is not None
-                          else np.zeros(len(g.means), np.int64), scene.class_table,
-                          scene.cameras.extrinsics.detach().cpu().numpy(), scores, view)
+    return scene_geometry(
+        g.means.detach().cpu().numpy(),
+        g.instance_label.cpu().numpy(),
+        g.semantic_label.cpu().numpy() if g.semantic_label is not None else np.zeros(len(g.means), np.int64),
+        scene.class_table,
+        scene.cameras.extrinsics.detach().cpu().numpy(),
+        scores,
+        view,
+    )
 
 
 # ------------------------------------------------------------------------------------------------- call sites
@@ -547,8 +643,17 @@ def module_instance_scores(text_logits, query_to_instance: dict[int, int]) -> di
     return out
 
 
-def relational_selection(text: str, base, result, gaussians, cameras, encoder, class_table: ClassTable,
-                         text_logits=None, geometry: SceneGeometry | None = None):
+def relational_selection(
+    text: str,
+    base,
+    result,
+    gaussians,
+    cameras,
+    encoder,
+    class_table: ClassTable,
+    text_logits=None,
+    geometry: SceneGeometry | None = None,
+):
     """The text selection of a relational sentence, or ``base`` (the class-name / text-module selection,
     unchanged) for a plain one.
 
@@ -576,9 +681,14 @@ def pixel_scene_geometry(gaussians, cameras, class_table: ClassTable, result) ->
 
     keep = renderable_mask(gaussians).numpy()
     scores = {s.id: s.score for s in result.segments}
-    return scene_geometry(gaussians.means.detach().cpu().numpy()[keep],
-                          gaussians.instance_label.cpu().numpy()[keep], gaussians.semantic_label.cpu().numpy()[keep],
-                          class_table, cameras.extrinsics.detach().cpu().numpy(), scores)
+    return scene_geometry(
+        gaussians.means.detach().cpu().numpy()[keep],
+        gaussians.instance_label.cpu().numpy()[keep],
+        gaussians.semantic_label.cpu().numpy()[keep],
+        class_table,
+        cameras.extrinsics.detach().cpu().numpy(),
+        scores,
+    )
 
 
 def selection_of(ref: Referral, base, result, module_scores: dict[int, float] | None):
@@ -587,7 +697,9 @@ def selection_of(ref: Referral, base, result, module_scores: dict[int, float] | 
     method = "text_module+relations" if module_scores is not None else "relations"
     if not ref.matched:
         empty = torch.zeros_like(result.context.instance, dtype=torch.bool)
-        return RelationalSelection(ref.text, base.query, 0, 0.0, method, empty, empty.reshape(-1).clone(), ref.note, [], "")
+        return RelationalSelection(
+            ref.text, base.query, 0, 0.0, method, empty, empty.reshape(-1).clone(), ref.note, [], ""
+        )
     ids = ref.instance_ids
     if module_scores is not None and len(ids) == 1 and base.instance_id == ids[0]:
         masks, gmask, query = base.masks, base.gaussian_mask, base.query
@@ -595,4 +707,6 @@ def selection_of(ref: Referral, base, result, module_scores: dict[int, float] | 
         masks = torch.isin(result.context.instance, torch.tensor(ids, dtype=result.context.instance.dtype))
         gmask, query = masks.reshape(-1).clone(), -1
     score = module_scores.get(ids[0], 0.0) if module_scores is not None else base.score
-    return RelationalSelection(ref.text, query, ids[0], float(score), method, masks, gmask, ref.note, list(ids), ref.relation)
+    return RelationalSelection(
+        ref.text, query, ids[0], float(score), method, masks, gmask, ref.note, list(ids), ref.relation
+    )

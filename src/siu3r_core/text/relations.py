@@ -7,46 +7,117 @@ biggest", "the second ... from the left", "closest to the camera"), a count ("th
 whose camera the sentence speaks from ("as seen from view 1"). A sentence with none of these is ``plain`` and the
 caller keeps its class-name path. The 3D evaluation of what it finds is ``text.referral``.
 """
+
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
 
 NUMBER_WORDS = {"one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "both": 2, "pair of": 2}
-ORDINAL_WORDS = {"first": 1, "second": 2, "third": 3, "fourth": 4, "fifth": 5, "sixth": 6, "last": -1,
-                 "1st": 1, "2nd": 2, "3rd": 3, "4th": 4, "5th": 5, "6th": 6}
+ORDINAL_WORDS = {
+    "first": 1,
+    "second": 2,
+    "third": 3,
+    "fourth": 4,
+    "fifth": 5,
+    "sixth": 6,
+    "last": -1,
+    "1st": 1,
+    "2nd": 2,
+    "3rd": 3,
+    "4th": 4,
+    "5th": 5,
+    "6th": 6,
+}
 
 # binary relation keyword -> relation kind; the longest keyword wins where several start at one place
 BINARY = {
-    "to the left of": "left_of", "on the left of": "left_of", "on the left side of": "left_of", "left of": "left_of",
-    "to the right of": "right_of", "on the right of": "right_of", "on the right side of": "right_of",
+    "to the left of": "left_of",
+    "on the left of": "left_of",
+    "on the left side of": "left_of",
+    "left of": "left_of",
+    "to the right of": "right_of",
+    "on the right of": "right_of",
+    "on the right side of": "right_of",
     "right of": "right_of",
-    "in front of": "in_front_of", "behind": "behind", "in back of": "behind", "at the back of": "behind",
-    "on top of": "on", "on": "on", "atop": "on", "sitting on": "on", "standing on": "on", "resting on": "on",
-    "under": "under", "underneath": "under", "beneath": "under", "below": "below",
-    "above": "above", "over": "above",
-    "next to": "near", "beside": "near", "besides": "near", "near": "near", "close to": "near", "by": "near",
-    "adjacent to": "near", "alongside": "near",
-    "closest to": "closest", "nearest to": "closest", "nearest": "closest", "closest": "closest",
-    "far from": "far", "away from": "far", "farthest from": "farthest", "furthest from": "farthest",
-    "between": "between", "in between": "between",
+    "in front of": "in_front_of",
+    "behind": "behind",
+    "in back of": "behind",
+    "at the back of": "behind",
+    "on top of": "on",
+    "on": "on",
+    "atop": "on",
+    "sitting on": "on",
+    "standing on": "on",
+    "resting on": "on",
+    "under": "under",
+    "underneath": "under",
+    "beneath": "under",
+    "below": "below",
+    "above": "above",
+    "over": "above",
+    "next to": "near",
+    "beside": "near",
+    "besides": "near",
+    "near": "near",
+    "close to": "near",
+    "by": "near",
+    "adjacent to": "near",
+    "alongside": "near",
+    "closest to": "closest",
+    "nearest to": "closest",
+    "nearest": "closest",
+    "closest": "closest",
+    "far from": "far",
+    "away from": "far",
+    "farthest from": "farthest",
+    "furthest from": "farthest",
+    "between": "between",
+    "in between": "between",
 }
 DETERMINERS = ("the ", "a ", "an ", "this ", "that ", "these ", "those ", "my ", "your ", "two ", "both ")
 CAMERA_WORDS = ("the camera", "the viewer", "me", "us", "you", "the observer", "camera")
 # adjectives of the head phrase that select among the target's instances (word -> selector kind)
 HEAD_SELECTORS = {
-    "left": "leftmost", "leftmost": "leftmost", "left-most": "leftmost",
-    "right": "rightmost", "rightmost": "rightmost", "right-most": "rightmost",
-    "middle": "middle", "center": "middle", "centre": "middle", "central": "middle",
-    "front": "camera_nearest", "frontmost": "camera_nearest", "nearest": "camera_nearest",
-    "closest": "camera_nearest", "near": "camera_nearest",
-    "back": "camera_farthest", "rear": "camera_farthest", "farthest": "camera_farthest",
-    "furthest": "camera_farthest", "far": "camera_farthest", "distant": "camera_farthest",
-    "biggest": "biggest", "largest": "biggest", "bigger": "biggest", "larger": "biggest",
-    "smallest": "smallest", "smaller": "smallest", "tiniest": "smallest",
-    "tallest": "tallest", "taller": "tallest", "shortest": "shortest", "shorter": "shortest",
-    "highest": "highest", "higher": "highest", "top": "highest", "upper": "highest",
-    "lowest": "lowest", "lower": "lowest", "bottom": "lowest",
+    "left": "leftmost",
+    "leftmost": "leftmost",
+    "left-most": "leftmost",
+    "right": "rightmost",
+    "rightmost": "rightmost",
+    "right-most": "rightmost",
+    "middle": "middle",
+    "center": "middle",
+    "centre": "middle",
+    "central": "middle",
+    "front": "camera_nearest",
+    "frontmost": "camera_nearest",
+    "nearest": "camera_nearest",
+    "closest": "camera_nearest",
+    "near": "camera_nearest",
+    "back": "camera_farthest",
+    "rear": "camera_farthest",
+    "farthest": "camera_farthest",
+    "furthest": "camera_farthest",
+    "far": "camera_farthest",
+    "distant": "camera_farthest",
+    "biggest": "biggest",
+    "largest": "biggest",
+    "bigger": "biggest",
+    "larger": "biggest",
+    "smallest": "smallest",
+    "smaller": "smallest",
+    "tiniest": "smallest",
+    "tallest": "tallest",
+    "taller": "tallest",
+    "shortest": "shortest",
+    "shorter": "shortest",
+    "highest": "highest",
+    "higher": "highest",
+    "top": "highest",
+    "upper": "highest",
+    "lowest": "lowest",
+    "lower": "lowest",
+    "bottom": "lowest",
 }
 # unary phrases anywhere in the sentence (not followed by "of": "on the left of the bed" is binary)
 UNARY_PHRASES = [
@@ -56,15 +127,50 @@ UNARY_PHRASES = [
     (r"(?:in|at) the (?:very )?front(?! of)", "camera_nearest"),
     (r"(?:in|at) the (?:very )?(?:back|rear)(?! of)", "camera_farthest"),
     (r"(?:that is |which is )?(?:the )?(?:closest|nearest) to (?:the camera|the viewer|me|us|you)", "camera_nearest"),
-    (r"(?:that is |which is )?(?:the )?(?:farthest|furthest) (?:away )?from (?:the camera|the viewer|me|us|you)",
-     "camera_farthest"),
+    (
+        r"(?:that is |which is )?(?:the )?(?:farthest|furthest) (?:away )?from (?:the camera|the viewer|me|us|you)",
+        "camera_farthest",
+    ),
     (r"(?:that is |which is )?far(?:ther)? (?:away )?from (?:the camera|the viewer|me|us|you)", "camera_farthest"),
 ]
-ORDINAL_DIRECTIONS = {"left": "leftmost", "right": "rightmost", "front": "camera_nearest",
-                      "camera": "camera_nearest", "back": "camera_farthest", "rear": "camera_farthest"}
-FILLERS = {"the", "a", "an", "that", "which", "who", "is", "are", "stands", "standing", "sits", "sitting",
-           "located", "placed", "positioned", "one", "ones", "object", "thing", "item", "and", "of", "its", "it",
-           "side", "most", "very", "from"}
+ORDINAL_DIRECTIONS = {
+    "left": "leftmost",
+    "right": "rightmost",
+    "front": "camera_nearest",
+    "camera": "camera_nearest",
+    "back": "camera_farthest",
+    "rear": "camera_farthest",
+}
+FILLERS = {
+    "the",
+    "a",
+    "an",
+    "that",
+    "which",
+    "who",
+    "is",
+    "are",
+    "stands",
+    "standing",
+    "sits",
+    "sitting",
+    "located",
+    "placed",
+    "positioned",
+    "one",
+    "ones",
+    "object",
+    "thing",
+    "item",
+    "and",
+    "of",
+    "its",
+    "it",
+    "side",
+    "most",
+    "very",
+    "from",
+}
 
 
 @dataclass
@@ -121,12 +227,13 @@ def _view_of(t: str) -> tuple[str, int | None]:
     pat = r"(?:as )?(?:seen |viewed |looking )?(?:from|in) (?:the )?(?:view|camera|image|photo|picture|frame) ?(\d+)"
     m = re.search(pat, t)
     if m:
-        return (t[:m.start()] + t[m.end():]).strip(), int(m.group(1))
+        return (t[: m.start()] + t[m.end() :]).strip(), int(m.group(1))
     ords = "|".join(k for k in ORDINAL_WORDS if ORDINAL_WORDS[k] > 0)
-    m = re.search(rf"(?:as )?(?:seen |viewed |looking )?(?:from|in) the ({ords}) (?:view|camera|image|photo|picture|frame)",
-                  t)
+    m = re.search(
+        rf"(?:as )?(?:seen |viewed |looking )?(?:from|in) the ({ords}) (?:view|camera|image|photo|picture|frame)", t
+    )
     if m:
-        return (t[:m.start()] + t[m.end():]).strip(), ORDINAL_WORDS[m.group(1)] - 1
+        return (t[: m.start()] + t[m.end() :]).strip(), ORDINAL_WORDS[m.group(1)] - 1
     return t, None
 
 
@@ -179,12 +286,12 @@ def parse_referral(text: str) -> ParsedReferral:
     if m:
         rank = ORDINAL_WORDS[m.group(1)]
         selectors.append(Selector(ORDINAL_DIRECTIONS[m.group(3)], m.group(0), rank))
-        t = (t[:m.start()] + m.group(2) + t[m.end():]).strip()
+        t = (t[: m.start()] + m.group(2) + t[m.end() :]).strip()
     for pat, kind in UNARY_PHRASES:
         m = re.search(rf"\b{pat}\b", t)
         if m:
             selectors.append(Selector(kind, m.group(0)))
-            t = (t[:m.start()] + " " + t[m.end():]).strip()
+            t = (t[: m.start()] + " " + t[m.end() :]).strip()
     t = re.sub(r"\s+", " ", t)
     # binary relations: the keyword occurrences, longest first at each position
     keys = sorted(BINARY, key=len, reverse=True)
@@ -195,18 +302,18 @@ def parse_referral(text: str) -> ParsedReferral:
         m = pat.search(t, pos)
         if not m:
             break
-        rest = t[m.end():].strip()
+        rest = t[m.end() :].strip()
         # a one-word keyword needs a determiner after it: "the nearest chair" / "the near chair" name a selector
         if " " not in m.group(1) and not (rest.startswith(DETERMINERS) or rest in CAMERA_WORDS):
             pos = m.end()
             continue
         hits.append(m)
         pos = m.end()
-    head = t[:hits[0].start()] if hits else t
+    head = t[: hits[0].start()] if hits else t
     relations: list[Relation] = []
     for k, m in enumerate(hits):
         end = hits[k + 1].start() if k + 1 < len(hits) else len(t)
-        arg = _clean_phrase(t[m.end():end])
+        arg = _clean_phrase(t[m.end() : end])
         kind = BINARY[m.group(1)]
         if not arg:
             continue
@@ -220,10 +327,10 @@ def parse_referral(text: str) -> ParsedReferral:
         relations.append(Relation(kind, _split_anchors(kind, arg), f"{m.group(1)} {arg}", camera))
     words = [w for w in _clean_phrase(head).split() if w]
     # "the left one of the two chairs": the class is named after "of"
-    group = "of" in words and any(w in ("one", "ones") for w in words[:words.index("of")])
+    group = "of" in words and any(w in ("one", "ones") for w in words[: words.index("of")])
     if group:
         i = words.index("of")
-        mods, words = words[:i], words[i + 1:]
+        mods, words = words[:i], words[i + 1 :]
         words = [w for w in mods if w in HEAD_SELECTORS] + words
     kept = []
     for w in words:

@@ -3,6 +3,7 @@ the query with the largest text-query score, its mask lifted like Z) or, without
 names (``text.class_match``) and that class's best-scoring instance. Relational sentences go on to
 ``text.referral``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -42,9 +43,16 @@ def query_mask(mask_logits: torch.Tensor, query: int, size: tuple[int, int]) -> 
     return F.interpolate(m, size=size, mode="bilinear", align_corners=False)[0].sigmoid()
 
 
-def select_by_text_module(text: str, text_logits: torch.Tensor, mask_logits: torch.Tensor, result: LiftResult,
-                          gaussians: Gaussians, cameras: Cameras, config: LiftingConfig | None = None,
-                          lifted: torch.Tensor | None = None) -> TextSelection:
+def select_by_text_module(
+    text: str,
+    text_logits: torch.Tensor,
+    mask_logits: torch.Tensor,
+    result: LiftResult,
+    gaussians: Gaussians,
+    cameras: Cameras,
+    config: LiftingConfig | None = None,
+    lifted: torch.Tensor | None = None,
+) -> TextSelection:
     """Paper Eq. (txt): the query with the largest text-query score; its mask lifted like Z.
 
     Args:
@@ -76,8 +84,7 @@ def select_by_text_module(text: str, text_logits: torch.Tensor, mask_logits: tor
     return TextSelection(text, q, iid, score, "text_module", masks, gmask, note)
 
 
-def select_by_class_name(text: str, encoder, result: LiftResult, class_table: ClassTable = SCANNET20
-                         ) -> TextSelection:
+def select_by_class_name(text: str, encoder, result: LiftResult, class_table: ClassTable = SCANNET20) -> TextSelection:
     """Fallback without a trained text module: the class whose name the sentence names (same text encoder, see
     :func:`text.class_match.match_class`), then the best-scoring instance of that class; instance 0 and a
     "no match" note if none."""
@@ -86,8 +93,17 @@ def select_by_class_name(text: str, encoder, result: LiftResult, class_table: Cl
     if cid is not None:
         best = max((s for s in result.segments if s.class_id == cid), key=lambda s: s.score)
         masks = seg.instance == best.id
-        return TextSelection(text, -1, best.id, sim, "class_name_fallback", masks, masks.reshape(-1).clone(),
-                             f"no trained text module: {note} and took its best-scoring instance")
+        return TextSelection(
+            text,
+            -1,
+            best.id,
+            sim,
+            "class_name_fallback",
+            masks,
+            masks.reshape(-1).clone(),
+            f"no trained text module: {note} and took its best-scoring instance",
+        )
     empty = torch.zeros_like(seg.instance, dtype=torch.bool)
-    return TextSelection(text, -1, 0, 0.0, "class_name_fallback", empty, empty.reshape(-1).clone(),
-                         f'text "{text}": {note}')
+    return TextSelection(
+        text, -1, 0, 0.0, "class_name_fallback", empty, empty.reshape(-1).clone(), f'text "{text}": {note}'
+    )

@@ -5,6 +5,7 @@ by ``siu3r infer`` as is), ``state.pt`` (optimizer, scheduler, RNG states, step;
 it loads with ``weights_only=True``) and ``meta.json``. It is built under a temporary name and renamed into place, so
 a reader sees a complete checkpoint or none. ``RUN_DIR/model.safetensors`` is a copy of the newest model.
 """
+
 from __future__ import annotations
 
 import json
@@ -26,8 +27,9 @@ def checkpoint_dir(run_dir: Path, step: int) -> Path:
     return run_dir / "checkpoints" / f"{PREFIX}{step:07d}"
 
 
-def save_checkpoint(run_dir: Path, step: int, model: torch.nn.Module, state: dict[str, Any], classes,
-                    provenance: dict, keep: int = 3) -> Path:
+def save_checkpoint(
+    run_dir: Path, step: int, model: torch.nn.Module, state: dict[str, Any], classes, provenance: dict, keep: int = 3
+) -> Path:
     """Write checkpoint ``step`` atomically, refresh ``RUN_DIR/model.safetensors``, prune old ones."""
     target = checkpoint_dir(run_dir, step)
     with atomic_directory(target, overwrite=True) as tmp:
@@ -53,7 +55,7 @@ def list_checkpoints(run_dir: Path) -> list[Path]:
     for p in root.iterdir():
         if p.is_dir() and p.name.startswith(PREFIX) and (p / "meta.json").is_file() and (p / "state.pt").is_file():
             try:
-                out.append((int(p.name[len(PREFIX):]), p))
+                out.append((int(p.name[len(PREFIX) :]), p))
             except ValueError:
                 continue
     return [p for _, p in sorted(out)]

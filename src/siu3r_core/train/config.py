@@ -1,4 +1,5 @@
 """Training configuration: named recipes (``tiny``, ``large``) or a JSON file, every key checked."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -86,15 +87,18 @@ class TrainConfig:
 
     def validate(self, source: str | None = None) -> None:
         checks = [
-            (self.steps > 0, "steps must be > 0"), (self.batch_size > 0, "batch_size must be > 0"),
+            (self.steps > 0, "steps must be > 0"),
+            (self.batch_size > 0, "batch_size must be > 0"),
             (self.image_size % 32 == 0 and self.image_size >= 64, "image_size must be a multiple of 32, >= 64"),
             (self.photometric in ("mse", "l1"), "photometric must be mse or l1"),
             (self.optimizer in ("adamw", "sgd"), "optimizer must be adamw or sgd"),
             (self.continuity_form in ("release", "paper"), "continuity_form must be release or paper"),
             (self.continuity_masks in ("predicted", "gt"), "continuity_masks must be predicted or gt"),
             (self.checkpoint_every > 0 and self.log_every > 0, "checkpoint_every and log_every must be > 0"),
-            (isinstance(self.max_consecutive_skips, int) and self.max_consecutive_skips >= 1,
-             "max_consecutive_skips must be an integer >= 1"),
+            (
+                isinstance(self.max_consecutive_skips, int) and self.max_consecutive_skips >= 1,
+                "max_consecutive_skips must be an integer >= 1",
+            ),
         ]
         for ok, msg in checks:
             if not ok:
@@ -103,27 +107,73 @@ class TrainConfig:
 
 RECIPES: dict[str, dict[str, Any]] = {
     # the paper's recipe on the large model: frozen encoder, release learning rates, no point supervision
-    "large": {"model": "large", "image_size": 256, "steps": 5000, "batch_size": 3, "freeze_encoder": True,
-              "warmup_steps": 150},
+    "large": {
+        "model": "large",
+        "image_size": 256,
+        "steps": 5000,
+        "batch_size": 3,
+        "freeze_encoder": True,
+        "warmup_steps": 150,
+    },
     # from scratch on a CPU: everything trains, point-map supervision gives the geometry a start
-    "tiny": {"model": "tiny", "image_size": 128, "steps": 3000, "batch_size": 2, "freeze_encoder": False,
-             "lr_backbone": 5e-4, "lr_gaussian_head": 5e-4, "lr_segmentation": 5e-4, "lr_min": 2e-5,
-             "pointmap_weight": 0.5, "loss_weights": {"mask": 0.05, "continuity": 0.05, "text": 0.5},
-             "warmup_steps": 100, "mask_points": 4096, "checkpoint_every": 250, "val_every": 500},
+    "tiny": {
+        "model": "tiny",
+        "image_size": 128,
+        "steps": 3000,
+        "batch_size": 2,
+        "freeze_encoder": False,
+        "lr_backbone": 5e-4,
+        "lr_gaussian_head": 5e-4,
+        "lr_segmentation": 5e-4,
+        "lr_min": 2e-5,
+        "pointmap_weight": 0.5,
+        "loss_weights": {"mask": 0.05, "continuity": 0.05, "text": 0.5},
+        "warmup_steps": 100,
+        "mask_points": 4096,
+        "checkpoint_every": 250,
+        "val_every": 500,
+    },
     # second stage of the bundled model, run with --init on a finished ``tiny`` run: fresh samples (another seed),
     # a new warm-up and cosine, and more weight on the mask loss, because the thing classes learn last
-    "tiny-continue": {"model": "tiny", "image_size": 128, "steps": 1700, "batch_size": 2, "freeze_encoder": False,
-                      "lr_backbone": 3e-4, "lr_gaussian_head": 3e-4, "lr_segmentation": 3e-4, "lr_min": 1e-5,
-                      "pointmap_weight": 0.5, "loss_weights": {"mask": 0.15, "continuity": 0.05, "text": 0.5},
-                      "warmup_steps": 50, "mask_points": 4096, "seed": 1, "checkpoint_every": 100,
-                      "val_every": 250},
+    "tiny-continue": {
+        "model": "tiny",
+        "image_size": 128,
+        "steps": 1700,
+        "batch_size": 2,
+        "freeze_encoder": False,
+        "lr_backbone": 3e-4,
+        "lr_gaussian_head": 3e-4,
+        "lr_segmentation": 3e-4,
+        "lr_min": 1e-5,
+        "pointmap_weight": 0.5,
+        "loss_weights": {"mask": 0.15, "continuity": 0.05, "text": 0.5},
+        "warmup_steps": 50,
+        "mask_points": 4096,
+        "seed": 1,
+        "checkpoint_every": 100,
+        "val_every": 250,
+    },
     # one GPU for a given number of minutes (scripts/gpu_train_tiny.sh sets ``steps`` from a timed calibration run):
     # 8x the batch of ``tiny`` with a square-root-scaled learning rate, the mask weight between the two CPU stages
-    "tiny-gpu": {"model": "tiny", "image_size": 128, "steps": 3000, "batch_size": 16, "freeze_encoder": False,
-                 "lr_backbone": 1.4e-3, "lr_gaussian_head": 1.4e-3, "lr_segmentation": 1.4e-3, "lr_min": 2e-5,
-                 "pointmap_weight": 0.5, "loss_weights": {"mask": 0.1, "continuity": 0.05, "text": 0.5},
-                 "warmup_steps": 100, "mask_points": 4096, "checkpoint_every": 250, "val_every": 500,
-                 "log_every": 20, "num_workers": 6},
+    "tiny-gpu": {
+        "model": "tiny",
+        "image_size": 128,
+        "steps": 3000,
+        "batch_size": 16,
+        "freeze_encoder": False,
+        "lr_backbone": 1.4e-3,
+        "lr_gaussian_head": 1.4e-3,
+        "lr_segmentation": 1.4e-3,
+        "lr_min": 2e-5,
+        "pointmap_weight": 0.5,
+        "loss_weights": {"mask": 0.1, "continuity": 0.05, "text": 0.5},
+        "warmup_steps": 100,
+        "mask_points": 4096,
+        "checkpoint_every": 250,
+        "val_every": 500,
+        "log_every": 20,
+        "num_workers": 6,
+    },
 }
 
 
@@ -153,8 +203,12 @@ def load_train_config(name_or_path: str, overrides: dict[str, Any] | None = None
     return TrainConfig.from_dict(data, source)
 
 
-def config_overrides(settings: Sequence[str] = (), steps: int | None = None, batch_size: int | None = None,
-                     init: Sequence[str | Path] = ()) -> dict[str, Any]:
+def config_overrides(
+    settings: Sequence[str] = (),
+    steps: int | None = None,
+    batch_size: int | None = None,
+    init: Sequence[str | Path] = (),
+) -> dict[str, Any]:
     """Config keys from ``siu3r train``'s options: each of ``settings`` is ``KEY=VALUE`` (VALUE read as JSON,
     else kept as a string), then ``steps``, ``batch_size`` and ``init`` (files or ``siu3r models`` names, resolved
     and checked here, so that a bad one is refused before a run directory exists)."""

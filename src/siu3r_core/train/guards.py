@@ -7,6 +7,7 @@
   model state a forward changes), so a skipped step leaves the model exactly as it was.
 - :func:`nonfinite_tensors` is the check run on ``--init`` files, before every checkpoint and at the end.
 """
+
 from __future__ import annotations
 
 import math
@@ -34,8 +35,9 @@ def check_model_finite(model: torch.nn.Module, what: str) -> None:
     """Raise :class:`TrainingStoppedError` if a parameter or buffer of ``model`` is not finite."""
     bad = nonfinite_tensors(model.state_dict().items())
     if bad:
-        raise TrainingStoppedError(f"refusing to write {what}: {len(bad)} tensor(s) of the model are not finite "
-                                   f"(e.g. {bad[0]})")
+        raise TrainingStoppedError(
+            f"refusing to write {what}: {len(bad)} tensor(s) of the model are not finite (e.g. {bad[0]})"
+        )
 
 
 @dataclass
@@ -75,8 +77,9 @@ class BatchNormSnapshot:
     """Running statistics of every BatchNorm layer, taken before a forward and put back if the step is skipped."""
 
     def __init__(self, model: torch.nn.Module):
-        self._buffers = [b for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)
-                         for b in m.buffers()]
+        self._buffers = [
+            b for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for b in m.buffers()
+        ]
         self._saved: list[torch.Tensor] = []
 
     def take(self) -> None:

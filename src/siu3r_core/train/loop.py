@@ -10,6 +10,7 @@ parameter, BatchNorm statistic, optimizer-state or scheduler change, while the s
 the per-step seeds) moves on. So a run that skipped step s equals, bit for bit, a run that never read batch s: trained
 to s, then continued from stream position s + 1. There is no GradScaler (bf16 autocast needs none).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -196,8 +197,16 @@ class TextCache:
         return torch.stack([self.cache[t] for t in texts]) if texts else torch.zeros(0, 384)
 
 
-def compute_losses(model, batch: dict, cfg: TrainConfig, info: DistInfo, step: int, lpips_net=None,
-                   texts: TextCache | None = None, device: str = "cpu") -> StepOutput:
+def compute_losses(
+    model,
+    batch: dict,
+    cfg: TrainConfig,
+    info: DistInfo,
+    step: int,
+    lpips_net=None,
+    texts: TextCache | None = None,
+    device: str = "cpu",
+) -> StepOutput:
     """Forward, render the target views with GT poses, all loss terms and their weighted total."""
     tm: dict[str, float] = {}
     t = time.perf_counter()
@@ -240,14 +249,17 @@ def compute_losses(model, batch: dict, cfg: TrainConfig, info: DistInfo, step: i
     t = time.perf_counter()
     target = batch["target_images"].to(device).permute(0, 1, 3, 4, 2)
     terms: dict[str, torch.Tensor | None] = {
-        "photometric": photometric_loss(rgb.permute(0, 1, 4, 2, 3), target.permute(0, 1, 4, 2, 3), cfg.photometric)}
+        "photometric": photometric_loss(rgb.permute(0, 1, 4, 2, 3), target.permute(0, 1, 4, 2, 3), cfg.photometric)
+    }
     if lpips_net is not None:
-        terms["lpips"] = lpips_loss(lpips_net, rgb.permute(0, 1, 4, 2, 3).flatten(0, 1),
-                                    target.permute(0, 1, 4, 2, 3).flatten(0, 1))
+        terms["lpips"] = lpips_loss(
+            lpips_net, rgb.permute(0, 1, 4, 2, 3).flatten(0, 1), target.permute(0, 1, 4, 2, 3).flatten(0, 1)
+        )
     # Mask and text losses per sample, normalised by the global mean counts per sample, so that one process with
     # batch B*W and W processes with batch B give the same gradients (point sampling seeded per sample).
-    targets = [{"labels": c.to(device), "masks": m.to(device)} for c, m in
-               zip(batch["mask_classes"], batch["mask_targets"])]
+    targets = [
+        {"labels": c.to(device), "masks": m.to(device)} for c, m in zip(batch["mask_classes"], batch["mask_targets"])
+    ]
     mean_masks = float(all_reduce_mean(torch.tensor(sum(len(x["labels"]) for x in targets) / b), info))
     mcfg = MaskLossConfig(num_points=cfg.mask_points, match_class_cost=cfg.match_class_cost)
     positions = batch.get("stream_pos", list(range(b)))
@@ -261,8 +273,15 @@ def compute_losses(model, batch: dict, cfg: TrainConfig, info: DistInfo, step: i
     for i in range(b if finite_forward else 0):
         gen = torch.Generator().manual_seed(cfg.seed * 7919 + int(positions[i]))
         aux = [(c[i : i + 1], m[i : i + 1]) for c, m in out.aux_outputs]
-        mt, idx = mask_loss(out.class_logits[i : i + 1], out.mask_logits[i : i + 1], targets[i : i + 1], aux, mcfg,
-                            gen, num_masks=max(mean_masks, 1.0))
+        mt, idx = mask_loss(
+            out.class_logits[i : i + 1],
+            out.mask_logits[i : i + 1],
+            targets[i : i + 1],
+            aux,
+            mcfg,
+            gen,
+            num_masks=max(mean_masks, 1.0),
+        )
         mask_terms.append(mt["total"])
         indices += idx
     terms["mask"] = torch.stack(mask_terms).mean()
@@ -274,8 +293,13 @@ def compute_losses(model, batch: dict, cfg: TrainConfig, info: DistInfo, step: i
     else:
         with torch.no_grad():
             stuff = [c.id - 1 for c in SCANNET20.classes if not c.is_thing]
-            res = panoptic_postprocess(out.class_logits.detach().float(), out.mask_logits.detach().float(),
-                                       target_size=(h, w), mask_size=None, label_ids_to_fuse=stuff)
+            res = panoptic_postprocess(
+                out.class_logits.detach().float(),
+                out.mask_logits.detach().float(),
+                target_size=(h, w),
+                mask_size=None,
+                label_ids_to_fuse=stuff,
+            )
             seg = torch.stack([r.segmentation for r in res]).to(device)
     terms["continuity"] = depth_continuity_loss(ctx_depth, seg, form=cfg.continuity_form)
     if has_text and out.text_logits is not None:
@@ -284,8 +308,9 @@ def compute_losses(model, batch: dict, cfg: TrainConfig, info: DistInfo, step: i
         per = [] if finite_forward else [out.text_logits.sum() * float("nan")]  # no matching to refer to
         for i in range(b if finite_forward else 0):
             if counts[i] > 0:
-                tl = text_referral_loss(out.text_logits[i : i + 1], indices[i : i + 1],
-                                        text_targets[i : i + 1].to(device), reduction="mean")
+                tl = text_referral_loss(
+                    out.text_logits[i : i + 1], indices[i : i + 1], text_targets[i : i + 1].to(device), reduction="mean"
+                )
                 per.append(tl * (float(counts[i]) / max(mean_texts, 1e-6)))
             else:
                 per.append(out.text_logits[i].sum() * 0.0)
@@ -296,8 +321,9 @@ def compute_losses(model, batch: dict, cfg: TrainConfig, info: DistInfo, step: i
     values = {k: float(v.detach()) for k, v in res.items() if k != "total"}
     if cfg.pointmap_weight > 0:
         cd, ce = batch["context_depths"].to(device), batch["context_extrinsics"].to(device)
-        geo = torch.stack([pointmap_loss(out.pts3d[i : i + 1], cd[i : i + 1], intr[i : i + 1], ce[i : i + 1])
-                           for i in range(b)]).mean()
+        geo = torch.stack(
+            [pointmap_loss(out.pts3d[i : i + 1], cd[i : i + 1], intr[i : i + 1], ce[i : i + 1]) for i in range(b)]
+        ).mean()
         total = total + cfg.pointmap_weight * geo
         values["pointmap"] = float(geo.detach())
     values["total"] = float(total.detach())
@@ -333,8 +359,13 @@ def validate(model, val: ProcessedScanNet, cfg: TrainConfig, device: str, out_pn
         if valid.any():
             absrels.append(float(((pd[valid] - gd[0][valid]).abs() / gd[0][valid]).mean()))
         stuff = [c.id - 1 for c in SCANNET20.classes if not c.is_thing]
-        pr = panoptic_postprocess(out.class_logits.float(), out.mask_logits.float(), target_size=(h, w),
-                                  mask_size=None, label_ids_to_fuse=stuff)[0]
+        pr = panoptic_postprocess(
+            out.class_logits.float(),
+            out.mask_logits.float(),
+            target_size=(h, w),
+            mask_size=None,
+            label_ids_to_fuse=stuff,
+        )[0]
         sem = torch.zeros(v, h, w, dtype=torch.long)
         for seg in pr.segments:
             sem[pr.segmentation.cpu() == seg.id] = seg.label_id + 1
@@ -355,9 +386,11 @@ def validate(model, val: ProcessedScanNet, cfg: TrainConfig, device: str, out_pn
             _freeze_bn(model)
     if grid is not None and out_png is not None:
         write_png(out_png, float_to_uint8(grid))
-    res = {"val_psnr": float(np.mean(psnrs)) if psnrs else float("nan"),
-           "val_absrel": float(np.mean(absrels)) if absrels else float("nan"),
-           "val_pixel_acc": float(np.mean(accs)) if accs else float("nan")}
+    res = {
+        "val_psnr": float(np.mean(psnrs)) if psnrs else float("nan"),
+        "val_absrel": float(np.mean(absrels)) if absrels else float("nan"),
+        "val_pixel_acc": float(np.mean(accs)) if accs else float("nan"),
+    }
     return res
 
 
@@ -373,10 +406,14 @@ class TrainResult:
 
     def to_json(self) -> dict:
         """The run's summary as ``siu3r train --json`` prints it."""
-        return {"run_dir": str(self.run_dir), "steps": self.steps_done,
-                "checkpoint": str(self.final_checkpoint) if self.final_checkpoint else None,
-                "model": str(self.run_dir / "model.safetensors"), "skipped_steps": self.skipped_steps,
-                "last": self.losses[-1] if self.losses else {}}
+        return {
+            "run_dir": str(self.run_dir),
+            "steps": self.steps_done,
+            "checkpoint": str(self.final_checkpoint) if self.final_checkpoint else None,
+            "model": str(self.run_dir / "model.safetensors"),
+            "skipped_steps": self.skipped_steps,
+            "last": self.losses[-1] if self.losses else {},
+        }
 
 
 def prepare_run(cfg: TrainConfig, data_dir: Path, run_dir: Path, resume: bool, overwrite: bool) -> TrainConfig:
@@ -386,19 +423,34 @@ def prepare_run(cfg: TrainConfig, data_dir: Path, run_dir: Path, resume: bool, o
         if not cfg_path.is_file():
             raise BadInputError(run_dir, "nothing to resume: no config.json in this run directory")
     elif run_dir.exists() and run_dir.is_dir() and any(run_dir.iterdir()) and not overwrite:
-        raise ParameterError(["resume", "overwrite"], "already exists and is not empty (use {resume} to continue it, "
-                             "or {overwrite})", run_dir)
+        raise ParameterError(
+            ["resume", "overwrite"],
+            "already exists and is not empty (use {resume} to continue it, or {overwrite})",
+            run_dir,
+        )
     # a new run may write into an empty directory; --overwrite reuses only a previous run's, never an input's
-    check_output(run_dir, overwrite or resume or (run_dir.is_dir() and not any(run_dir.iterdir())), TRAIN_RUN,
-                 inputs=[data_dir, *cfg.init])
+    check_output(
+        run_dir,
+        overwrite or resume or (run_dir.is_dir() and not any(run_dir.iterdir())),
+        TRAIN_RUN,
+        inputs=[data_dir, *cfg.init],
+    )
     if not data_dir.is_dir():
         raise BadInputError(data_dir, "no such data directory")
     return cfg
 
 
-def train(cfg: TrainConfig, data_dir: str | Path, run_dir: str | Path, *, resume: bool = False,
-          overwrite: bool = False, device: str = "cpu", log: LogFn | None = None,
-          stop_after: int | None = None) -> TrainResult:
+def train(
+    cfg: TrainConfig,
+    data_dir: str | Path,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    device: str = "cpu",
+    log: LogFn | None = None,
+    stop_after: int | None = None,
+) -> TrainResult:
     """Train (or resume) a run. ``log(event)`` receives rank 0's events (``{"event": "log" | "validation" |
     "checkpoint" | "resume" | "skip" | "warning" | "init", ...}``). ``stop_after`` ends the process early after that
     many steps (for tests). Under torchrun every rank returns; ``TrainResult.is_main`` says which one reports."""
@@ -416,9 +468,16 @@ def train(cfg: TrainConfig, data_dir: str | Path, run_dir: str | Path, *, resume
         shutdown(info)
 
 
-def resume(run_dir: str | Path, overrides: dict[str, Any] | None = None, *, data_dir: str | Path | None = None,
-           overwrite: bool = False, device: str = "cpu", log: LogFn | None = None,
-           stop_after: int | None = None) -> TrainResult:
+def resume(
+    run_dir: str | Path,
+    overrides: dict[str, Any] | None = None,
+    *,
+    data_dir: str | Path | None = None,
+    overwrite: bool = False,
+    device: str = "cpu",
+    log: LogFn | None = None,
+    stop_after: int | None = None,
+) -> TrainResult:
     """Continue the run in ``run_dir`` exactly: the config it saved (``config.json``) with ``overrides`` on top
     (e.g. ``{"steps": 2000}``), on the data it was started with unless ``data_dir`` is given."""
     run_dir = Path(run_dir)
@@ -427,8 +486,16 @@ def resume(run_dir: str | Path, overrides: dict[str, Any] | None = None, *, data
         raise BadInputError(run_dir, "nothing to resume (no config.json)")
     meta = json.loads(saved.read_text())
     cfg = TrainConfig.from_dict({**meta["train"], **(overrides or {})}, str(saved))
-    return train(cfg, Path(meta["data"]) if data_dir is None else data_dir, run_dir, resume=True,
-                 overwrite=overwrite, device=device, log=log, stop_after=stop_after)
+    return train(
+        cfg,
+        Path(meta["data"]) if data_dir is None else data_dir,
+        run_dir,
+        resume=True,
+        overwrite=overwrite,
+        device=device,
+        log=log,
+        stop_after=stop_after,
+    )
 
 
 def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_after) -> TrainResult:
@@ -437,8 +504,11 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
     first = train_ds[0]
     h, w = first["context_images"].shape[-2:]
     if h != w or h != cfg.image_size:
-        raise BadInputError(data_dir, f"training images are {w}x{h} but the config's image_size is "
-                                      f"{cfg.image_size} (regenerate the data or set image_size)")
+        raise BadInputError(
+            data_dir,
+            f"training images are {w}x{h} but the config's image_size is "
+            f"{cfg.image_size} (regenerate the data or set image_size)",
+        )
     val_ds = None
     try:
         val_ds = ProcessedScanNet(data_dir, "val", seed=cfg.seed)
@@ -452,8 +522,10 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
         # the model was finite before this file, so a non-finite tensor now came from it
         bad = nonfinite_tensors(model.state_dict().items())
         if bad:
-            raise BadInputError(path, f"{len(bad)} loaded tensor(s) hold NaN or infinite values (e.g. {bad[0]}); "
-                                      "not a usable initialisation")
+            raise BadInputError(
+                path,
+                f"{len(bad)} loaded tensor(s) hold NaN or infinite values (e.g. {bad[0]}); not a usable initialisation",
+            )
         log({"event": "init", "path": str(path), "report": rep.summary()})
     if cfg.freeze_encoder:
         for m in (model.backbone.patch_embed, model.backbone.enc_blocks, model.backbone.enc_norm):
@@ -477,28 +549,42 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
             sd, _, _, _ = read_native(ck / "model.safetensors")
             report = apply_state_dict(core, sd, "native", path=ck / "model.safetensors")
             if report.unexpected:
-                raise CheckpointError(ck, f"checkpoint does not fit the model ({len(report.unexpected)} "
-                                          f"unexpected keys, e.g. {report.unexpected[0]})")
+                raise CheckpointError(
+                    ck,
+                    f"checkpoint does not fit the model ({len(report.unexpected)} "
+                    f"unexpected keys, e.g. {report.unexpected[0]})",
+                )
             st = load_state(ck)
             opt.load_state_dict(st["optimizer"])
             sched.load_state_dict(st["scheduler"])
             start = int(st["step"])
-            guard = StepGuard(cfg.max_consecutive_skips, int(st.get("consecutive_skips", 0)),
-                              int(st.get("skipped_steps", 0)))
+            guard = StepGuard(
+                cfg.max_consecutive_skips, int(st.get("consecutive_skips", 0)), int(st.get("skipped_steps", 0))
+            )
             last_ck = ck
             log({"event": "resume", "checkpoint": str(ck), "step": start})
     if info.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(run_dir / "config.json", json.dumps(
-            {"train": cfg.to_dict(), "model": core.cfg.to_dict(), "data": str(data_dir),
-             "world_size": info.world_size}, indent=1))
+        write_text_atomic(
+            run_dir / "config.json",
+            json.dumps(
+                {
+                    "train": cfg.to_dict(),
+                    "model": core.cfg.to_dict(),
+                    "data": str(data_dir),
+                    "world_size": info.world_size,
+                },
+                indent=1,
+            ),
+        )
         _truncate_metrics(run_dir / "metrics.jsonl", start)
     barrier(info)
 
     ddp = model
     if info.enabled:
         ddp = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[info.local_rank] if device.startswith("cuda") else None, find_unused_parameters=True)
+            model, device_ids=[info.local_rank] if device.startswith("cuda") else None, find_unused_parameters=True
+        )
 
     lpips_net = None
     if LossWeights.from_dict(cfg.loss_weights).lpips > 0:
@@ -512,12 +598,20 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
     texts = TextCache() if (cfg.use_text and core.text_referral is not None and train_ds.refer) else None
 
     stream = SampleStream(train_ds, cfg.seed)
-    loader = torch.utils.data.DataLoader(stream, batch_size=cfg.batch_size, collate_fn=collate,
-                                         sampler=PositionSampler(start, cfg.steps, cfg.batch_size, info),
-                                         num_workers=cfg.num_workers)
+    loader = torch.utils.data.DataLoader(
+        stream,
+        batch_size=cfg.batch_size,
+        collate_fn=collate,
+        sampler=PositionSampler(start, cfg.steps, cfg.batch_size, info),
+        num_workers=cfg.num_workers,
+    )
     history: list[dict[str, float]] = []
-    provenance = {"trained_with": "siu3r train", "text_module_trained": texts is not None,
-                  "data": str(data_dir), "recipe": cfg.to_dict()}
+    provenance = {
+        "trained_with": "siu3r train",
+        "text_module_trained": texts is not None,
+        "data": str(data_dir),
+        "recipe": cfg.to_dict(),
+    }
     step = start
     bn = BatchNormSnapshot(core)
     trainable = [p for g in opt.param_groups for p in g["params"]]
@@ -544,30 +638,46 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
                 opt.step()
                 sched.step()
             step += 1
-            rec = {"step": step, **{k: round(v, 6) for k, v in so.terms.items()}, "grad_norm": gnorm,
-                   "lr": [g["lr"] for g in opt.param_groups],
-                   "step_s": round(time.perf_counter() - t0, 4),
-                   **{f"{k}_s": round(v, 4) for k, v in so.timings.items()}}
+            rec = {
+                "step": step,
+                **{k: round(v, 6) for k, v in so.terms.items()},
+                "grad_norm": gnorm,
+                "lr": [g["lr"] for g in opt.param_groups],
+                "step_s": round(time.perf_counter() - t0, 4),
+                **{f"{k}_s": round(v, 4) for k, v in so.timings.items()},
+            }
             if decision.skip:
                 rec.update({"skipped": True, "skip_reason": decision.reason, **guard.state()})
                 log({"event": "skip", **rec})
             history.append(rec)
             if metrics_fh is not None:  # strict JSON: a NaN / inf value is written as null (skip_reason has it)
-                metrics_fh.write(json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v
-                                             for k, v in rec.items()}) + "\n")
+                metrics_fh.write(
+                    json.dumps(
+                        {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in rec.items()}
+                    )
+                    + "\n"
+                )
                 metrics_fh.flush()
             if guard.exhausted:
                 where = f"the last checkpoint {last_ck} is kept" if last_ck else "no checkpoint was written"
                 raise TrainingStoppedError(
                     f"training stopped at step {step}: {guard.consecutive} consecutive steps skipped for a "
                     f"non-finite loss or gradient norm ({decision.reason}); {where} (max_consecutive_skips="
-                    f"{cfg.max_consecutive_skips})")
+                    f"{cfg.max_consecutive_skips})"
+                )
             if step % cfg.log_every == 0 or step == cfg.steps:
                 dt = time.perf_counter() - t_last
                 t_last = time.perf_counter()
-                log({"event": "log", **rec, "total_steps": cfg.steps,
-                     "samples_per_s": round(cfg.batch_size * info.world_size * min(cfg.log_every, step)
-                                            / max(dt, 1e-9), 3)})
+                log(
+                    {
+                        "event": "log",
+                        **rec,
+                        "total_steps": cfg.steps,
+                        "samples_per_s": round(
+                            cfg.batch_size * info.world_size * min(cfg.log_every, step) / max(dt, 1e-9), 3
+                        ),
+                    }
+                )
             if info.is_main and val_ds is not None and cfg.val_every > 0 and step % cfg.val_every == 0:
                 vres = validate(core, val_ds, cfg, device, run_dir / "previews" / f"step-{step:07d}.png")
                 vrec = {"step": step, **vres}
@@ -577,10 +687,15 @@ def _train(cfg, data_dir, run_dir, resume, device, info: DistInfo, log, stop_aft
                 # every rank checks its (identical) replica, so all stop together instead of waiting at the barrier
                 check_model_finite(core, f"the checkpoint of step {step}")
                 if info.is_main:
-                    last_ck = save_checkpoint(run_dir, step, core, {"step": step, "optimizer": opt.state_dict(),
-                                                                    "scheduler": sched.state_dict(),
-                                                                    **guard.state()},
-                                              SCANNET20, provenance, cfg.keep_checkpoints)
+                    last_ck = save_checkpoint(
+                        run_dir,
+                        step,
+                        core,
+                        {"step": step, "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), **guard.state()},
+                        SCANNET20,
+                        provenance,
+                        cfg.keep_checkpoints,
+                    )
                     log({"event": "checkpoint", "step": step, "path": str(last_ck)})
                 barrier(info)
             if stop_after is not None and step - start >= stop_after:

@@ -1,5 +1,6 @@
 """Learning-rate schedule: linear warm-up from 1/3 of each group's rate, then cosine to an absolute minimum
 (the release's LinearLR(1/3) + CosineAnnealing(eta_min), here stepped per optimisation step)."""
+
 from __future__ import annotations
 
 import math
@@ -17,8 +18,9 @@ def lr_factor(step: int, warmup: int, total: int, base: float, lr_min: float) ->
     return lo + (1.0 - lo) * 0.5 * (1.0 + math.cos(math.pi * t))
 
 
-def make_scheduler(opt: torch.optim.Optimizer, warmup: int, total: int, lr_min: float
-                   ) -> torch.optim.lr_scheduler.LambdaLR:
+def make_scheduler(
+    opt: torch.optim.Optimizer, warmup: int, total: int, lr_min: float
+) -> torch.optim.lr_scheduler.LambdaLR:
     bases = [g["lr"] for g in opt.param_groups]
     fns = [lambda s, b=b: lr_factor(s, warmup, total, b, lr_min) for b in bases]
     return torch.optim.lr_scheduler.LambdaLR(opt, fns)

@@ -1,6 +1,7 @@
 """Procedural indoor rooms with exact ground truth: ``room`` (scene description and generator),
 ``furniture`` (object builders), ``primitives`` (boxes, cylinders, ray intersection), ``textures``,
 ``render`` (CPU ray caster), ``referral`` (unambiguous sentences), ``generate`` (dataset writers)."""
+
 from .generate import SyntheticConfig, generate_dataset, generate_raw_dataset
 from .room import RoomScene, generate_room
 

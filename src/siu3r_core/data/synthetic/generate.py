@@ -6,6 +6,7 @@ with ``<scene>.sens``, the two label zips, ``scannetv2-labels.combined.tsv``, ``
 ScanRefer-style JSON, so the whole ScanNet path can run end to end without ScanNet.
 Scene ``i`` of seed ``S`` is generated from seed (S, i): deterministic, and independent of the worker count.
 """
+
 from __future__ import annotations
 
 import time
@@ -68,18 +69,23 @@ def refer_entry(scene: RoomScene, views: list[Rendered]) -> dict:
     for i, o in enumerate(scene.objects):
         texts = sentences_for(i, scene.objects)
         if texts:
-            objects[str(o.instance)] = {"panoptic_label_id": int(o.semantic), "text": texts,
-                                        "text_token": tokenize(texts)}
+            objects[str(o.instance)] = {
+                "panoptic_label_id": int(o.semantic),
+                "text": texts,
+                "text_token": tokenize(texts),
+            }
     frame2object = {}
     for fid, v in enumerate(views):
         ids, counts = np.unique(v.instance[v.instance > 0], return_counts=True)
-        frame2object[str(fid)] = [int(i) for i, c in zip(ids, counts)
-                                  if str(int(i)) in objects and c >= MIN_PIXELS_FRACTION * v.instance.size]
+        frame2object[str(fid)] = [
+            int(i) for i, c in zip(ids, counts) if str(int(i)) in objects and c >= MIN_PIXELS_FRACTION * v.instance.size
+        ]
     return {"frame2object": frame2object, "objects": objects}
 
 
-def write_processed_scene(out_dir: Path, scene: RoomScene, size: int, iou_stride: int = 4,
-                          extra: dict | None = None) -> dict:
+def write_processed_scene(
+    out_dir: Path, scene: RoomScene, size: int, iou_stride: int = 4, extra: dict | None = None
+) -> dict:
     """Render and write one scene; returns its refer entry and timing (``extra`` goes into the summary)."""
     t0 = time.perf_counter()
     views = render_scene(scene, size)
@@ -96,9 +102,15 @@ def write_processed_scene(out_dir: Path, scene: RoomScene, size: int, iou_stride
     layout.save_iou(out_dir / layout.IOU_FILE, iou)
     layout.write_json(out_dir / layout.SCENE_FILE, scene.to_json())
     refer = refer_entry(scene, views)
-    summary = {"scene": scene.name, "room_type": scene.room_type, "frames": len(views),
-               "objects": len(scene.objects), "render_s": round(t_render, 3),
-               "total_s": round(time.perf_counter() - t0, 3), **(extra or {})}
+    summary = {
+        "scene": scene.name,
+        "room_type": scene.room_type,
+        "frames": len(views),
+        "objects": len(scene.objects),
+        "render_s": round(t_render, 3),
+        "total_s": round(time.perf_counter() - t0, 3),
+        **(extra or {}),
+    }
     layout.SceneDir(out_dir).mark_complete(summary)
     return {"summary": summary, "refer": refer}
 
@@ -112,9 +124,15 @@ def _job(args) -> dict:
         done = layout.read_json(sd.path / layout.DONE_FILE)
         if {k: done.get(k) for k in settings} != settings:
             # returned to the parent, which raises it (`_checked`): the same path with and without worker processes
-            return {"error": ParameterError("out", f"exists with other settings "
-                                                   f"{dict((k, done.get(k)) for k in settings)} than {settings}; "
-                                                   "choose another {out}", sd.path)}
+            return {
+                "error": ParameterError(
+                    "out",
+                    f"exists with other settings "
+                    f"{dict((k, done.get(k)) for k in settings)} than {settings}; "
+                    "choose another {out}",
+                    sd.path,
+                )
+            }
         return {"summary": {"scene": name, "skipped_existing": True}, "refer": None, "split": split, "i": i}
     scene = generate_room(scene_seed(cfg.seed, i), name, cfg.frames)
     res = write_processed_scene(sd.path, scene, cfg.size, cfg.iou_stride, extra=settings)
@@ -138,8 +156,9 @@ def _refer_from_disk(sd: layout.SceneDir) -> dict:
     return refer_entry(desc, views)
 
 
-def generate_dataset(out: str | Path, cfg: SyntheticConfig, workers: int = 1,
-                     progress: Callable[[dict], None] | None = None) -> dict:
+def generate_dataset(
+    out: str | Path, cfg: SyntheticConfig, workers: int = 1, progress: Callable[[dict], None] | None = None
+) -> dict:
     """Write ``cfg.num_scenes`` scenes (the last ``num_val`` in ``val/``) plus the top-level json files."""
     out = Path(out)
     n_val = cfg.num_val()
@@ -169,8 +188,13 @@ def generate_dataset(out: str | Path, cfg: SyntheticConfig, workers: int = 1,
         layout.write_json(out / layout.refer_seg_file(split), refer[split])
     refer_pairs = build_val_refer_pairs(out, refer["val"])
     layout.write_json(out / layout.VAL_REFER_PAIR_FILE, refer_pairs)
-    return {"scenes": [r["summary"] for r in results], "train_scenes": cfg.num_scenes - n_val,
-            "val_scenes": n_val, "val_pairs": len(pairs), "val_refer_pairs": len(refer_pairs)}
+    return {
+        "scenes": [r["summary"] for r in results],
+        "train_scenes": cfg.num_scenes - n_val,
+        "val_scenes": n_val,
+        "val_pairs": len(pairs),
+        "val_refer_pairs": len(refer_pairs),
+    }
 
 
 # ----------------------------------------------------------------------------- raw ScanNet mode
@@ -184,8 +208,9 @@ def raw_label_entries() -> list[tuple[int, str, int, str]]:
     return rows + [(RAW_PILLOW, "pillow", 18, "pillow"), (RAW_CEILING, "ceiling", 22, "ceiling")]
 
 
-def write_raw_scene(raw_root: Path, scene: RoomScene, size: int, bad_pose_frames: tuple[int, ...] = (),
-                    depth_scale: float = 1.0) -> None:
+def write_raw_scene(
+    raw_root: Path, scene: RoomScene, size: int, bad_pose_frames: tuple[int, ...] = (), depth_scale: float = 1.0
+) -> None:
     """Write one scene as ScanNet's raw release (4:3 colour at height ``size``; depth at ``depth_scale`` x)."""
     width = int(round(size * 4 / 3 / 2)) * 2
     views = render_scene(scene, size, width)
@@ -233,8 +258,13 @@ def _pixel_world_z(depth: np.ndarray, k: np.ndarray, c2w: np.ndarray) -> np.ndar
     return (cam @ c2w[:3, :3].T + c2w[:3, 3])[..., 2]
 
 
-def generate_raw_dataset(out: str | Path, cfg: SyntheticConfig, bad_pose_frames: tuple[int, ...] = (),
-                         depth_scale: float = 1.0, progress: Callable[[dict], None] | None = None) -> dict:
+def generate_raw_dataset(
+    out: str | Path,
+    cfg: SyntheticConfig,
+    bad_pose_frames: tuple[int, ...] = (),
+    depth_scale: float = 1.0,
+    progress: Callable[[dict], None] | None = None,
+) -> dict:
     """Write a raw ScanNet-style release of ``cfg.num_scenes`` synthetic rooms (+ tsv, split lists, ScanRefer)."""
     out = Path(out)
     n_val = cfg.num_val()
@@ -247,9 +277,16 @@ def generate_raw_dataset(out: str | Path, cfg: SyntheticConfig, bad_pose_frames:
         names[split].append(scene.name)
         for j, o in enumerate(scene.objects):
             for n, text in enumerate(sentences_for(j, scene.objects)):
-                refer_rows.append({"scene_id": scene.name, "object_id": str(o.instance - 1),
-                                   "object_name": o.cls, "ann_id": str(n), "description": text,
-                                   "token": text.split()})
+                refer_rows.append(
+                    {
+                        "scene_id": scene.name,
+                        "object_id": str(o.instance - 1),
+                        "object_name": o.cls,
+                        "ann_id": str(n),
+                        "description": text,
+                        "token": text.split(),
+                    }
+                )
         if progress:
             progress({"scene": scene.name, "split": split})
     write_label_table(out / "scannetv2-labels.combined.tsv", raw_label_entries())

@@ -3,6 +3,7 @@
 Two shapes cover the furniture: boxes rotated about the vertical axis (yaw) and vertical cylinders. All rays of
 an image are intersected with one primitive at a time (numpy over pixels). World axes: z up, floor at z = 0.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -37,14 +38,29 @@ class Part:
     labelled: bool = True
 
     def to_json(self) -> dict:
-        return {"kind": self.kind, "center": [float(v) for v in self.center], "half": [float(v) for v in self.half],
-                "yaw": float(self.yaw), "color": [float(v) for v in self.color], "pattern": self.pattern,
-                "seed": int(self.seed), "labelled": bool(self.labelled)}
+        return {
+            "kind": self.kind,
+            "center": [float(v) for v in self.center],
+            "half": [float(v) for v in self.half],
+            "yaw": float(self.yaw),
+            "color": [float(v) for v in self.color],
+            "pattern": self.pattern,
+            "seed": int(self.seed),
+            "labelled": bool(self.labelled),
+        }
 
     @classmethod
     def from_json(cls, d: dict) -> "Part":
-        return cls(d["kind"], np.asarray(d["center"], float), np.asarray(d["half"], float), float(d["yaw"]),
-                   np.asarray(d["color"], float), d["pattern"], int(d["seed"]), bool(d["labelled"]))
+        return cls(
+            d["kind"],
+            np.asarray(d["center"], float),
+            np.asarray(d["half"], float),
+            float(d["yaw"]),
+            np.asarray(d["color"], float),
+            d["pattern"],
+            int(d["seed"]),
+            bool(d["labelled"]),
+        )
 
     def corners(self) -> np.ndarray:
         """[8, 3] corners of the (oriented) bounding box."""

@@ -10,6 +10,7 @@ Grammar (everything lower case):
 ``resolve`` interprets a sentence against a scene; the generator keeps a sentence only if ``resolve`` returns
 exactly its target (and the superlative / proximity margins hold), so every stored sentence is unambiguous.
 """
+
 from __future__ import annotations
 
 import re
@@ -22,8 +23,12 @@ from .textures import COLORS
 
 NEAR = 0.5  # metres between footprints for "next to"
 NOUNS = {"otherfurniture": "ottoman"}
-SUPERLATIVES = {"tallest": ("height", max), "shortest": ("height", min), "largest": ("volume", max),
-                "smallest": ("volume", min)}
+SUPERLATIVES = {
+    "tallest": ("height", max),
+    "shortest": ("height", min),
+    "largest": ("volume", max),
+    "smallest": ("volume", min),
+}
 
 
 def noun(cls: str) -> str:
@@ -51,8 +56,11 @@ def resolve(sentence: str, objects: Sequence[SceneObject]) -> list[int]:
     if m:
         c1, c2 = _cls_of_noun(m.group(1), classes), _cls_of_noun(m.group(2), classes)
         anchors = [o for o in objects if o.cls == c2]
-        return [i for i, o in enumerate(objects) if o.cls == c1 and any(
-            a is not o and footprint_distance(o, a) <= NEAR for a in anchors)]
+        return [
+            i
+            for i, o in enumerate(objects)
+            if o.cls == c1 and any(a is not o and footprint_distance(o, a) <= NEAR for a in anchors)
+        ]
     m = re.fullmatch(rf"the ({'|'.join(SUPERLATIVES)}) ({nalt})", s)
     if m:
         what, fn = SUPERLATIVES[m.group(1)]

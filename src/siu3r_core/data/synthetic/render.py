@@ -4,6 +4,7 @@ One ray per pixel through its centre (pixel (x, y) -> (x + 0.5, y + 0.5)); rays 
 (analytically, from inside) and then against every part, restricted to the part's screen-space bounding
 rectangle. Depth is the camera z of the first hit (ray directions have unit camera-z), so it is exact.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -57,8 +58,9 @@ def _screen_rect(corners: np.ndarray, k: np.ndarray, c2w: np.ndarray, width: int
     return y0, y1, x0, x1
 
 
-def cast(scene: RoomScene, origin: np.ndarray, dirs: np.ndarray, k: np.ndarray | None = None,
-         c2w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cast(
+    scene: RoomScene, origin: np.ndarray, dirs: np.ndarray, k: np.ndarray | None = None, c2w: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First hits of rays from one origin.
 
     Args:
@@ -122,9 +124,11 @@ def render_view(scene: RoomScene, k: np.ndarray, c2w: np.ndarray, width: int, he
         is_ceil = (ax == 2) & (d[:, 2] > 0)
         is_wall = ax < 2
         alb = np.zeros_like(p)
-        for mask, color, pattern, seed in ((is_floor, scene.floor_color, scene.floor_pattern, scene.floor_seed),
-                                           (is_wall, scene.wall_color, scene.wall_pattern, scene.wall_seed),
-                                           (is_ceil, scene.ceiling_color, "plain", 0)):
+        for mask, color, pattern, seed in (
+            (is_floor, scene.floor_color, scene.floor_pattern, scene.floor_seed),
+            (is_wall, scene.wall_color, scene.wall_pattern, scene.wall_seed),
+            (is_ceil, scene.ceiling_color, "plain", 0),
+        ):
             if mask.any():
                 alb[mask] = shade_pattern(pattern, p[mask], n[mask], np.asarray(color), seed, size / 2)
         albedo[room] = alb
@@ -140,7 +144,7 @@ def render_view(scene: RoomScene, k: np.ndarray, c2w: np.ndarray, width: int, he
     pts_flat, alb_flat, nrm_flat = points.reshape(-1, 3), albedo.reshape(-1, 3), nrm.reshape(-1, 3)
     sem_flat, ins_flat = semantic.ravel(), instance.ravel()
     for idx, (part, oi) in enumerate(parts):
-        sel = order[bounds[idx]:bounds[idx + 1]]
+        sel = order[bounds[idx] : bounds[idx + 1]]
         if len(sel) == 0:
             continue
         n, local = normals(part, pts_flat[sel].astype(np.float64))
@@ -156,7 +160,7 @@ def render_view(scene: RoomScene, k: np.ndarray, c2w: np.ndarray, width: int, he
     nrm[facing] *= -1
     to_light = scene.light.astype(np.float32) - points
     dist = np.linalg.norm(to_light, axis=-1)
-    lam = np.clip(np.sum(nrm * to_light, -1) / np.maximum(dist, 1e-6), 0, None) / (1 + 0.12 * dist ** 2)
+    lam = np.clip(np.sum(nrm * to_light, -1) / np.maximum(dist, 1e-6), 0, None) / (1 + 0.12 * dist**2)
     sun = np.clip(nrm @ scene.sun.astype(np.float32), 0, None)
     shade = 0.42 + 0.22 * sun + 0.6 * lam
     rgb = np.clip(albedo * shade[..., None], 0, 1)

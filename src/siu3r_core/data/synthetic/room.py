@@ -6,6 +6,7 @@ windows, pictures, curtains) and in the middle (a table with chairs, an ottoman)
 closed-ish ellipse through the free floor space, looking inwards, so consecutive frames overlap strongly and frames
 10-30 apart overlap moderately (the IoU window of the training recipe).
 """
+
 from __future__ import annotations
 
 import math
@@ -51,16 +52,34 @@ class SceneObject:
         return float(4 * self.half[0] * self.half[1] * self.height)
 
     def to_json(self) -> dict:
-        return {"class": self.cls, "semantic": self.semantic, "instance": self.instance, "color": self.color_name,
-                "center": [float(v) for v in self.center], "half": [float(v) for v in self.half],
-                "yaw": float(self.yaw), "height": float(self.height), "wall": self.wall, "mounted": self.mounted,
-                "parts": [p.to_json() for p in self.parts]}
+        return {
+            "class": self.cls,
+            "semantic": self.semantic,
+            "instance": self.instance,
+            "color": self.color_name,
+            "center": [float(v) for v in self.center],
+            "half": [float(v) for v in self.half],
+            "yaw": float(self.yaw),
+            "height": float(self.height),
+            "wall": self.wall,
+            "mounted": self.mounted,
+            "parts": [p.to_json() for p in self.parts],
+        }
 
     @classmethod
     def from_json(cls, d: dict) -> "SceneObject":
-        return cls(d["class"], int(d["instance"]), d["color"], [Part.from_json(p) for p in d["parts"]],
-                   np.asarray(d["center"], float), np.asarray(d["half"], float), float(d["yaw"]),
-                   float(d["height"]), d["wall"], bool(d["mounted"]))
+        return cls(
+            d["class"],
+            int(d["instance"]),
+            d["color"],
+            [Part.from_json(p) for p in d["parts"]],
+            np.asarray(d["center"], float),
+            np.asarray(d["half"], float),
+            float(d["yaw"]),
+            float(d["height"]),
+            d["wall"],
+            bool(d["mounted"]),
+        )
 
 
 @dataclass
@@ -93,22 +112,46 @@ class RoomScene:
         return [(p, i) for i, o in enumerate(self.objects) for p in o.parts]
 
     def to_json(self) -> dict:
-        return {"name": self.name, "room_type": self.room_type, "size": list(self.size),
-                "wall_color": self.wall_color.tolist(), "wall_pattern": self.wall_pattern,
-                "floor_color": self.floor_color.tolist(), "floor_pattern": self.floor_pattern,
-                "ceiling_color": self.ceiling_color.tolist(), "light": self.light.tolist(), "sun": self.sun.tolist(),
-                "intrinsics": self.intrinsics.tolist(), "extrinsics": self.extrinsics.tolist(), "seed": self.seed,
-                "floor_seed": self.floor_seed, "wall_seed": self.wall_seed,
-                "stuff_instances": {"wall": WALL_INSTANCE, "floor": FLOOR_INSTANCE},
-                "objects": [o.to_json() for o in self.objects]}
+        return {
+            "name": self.name,
+            "room_type": self.room_type,
+            "size": list(self.size),
+            "wall_color": self.wall_color.tolist(),
+            "wall_pattern": self.wall_pattern,
+            "floor_color": self.floor_color.tolist(),
+            "floor_pattern": self.floor_pattern,
+            "ceiling_color": self.ceiling_color.tolist(),
+            "light": self.light.tolist(),
+            "sun": self.sun.tolist(),
+            "intrinsics": self.intrinsics.tolist(),
+            "extrinsics": self.extrinsics.tolist(),
+            "seed": self.seed,
+            "floor_seed": self.floor_seed,
+            "wall_seed": self.wall_seed,
+            "stuff_instances": {"wall": WALL_INSTANCE, "floor": FLOOR_INSTANCE},
+            "objects": [o.to_json() for o in self.objects],
+        }
 
     @classmethod
     def from_json(cls, d: dict) -> "RoomScene":
-        return cls(d["name"], d["room_type"], tuple(d["size"]), np.asarray(d["wall_color"]), d["wall_pattern"],
-                   np.asarray(d["floor_color"]), d["floor_pattern"], np.asarray(d["ceiling_color"]),
-                   [SceneObject.from_json(o) for o in d["objects"]], np.asarray(d["light"]), np.asarray(d["sun"]),
-                   np.asarray(d["intrinsics"], float), np.asarray(d["extrinsics"], float), int(d["seed"]),
-                   int(d["floor_seed"]), int(d["wall_seed"]))
+        return cls(
+            d["name"],
+            d["room_type"],
+            tuple(d["size"]),
+            np.asarray(d["wall_color"]),
+            d["wall_pattern"],
+            np.asarray(d["floor_color"]),
+            d["floor_pattern"],
+            np.asarray(d["ceiling_color"]),
+            [SceneObject.from_json(o) for o in d["objects"]],
+            np.asarray(d["light"]),
+            np.asarray(d["sun"]),
+            np.asarray(d["intrinsics"], float),
+            np.asarray(d["extrinsics"], float),
+            int(d["seed"]),
+            int(d["floor_seed"]),
+            int(d["wall_seed"]),
+        )
 
 
 # ----------------------------------------------------------------------------- geometry helpers
@@ -138,12 +181,14 @@ def footprint_distance(a: SceneObject, b: SceneObject) -> float:
     """Distance between two footprints (0 when they touch or overlap); exact for the corner/edge cases we use."""
     if rects_overlap(a.footprint(), b.footprint()):
         return 0.0
-    return min(min(point_rect_distance(p, b) for p in a.footprint()),
-               min(point_rect_distance(p, a) for p in b.footprint()))
+    return min(
+        min(point_rect_distance(p, b) for p in a.footprint()), min(point_rect_distance(p, a) for p in b.footprint())
+    )
 
 
-def _place(built: fu.Built, cls: str, center_xy: np.ndarray, yaw: float, wall: int | None = None,
-           mounted: bool = False) -> SceneObject:
+def _place(
+    built: fu.Built, cls: str, center_xy: np.ndarray, yaw: float, wall: int | None = None, mounted: bool = False
+) -> SceneObject:
     """Move a builder's local parts into the world."""
     c, s = math.cos(yaw), math.sin(yaw)
     parts = []
@@ -162,9 +207,9 @@ class _Walls:
     """Wall frames (counter-clockwise) and occupied [s0, s1] x [z0, z1] intervals per wall."""
 
     def __init__(self, w: float, d: float):
-        self.p0 = [np.array([0, 0.]), np.array([w, 0.]), np.array([w, d]), np.array([0, d])]
-        self.t = [np.array([1, 0.]), np.array([0, 1.]), np.array([-1, 0.]), np.array([0, -1.])]
-        self.n = [np.array([0, 1.]), np.array([-1, 0.]), np.array([0, -1.]), np.array([1, 0.])]
+        self.p0 = [np.array([0, 0.0]), np.array([w, 0.0]), np.array([w, d]), np.array([0, d])]
+        self.t = [np.array([1, 0.0]), np.array([0, 1.0]), np.array([-1, 0.0]), np.array([0, -1.0])]
+        self.n = [np.array([0, 1.0]), np.array([-1, 0.0]), np.array([0, -1.0]), np.array([1, 0.0])]
         self.length = [w, d, w, d]
         self.used: list[list[tuple[float, float, float, float]]] = [[] for _ in range(4)]
 
@@ -191,13 +236,23 @@ class _Builder:
 
     def _floor_ok(self, obj: SceneObject, margin: float = 0.05) -> bool:
         fp = obj.footprint()
-        if fp[:, 0].min() < -1e-6 or fp[:, 1].min() < -1e-6 or fp[:, 0].max() > self.w + 1e-6 or \
-                fp[:, 1].max() > self.d + 1e-6:
+        if (
+            fp[:, 0].min() < -1e-6
+            or fp[:, 1].min() < -1e-6
+            or fp[:, 0].max() > self.w + 1e-6
+            or fp[:, 1].max() > self.d + 1e-6
+        ):
             return False
         return not any(rects_overlap(fp, o.footprint(), margin) for o in self.objects if not o.mounted)
 
-    def against_wall(self, cls: str, built: fu.Built, walls: list[int] | None = None, tries: int = 40,
-                     z_range: tuple[float, float] | None = None) -> SceneObject | None:
+    def against_wall(
+        self,
+        cls: str,
+        built: fu.Built,
+        walls: list[int] | None = None,
+        tries: int = 40,
+        z_range: tuple[float, float] | None = None,
+    ) -> SceneObject | None:
         """Place a floor object with its back to a wall (random wall/position, first free spot)."""
         walls = walls if walls is not None else list(range(4))
         z0, z1 = z_range or (0.0, built.height)
@@ -218,8 +273,16 @@ class _Builder:
             return obj
         return None
 
-    def on_wall(self, cls: str, built: fu.Built, z0: float, z1: float, walls: list[int] | None = None,
-                tries: int = 40, at: tuple[int, float] | None = None) -> SceneObject | None:
+    def on_wall(
+        self,
+        cls: str,
+        built: fu.Built,
+        z0: float,
+        z1: float,
+        walls: list[int] | None = None,
+        tries: int = 40,
+        at: tuple[int, float] | None = None,
+    ) -> SceneObject | None:
         """Mount a flat object on a wall (door, window, picture, curtain)."""
         walls = walls if walls is not None else list(range(4))
         for _ in range(tries if at is None else 1):
@@ -255,8 +318,9 @@ class _Builder:
             if not self.walls.free(k, s - span, s + span, *zc):
                 continue
             if curtains:
-                fake = _place(fu.Built([], span, 0.1, self.h, None), "curtain", self.walls.point(k, s),
-                              self.walls.yaw(k), k, True)
+                fake = _place(
+                    fu.Built([], span, 0.1, self.h, None), "curtain", self.walls.point(k, s), self.walls.yaw(k), k, True
+                )
                 if not self._floor_ok(fake, 0.0):
                     continue
             self.on_wall("window", win, z0, win.height, at=(k, s))
@@ -280,16 +344,23 @@ class _Builder:
         floor_objs = [o for o in self.objects if not o.mounted]
         for scale in np.arange(0.36, 0.11, -0.03):
             a, b = scale * self.w, scale * self.d
-            cands = [np.array([self.w * fx_, self.d * fy_]) for fx_ in np.linspace(0.35, 0.65, 5)
-                     for fy_ in np.linspace(0.35, 0.65, 5)]
+            cands = [
+                np.array([self.w * fx_, self.d * fy_])
+                for fx_ in np.linspace(0.35, 0.65, 5)
+                for fy_ in np.linspace(0.35, 0.65, 5)
+            ]
             cands.sort(key=lambda c: np.linalg.norm(c - [self.w / 2, self.d / 2]))
             for c in cands:
                 k = np.arange(n)
                 th = theta0 + step * k
                 wob = 1 + 0.06 * np.sin(0.21 * k + ph[0])
                 pos = np.stack([c[0] + a * wob * np.cos(th), c[1] + b * wob * np.sin(th)], -1)
-                if (pos[:, 0].min() < 0.5 or pos[:, 1].min() < 0.5 or pos[:, 0].max() > self.w - 0.5
-                        or pos[:, 1].max() > self.d - 0.5):
+                if (
+                    pos[:, 0].min() < 0.5
+                    or pos[:, 1].min() < 0.5
+                    or pos[:, 0].max() > self.w - 0.5
+                    or pos[:, 1].max() > self.d - 0.5
+                ):
                     continue
                 if any(point_rect_distance(p, o) < 0.4 for p in pos for o in floor_objs):
                     continue
@@ -301,9 +372,14 @@ class _Builder:
                 pitch = pitch0 + math.radians(4) * np.sin(0.13 * k + ph[3])
                 fwd = look - pos
                 fwd = fwd / np.maximum(np.linalg.norm(fwd, axis=-1, keepdims=True), 1e-9)
-                poses = np.stack([look_at_z_up(np.array([p[0], p[1], zz]),
-                                               np.array([p[0] + f[0], p[1] + f[1], zz - math.tan(pt)]))
-                                  for p, f, zz, pt in zip(pos, fwd, z, pitch)])
+                poses = np.stack(
+                    [
+                        look_at_z_up(
+                            np.array([p[0], p[1], zz]), np.array([p[0] + f[0], p[1] + f[1], zz - math.tan(pt)])
+                        )
+                        for p, f, zz, pt in zip(pos, fwd, z, pitch)
+                    ]
+                )
                 return poses, {"center": c, "a": a, "b": b, "positions": pos}
         return None
 
@@ -406,8 +482,9 @@ def _chair_at_desk(b: _Builder, desk: SceneObject) -> None:
     k = desk.wall
     center = desk.center + b.walls.n[k] * (desk.half[1] + ch.half_d - 0.05)
     obj = _place(ch, "chair", center, b.walls.yaw(k) + b.rng.uniform(-0.3, 0.3))
-    if b._floor_ok(obj, 0.0) or all(o is desk or not rects_overlap(obj.footprint(), o.footprint())
-                                    for o in b.objects if not o.mounted):
+    if b._floor_ok(obj, 0.0) or all(
+        o is desk or not rects_overlap(obj.footprint(), o.footprint()) for o in b.objects if not o.mounted
+    ):
         b.objects.append(obj)
 
 
@@ -466,15 +543,26 @@ def generate_room(seed: int, name: str, num_frames: int = 30, room_type: str | N
     wall_name, wall_col = fu.pick_color(rng, ["white", "beige", "grey", "white", "beige"])
     wall_col = np.clip(jitter(COLORS[wall_name], rng, 0.05) * 0.5 + 0.45 * np.array([0.95, 0.93, 0.9]), 0, 1)
     floor_pattern = ["planks", "tiles", "planks", "noise"][int(rng.integers(4))]
-    floor_col = jitter(COLORS["brown" if floor_pattern == "planks" else ["grey", "beige", "white"][
-        int(rng.integers(3))]], rng) * (1.25 if floor_pattern == "planks" else 1.0)
+    floor_col = jitter(
+        COLORS["brown" if floor_pattern == "planks" else ["grey", "beige", "white"][int(rng.integers(3))]], rng
+    ) * (1.25 if floor_pattern == "planks" else 1.0)
     k = np.array([[fx, 0, 0.5], [0, fx, 0.5], [0, 0, 1.0]])
     sun = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.4, 0.4), 1.0])
     return RoomScene(
-        name=name, room_type=room_type, size=tuple(float(v) for v in size), wall_color=wall_col,
+        name=name,
+        room_type=room_type,
+        size=tuple(float(v) for v in size),
+        wall_color=wall_col,
         wall_pattern=["plain", "noise", "stripes"][int(rng.integers(3))] if rng.random() < 0.6 else "plain",
-        floor_color=np.clip(floor_col, 0, 1), floor_pattern=floor_pattern,
-        ceiling_color=np.array([0.96, 0.96, 0.95]), objects=b.objects,
+        floor_color=np.clip(floor_col, 0, 1),
+        floor_pattern=floor_pattern,
+        ceiling_color=np.array([0.96, 0.96, 0.95]),
+        objects=b.objects,
         light=np.array([size[0] / 2 + rng.uniform(-0.5, 0.5), size[1] / 2 + rng.uniform(-0.5, 0.5), size[2] - 0.3]),
-        sun=sun / np.linalg.norm(sun), intrinsics=k, extrinsics=poses, seed=int(seed),
-        floor_seed=int(rng.integers(1 << 30)), wall_seed=int(rng.integers(1 << 30)))
+        sun=sun / np.linalg.norm(sun),
+        intrinsics=k,
+        extrinsics=poses,
+        seed=int(seed),
+        floor_seed=int(rng.integers(1 << 30)),
+        wall_seed=int(rng.integers(1 << 30)),
+    )

@@ -3,20 +3,28 @@
 Patterns only modulate brightness (and, for a few, mix in a second tone) around the base colour, so the colour
 *name* of an object stays true for the referral sentences.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 COLORS: dict[str, tuple[float, float, float]] = {
-    "red": (0.78, 0.15, 0.13), "orange": (0.92, 0.50, 0.12), "yellow": (0.93, 0.80, 0.20),
-    "green": (0.22, 0.58, 0.25), "teal": (0.10, 0.55, 0.56), "blue": (0.17, 0.30, 0.72),
-    "purple": (0.47, 0.24, 0.62), "pink": (0.92, 0.56, 0.68), "brown": (0.46, 0.28, 0.15),
-    "beige": (0.86, 0.77, 0.60), "white": (0.93, 0.93, 0.91), "grey": (0.55, 0.55, 0.57),
+    "red": (0.78, 0.15, 0.13),
+    "orange": (0.92, 0.50, 0.12),
+    "yellow": (0.93, 0.80, 0.20),
+    "green": (0.22, 0.58, 0.25),
+    "teal": (0.10, 0.55, 0.56),
+    "blue": (0.17, 0.30, 0.72),
+    "purple": (0.47, 0.24, 0.62),
+    "pink": (0.92, 0.56, 0.68),
+    "brown": (0.46, 0.28, 0.15),
+    "beige": (0.86, 0.77, 0.60),
+    "white": (0.93, 0.93, 0.91),
+    "grey": (0.55, 0.55, 0.57),
     "black": (0.13, 0.13, 0.14),
 }
 
-PATTERNS = ("plain", "wood", "planks", "tiles", "fabric", "stripes", "noise", "books", "art", "glass", "metal",
-            "folds")
+PATTERNS = ("plain", "wood", "planks", "tiles", "fabric", "stripes", "noise", "books", "art", "glass", "metal", "folds")
 
 
 def jitter(rgb: tuple[float, float, float], rng: np.random.Generator, amount: float = 0.06) -> np.ndarray:
@@ -32,8 +40,9 @@ def _hash_noise(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
     return ((h ^ (h >> 16)) & 0xFFFF).astype(np.float32) / 65536.0
 
 
-def shade_pattern(pattern: str, local: np.ndarray, normal_local: np.ndarray, base: np.ndarray, seed: int,
-                  half: np.ndarray) -> np.ndarray:
+def shade_pattern(
+    pattern: str, local: np.ndarray, normal_local: np.ndarray, base: np.ndarray, seed: int, half: np.ndarray
+) -> np.ndarray:
     """Albedo [M, 3] of surface points.
 
     Args:
@@ -59,17 +68,21 @@ def shade_pattern(pattern: str, local: np.ndarray, normal_local: np.ndarray, bas
         shift = _hash_noise(row, row * 0, seed) * 1.2
         col = np.floor((local[:, 0] + shift) / 1.2)
         tone = 0.85 + 0.3 * _hash_noise(row, col, seed)
-        seam = (np.abs(local[:, 1] / w - np.round(local[:, 1] / w)) < 0.04)
+        seam = np.abs(local[:, 1] / w - np.round(local[:, 1] / w)) < 0.04
         f = tone * (1 + 0.06 * np.sin(2 * np.pi * 11 * local[:, 0] + row)) * np.where(seam, 0.6, 1.0)
     elif pattern == "tiles":
         s = rng.uniform(0.3, 0.6)
         iu, iv = np.floor(local[:, 0] / s), np.floor(local[:, 1] / s)
-        grout = (np.abs(local[:, 0] / s - np.round(local[:, 0] / s)) < 0.03) | \
-                (np.abs(local[:, 1] / s - np.round(local[:, 1] / s)) < 0.03)
+        grout = (np.abs(local[:, 0] / s - np.round(local[:, 0] / s)) < 0.03) | (
+            np.abs(local[:, 1] / s - np.round(local[:, 1] / s)) < 0.03
+        )
         f = np.where((iu + iv) % 2 == 0, 1.0, 0.82) * np.where(grout, 0.55, 1.0)
     elif pattern == "fabric":
-        f = 1 + 0.05 * np.sin(2 * np.pi * 40 * u) * np.sin(2 * np.pi * 40 * v) \
+        f = (
+            1
+            + 0.05 * np.sin(2 * np.pi * 40 * u) * np.sin(2 * np.pi * 40 * v)
             + 0.06 * (_hash_noise(np.floor(u * 25), np.floor(v * 25), seed) - 0.5)
+        )
     elif pattern == "stripes":
         f = np.where(np.sin(2 * np.pi * rng.uniform(3, 7) * u) > 0, 1.0, 0.9)
     elif pattern == "noise":
@@ -93,6 +106,7 @@ def shade_pattern(pattern: str, local: np.ndarray, normal_local: np.ndarray, bas
         second = np.clip(base * rng.uniform(0.4, 0.7), 0, 1)
         light = np.clip(base + 0.35 * (1 - base), 0, 1)
         a = np.sin(2 * np.pi * (rng.uniform(1, 3) * u + rng.random())) * np.cos(
-            2 * np.pi * (rng.uniform(1, 3) * v + rng.random()))
+            2 * np.pi * (rng.uniform(1, 3) * v + rng.random())
+        )
         albedo = np.where((a > 0.45)[:, None], second[None], np.where((a < -0.55)[:, None], light[None], base[None]))
     return albedo.astype(np.float32)
